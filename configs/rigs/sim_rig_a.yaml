@@ -1,0 +1,52 @@
+# Simulated rig A: the quadruped-robot actuator of chapters 3-4 (Star Hydraulics flapper valve,
+# LVDT, 16-bit ADC/DAC). Plant parameters: PAPER_NOTES section 2; h3 per metre of spool (trap 5.1).
+name: sim_rig_a
+description: >
+  Rig A of Won (2015), chapters 3-4, simulated: plant (2.39) with second-order valve dynamics,
+  chapter 3 load spring, device twins on an in-process CAN bus.
+bus:
+  interface: ehs_loopback   # in-process, fast; `virtual` (python-can) works too
+  channel: ehs-sim-a
+max_rate_hz: 10000
+devices:
+  sync_cob_id: 0x080
+  valve:
+    node_id: 1
+    setpoint_cob_id: 0x201     # RPDO1: control word + INT16 setpoint
+    status_cob_id: 0x181       # TPDO1: status word + actual current + counter
+    rated_current_ma: 20.0     # setpoint 16384 = 20 mA
+    current_limit_ma: 20.0     # saturation after the controller
+  sensors:
+    lvdt:            {node_id: 2, cob_id: 0x182, range_min: -0.030, range_max: 0.030, bits: 16}
+    pressure_a:      {node_id: 3, cob_id: 0x183, range_min: 0.0, range_max: 2.5e7, bits: 16}
+    pressure_b:      {node_id: 4, cob_id: 0x184, range_min: 0.0, range_max: 2.5e7, bits: 16}
+    pressure_supply: {node_id: 5, cob_id: 0x185, range_min: 0.0, range_max: 2.5e7, bits: 16}
+    load_cell:       {node_id: 6, cob_id: 0x186, range_min: -2.0e4, range_max: 2.0e4, bits: 16}
+simulation:
+  plant:
+    m: 0.5            # kg
+    Ap: 5.058e-4      # m^2
+    k: 5.561e5        # N/m (chapter 3; chapter 4 uses 0)
+    b: 0.0            # N s/m
+    h1: 3.2569e10     # 4 beta_e Ap / Vt
+    h2: 2.1456        # 4 beta_e Ctl / Vt
+    h3: 7.1693e9      # 4 beta_e Cd w / (Vt sqrt(rho)), per metre of spool
+    kv: 1.333e-5      # m/mA
+    Ps: 2.1e7         # Pa (printed in chapter 4)
+    valve_dynamics: true
+    wn: 950.0         # rad/s
+    zeta: 0.5
+    stroke_min_m: -0.026
+    stroke_max_m: 0.026
+    coulomb_N: 0.0
+  load: {kind: constant, force_N: 0.0}
+  noise:
+    # chapter 3: position noise < 0.035 % of the full range (0.052 m) = 18.2 um; a uniform
+    # distribution of that half-width has std 18.2/sqrt(3) = 10.5 um.
+    lvdt: 1.05e-5
+    pressure_a: 1.0e4
+    pressure_b: 1.0e4
+    pressure_supply: 1.0e4
+    load_cell: 1.0
+  substeps: 4         # RK4 steps per control period; checked against solve_ivp in tests
+  initial_position_m: 0.0

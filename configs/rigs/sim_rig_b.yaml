@@ -1,0 +1,48 @@
+# Simulated rig B: the chapter 5 actuator (M454 flapper valve without spool sensor, LVDT, load
+# cell, 12-bit ADC/DAC over EtherCAT). Three-state model: valve dynamics off, x4 = kv u (5.1).
+name: sim_rig_b
+description: >
+  Rig B of Won (2015), chapter 5, simulated: plant (2.39) without valve dynamics, hydraulic
+  coefficients derived from the physical table, 12-bit transducers.
+bus:
+  interface: ehs_loopback
+  channel: ehs-sim-b
+max_rate_hz: 10000
+devices:
+  sync_cob_id: 0x080
+  valve:
+    node_id: 1
+    setpoint_cob_id: 0x201
+    status_cob_id: 0x181
+    rated_current_ma: 20.0     # not printed; chosen (about 3x the 20 sin(pi t) mm demand)
+    current_limit_ma: 20.0
+  sensors:
+    lvdt:            {node_id: 2, cob_id: 0x182, range_min: -0.050, range_max: 0.050, bits: 12}
+    pressure_a:      {node_id: 3, cob_id: 0x183, range_min: 0.0, range_max: 1.6e7, bits: 12}
+    pressure_b:      {node_id: 4, cob_id: 0x184, range_min: 0.0, range_max: 1.6e7, bits: 12}
+    pressure_supply: {node_id: 5, cob_id: 0x185, range_min: 0.0, range_max: 1.6e7, bits: 12}
+    load_cell:       {node_id: 6, cob_id: 0x186, range_min: -5.0e3, range_max: 5.0e3, bits: 12}
+simulation:
+  plant:
+    m: 10.0           # kg
+    Ap: 4.812e-4      # m^2
+    k: 50.0           # N/m
+    b: 1000.0         # N s/m
+    physical:
+      beta_e: 1.8e9     # Pa
+      Vt: 6.2e-5        # m^3
+      Cd: 0.6
+      w: 5.2e-3         # m
+      rho: 840.0        # kg/m^3
+      Cil: 2.48815e-14  # m^3/(s Pa)
+      Cel: 1.666e-14    # m^3/(s Pa)
+    kv: 1.33e-5       # m/mA
+    Ps: 12.0e6        # Pa
+    valve_dynamics: false
+    stroke_min_m: -0.043
+    stroke_max_m: 0.043
+    coulomb_N: 0.0
+  load: {kind: constant, force_N: 0.0}
+  noise: {}           # chapter 5 cases 1-5 are noise-free; case 6 adds noise
+  substeps: 2
+  initial_position_m: 0.0

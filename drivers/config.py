@@ -1,0 +1,110 @@
+"""Typed description of the rig's CAN devices, read from the rig YAML by drivers and twins alike."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from drivers.protocol import RPDO1_BASE, SYNC_COB_ID, TPDO1_BASE
+from ehs_bench.schema import Strict
+
+NodeId = Field(ge=1, le=127, description="CANopen node id (1..127)")
+CobId = Field(default=None, ge=1, le=0x7FF, description="11-bit COB-id; default from the node id")
+
+BusOption = str | int | float | bool
+
+
+class BusConfig(Strict):
+    """Which python-can bus the bench opens; drivers and twins are handed it, never open one."""
+
+    interface: str = Field(
+        default="ehs_loopback",
+        description="python-can interface: ehs_loopback or virtual (simulated rig, one process), "
+        "remote (python-can-remote), socketcan, pcan, kvaser, ...",
+    )
+    channel: str = Field(default="ehs-sim", description="python-can channel, e.g. can0")
+    bitrate: int | None = Field(default=None, gt=0, description="bit/s, for interfaces that set it")
+    options: dict[str, BusOption] = Field(
+        default_factory=dict, description="extra keyword arguments passed to can.Bus"
+    )
+
+
+class SensorConfig(Strict):
+    """A transducer that answers SYNC with one TPDO of raw ADC counts."""
+
+    node_id: int = NodeId
+    cob_id: int | None = CobId
+    range_min: float = Field(description="SI value at count 0 (m, Pa or N)")
+    range_max: float = Field(description="SI value at the top count")
+    bits: int = Field(ge=1, le=32, description="ADC resolution in bits")
+
+    @model_validator(mode="after")
+    def _range(self) -> SensorConfig:
+        if not self.range_max > self.range_min:
+            raise ValueError("range_max must be greater than range_min")
+        return self
+
+    @property
+    def tpdo_cob_id(self) -> int:
+        return self.cob_id if self.cob_id is not None else TPDO1_BASE + self.node_id
+
+
+class SensorsConfig(Strict):
+    """The rig's transducers; supply pressure and load cell are optional."""
+
+    lvdt: SensorConfig = Field(description="piston position [m]")
+    pressure_a: SensorConfig = Field(description="chamber A pressure [Pa]")
+    pressure_b: SensorConfig = Field(description="chamber B pressure [Pa]")
+    pressure_supply: SensorConfig | None = Field(default=None, description="supply pressure [Pa]")
+    load_cell: SensorConfig | None = Field(default=None, description="rod force [N]")
+
+    def present(self) -> dict[str, SensorConfig]:
+        """The configured sensors by name, in a fixed order."""
+        out = {"lvdt": self.lvdt, "pressure_a": self.pressure_a, "pressure_b": self.pressure_b}
+        if self.pressure_supply is not None:
+            out["pressure_supply"] = self.pressure_supply
+        if self.load_cell is not None:
+            out["load_cell"] = self.load_cell
+        return out
+
+
+class ValveConfig(Strict):
+    """The servo-valve amplifier: setpoint RPDO in, status TPDO out (CiA 408 style)."""
+
+    node_id: int = NodeId
+    setpoint_cob_id: int | None = CobId
+    status_cob_id: int | None = CobId
+    rated_current_ma: float = Field(gt=0, description="current at setpoint 16384 [mA]")
+    current_limit_ma: float = Field(gt=0, description="saturation applied after the controller [mA]")
+
+    @model_validator(mode="after")
+    def _limit(self) -> ValveConfig:
+        if self.current_limit_ma > 2 * self.rated_current_ma:
+            raise ValueError("current_limit_ma exceeds the INT16 setpoint's reach (2 x rated)")
+        return self
+
+    @property
+    def rpdo_cob_id(self) -> int:
+        return self.setpoint_cob_id if self.setpoint_cob_id is not None else RPDO1_BASE + self.node_id
+
+    @property
+    def tpdo_cob_id(self) -> int:
+        return self.status_cob_id if self.status_cob_id is not None else TPDO1_BASE + self.node_id
+
+
+class DevicesConfig(Strict):
+    """Everything on the bus: what both the drivers and the simulated twins are built from."""
+
+    sync_cob_id: int = Field(default=SYNC_COB_ID, ge=1, le=0x7FF, description="SYNC COB-id")
+    valve: ValveConfig
+    sensors: SensorsConfig
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> DevicesConfig:
+        ids: dict[int, str] = {self.sync_cob_id: "sync"}
+        pairs = [("valve setpoint", self.valve.rpdo_cob_id), ("valve status", self.valve.tpdo_cob_id)]
+        pairs += [(name, s.tpdo_cob_id) for name, s in self.sensors.present().items()]
+        for name, cob in pairs:
+            if cob in ids:
+                raise ValueError(f"COB-id 0x{cob:03X} used by both {ids[cob]} and {name}")
+            ids[cob] = name
+        return self

@@ -1,0 +1,61 @@
+"""Bookkeeping shared by every client of a device's TPDO: freshness, counters, malformed frames."""
+
+from __future__ import annotations
+
+import can
+
+from drivers.protocol import next_counter
+
+
+class TpdoClient:
+    """Receives one device's TPDO each cycle; subclasses decode the payload in `_accept`.
+
+    Never raises on the hot path: a frame of the wrong length, a remote frame or a payload that
+    `_accept` rejects is counted as malformed; the last rolling-counter byte is checked for gaps.
+    """
+
+    length: int = 0  # expected DLC
+
+    def __init__(self, cob_id: int) -> None:
+        self.cob_id = cob_id
+        self.counter = -1
+        self.fresh = False  # a valid frame arrived this cycle
+        self.stale_cycles = 0  # consecutive cycles without one
+        self.frames = 0
+        self.malformed = 0
+        self.counter_gaps = 0
+        self.duplicates = 0  # more than one frame in a cycle
+
+    def begin_cycle(self) -> None:
+        self.fresh = False
+
+    def end_cycle(self) -> None:
+        self.stale_cycles = 0 if self.fresh else self.stale_cycles + 1
+
+    def handle(self, msg: can.Message) -> None:
+        data = msg.data
+        if msg.dlc != self.length or len(data) != self.length or msg.is_remote_frame:
+            self.malformed += 1
+            return
+        if not self._accept(data):
+            self.malformed += 1
+            return
+        counter = data[-1]
+        if self.counter >= 0 and counter != next_counter(self.counter):
+            self.counter_gaps += 1
+        if self.fresh:
+            self.duplicates += 1
+        self.counter = counter
+        self.fresh = True
+        self.frames += 1
+
+    def _accept(self, data: bytes | bytearray) -> bool:
+        raise NotImplementedError
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "frames": self.frames,
+            "malformed": self.malformed,
+            "counter_gaps": self.counter_gaps,
+            "duplicates": self.duplicates,
+        }

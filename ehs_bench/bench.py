@@ -1,0 +1,255 @@
+"""Assembling a run from config: bus, drivers, simulated target, controller, recorder."""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.rig import RigDrivers
+from ehs_bench import __version__
+from ehs_bench.config import ConfigError, ExperimentConfig, Rig, validate
+from ehs_bench.controllers import ControlContext, Controller, lookup
+from ehs_bench.loop import RunResult, Runner, cycle_layout
+from ehs_bench.pacing import LockstepPacer, RealtimePacer
+from ehs_bench.recorder import Recorder
+from ehs_bench.references import build_reference
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated run, ready to start: nothing has been opened yet."""
+
+    experiment: ExperimentConfig
+    experiment_path: Path
+    rig: Rig
+    controller_cls: type[Controller]
+    gains: Any
+    mode: str  # lockstep | realtime
+    out_dir: Path
+    name: str
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.experiment.rate_hz
+
+
+def plan_run(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    rig: Rig,
+    *,
+    controller: str | None = None,
+    out_dir: Path | None = None,
+) -> Plan:
+    """Check that the pieces fit together; ConfigError names the file and key if not."""
+    ctl_name = controller or experiment.controller.name
+    try:
+        cls = lookup(ctl_name)
+    except KeyError as exc:
+        where = "--controller" if controller else f"{experiment_path}: controller.name"
+        raise ConfigError(f"{where}: {exc.args[0]}") from None
+    # gains written for another controller do not carry over to a --controller override
+    raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
+    gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
+    mode = experiment.mode
+    if mode == "auto":
+        mode = "lockstep" if rig.simulated else "realtime"
+    if mode == "lockstep" and not rig.simulated:
+        raise ConfigError(
+            f"{experiment_path}: mode: lockstep needs a simulated rig; {rig.path} has no "
+            "`simulation` block"
+        )
+    if experiment.rate_hz > rig.config.max_rate_hz:
+        raise ConfigError(
+            f"{experiment_path}: rate_hz: {experiment.rate_hz} exceeds the rig's max_rate_hz "
+            f"{rig.config.max_rate_hz} ({rig.path})"
+        )
+    limit = rig.config.devices.valve.current_limit_ma
+    if limit > 2 * rig.config.devices.valve.rated_current_ma:
+        raise ConfigError(f"{rig.path}: devices.valve.current_limit_ma: beyond 2 x rated")
+    name = experiment.name or experiment_path.stem
+    return Plan(experiment, experiment_path, rig, cls, gains, mode,
+                out_dir or Path(experiment.log.dir), name)
+
+
+def open_bus(rig: Rig, mode: str) -> can.BusABC:
+    bus_cfg = rig.config.bus
+    kwargs: dict[str, Any] = dict(bus_cfg.options)
+    if bus_cfg.bitrate is not None:
+        kwargs["bitrate"] = bus_cfg.bitrate
+    if bus_cfg.interface == "virtual":
+        kwargs.setdefault("preserve_timestamps", True)
+    try:
+        return can.Bus(interface=bus_cfg.interface, channel=bus_cfg.channel, **kwargs)
+    except (can.CanError, ImportError, OSError, ValueError, TypeError) as exc:
+        raise ConfigError(
+            f"{rig.path}: bus: cannot open {bus_cfg.interface}:{bus_cfg.channel}: {exc}"
+        ) from None
+
+
+def _versions() -> dict[str, str]:
+    out = {"ehs-bench": __version__, "python": platform.python_version()}
+    for dist in ("python-can", "numpy", "mcap", "pydantic", "pyyaml", "scipy"):
+        try:
+            out[dist] = importlib_metadata.version(dist)
+        except importlib_metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _git_revision() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+            timeout=5, check=False,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if rev.returncode != 0:
+        return "unknown"
+    return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str, str]]:
+    """The MCAP metadata records: resolved config, versions, run parameters."""
+    exp = plan.experiment.model_dump(mode="json")
+    exp["controller"] = {"name": plan.controller_cls.name,
+                         "gains": plan.gains.model_dump(mode="json")}
+    exp["seed"], exp["duration_s"], exp["mode"] = seed, duration_s, plan.mode
+    rig = plan.rig.config.model_dump(mode="json")
+    if plan.rig.simulation is not None:
+        rig["simulation"] = plan.rig.simulation.model_dump(mode="json")
+    return {
+        "config": {
+            "experiment": json.dumps(exp, sort_keys=True),
+            "rig": json.dumps(rig, sort_keys=True),
+            "experiment_path": str(plan.experiment_path),
+            "rig_path": str(plan.rig.path),
+        },
+        "versions": _versions() | {"git_revision": _git_revision()},
+        "run": {
+            "controller": plan.controller_cls.name,
+            "rig": plan.rig.config.name,
+            "mode": plan.mode,
+            "rate_hz": repr(plan.experiment.rate_hz),
+            "seed": str(seed),
+            "duration_s": repr(duration_s),
+        },
+    }
+
+
+def log_path(plan: Plan, seed: int) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = f"{plan.name}-{plan.controller_cls.name}-{stamp}-s{seed}"
+    path = plan.out_dir / f"{base}.mcap"
+    i = 1
+    while path.exists():
+        path = plan.out_dir / f"{base}-{i}.mcap"
+        i += 1
+    return path
+
+
+def execute(
+    plan: Plan,
+    *,
+    seed: int,
+    duration_s: float,
+    progress: Callable[[int, int], None] | None = None,
+    on_runner: Callable[[Runner], None] | None = None,
+) -> tuple[RunResult, Path]:
+    """Open the bus, build drivers (and the simulated target), run, finalise the log."""
+    exp, rig = plan.experiment, plan.rig
+    period = plan.period_s
+    n_slots = round(duration_s * exp.rate_hz)
+    limit = rig.config.devices.valve.current_limit_ma
+    controller = plan.controller_cls(plan.gains, ControlContext(period, limit))
+    reference = build_reference(exp.reference)
+    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    path = log_path(plan, seed)
+    realtime = plan.mode == "realtime"
+
+    bus = open_bus(rig, plan.mode)
+    target_bus = None
+    target = None
+    truth_keys = None
+    try:
+        if rig.simulated:
+            from sim_target.target import TRUTH_KEYS, SimTarget
+
+            target_bus = open_bus(rig, plan.mode)
+            target = SimTarget(target_bus, rig.config.devices, rig.simulation, period, seed,
+                               realtime=realtime)
+            truth_keys = TRUTH_KEYS
+        sensor_names = list(rig.config.devices.sensors.present())
+        layout = cycle_layout(sensor_names, controller, truth_keys)
+        recorder = Recorder(
+            path, layout, run_metadata(plan, seed, duration_s),
+            compression=exp.log.compression, chunk_size=exp.log.chunk_kib * 1024,
+            record_frames=exp.log.frames,
+        )
+        try:
+            drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
+            pacer = RealtimePacer(period) if realtime else LockstepPacer()
+            runner = Runner(
+                drivers, controller, reference, period_s=period, n_slots=n_slots,
+                current_limit_ma=limit, pacer=pacer, target=target, recorder=recorder,
+                progress=progress,
+            )
+            if on_runner is not None:
+                on_runner(runner)
+            if realtime and target is not None:
+                target.start()
+            try:
+                result = runner.run()
+            finally:
+                if realtime and target is not None:
+                    time.sleep(0.01)  # let the twin take the final DISABLED setpoint
+                    target.stop()
+            recorder.add_metadata(
+                "summary", {"json": json.dumps(summary(plan, result, path))}
+            )
+        finally:
+            recorder.close()
+    finally:
+        bus.shutdown()
+        if target_bus is not None:
+            target_bus.shutdown()
+    return result, path
+
+
+def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
+    """The run's JSON summary, as `ehs-bench run --json` prints it."""
+    out: dict[str, Any] = {
+        "status": result.status,
+        "controller": plan.controller_cls.name,
+        "rig": plan.rig.config.name,
+        "mode": plan.mode,
+        "rate_hz": plan.experiment.rate_hz,
+        "n_cycles": result.n_cycles,
+        "duration_s": result.duration_s,
+        "wall_s": round(result.wall_s, 6),
+        "metrics": result.metrics,
+    }
+    if result.metrics_true is not None:
+        out["metrics_true"] = result.metrics_true
+    out["timing"] = result.timing
+    out["trips"] = result.trips
+    if result.stop_reason:
+        out["stop_reason"] = result.stop_reason
+    out["counters"] = result.counters
+    out["log"] = str(path)
+    return out

@@ -1,0 +1,161 @@
+"""`ehs-bench`: run experiments, list controllers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import traceback
+from pathlib import Path
+from typing import Any
+
+from ehs_bench.config import ConfigError, load_experiment, load_rig
+
+EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_TRIPPED = 0, 1, 2, 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # usage errors exit 2 with one line, like config
+        self.exit(EXIT_CONFIG, f"{self.prog}: error: {message}\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="ehs-bench", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run an experiment on the rig (default: the simulated rig)")
+    r.add_argument("experiment", type=Path, help="experiment YAML")
+    r.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    r.add_argument("--controller", help="controller name (its default gains)")
+    r.add_argument("--duration", type=float, metavar="S", help="run length [s]")
+    r.add_argument("--seed", type=int, metavar="N", help="sensor-noise seed")
+    r.add_argument("--mode", choices=["auto", "lockstep", "realtime"], help="pacing")
+    r.add_argument("--out", type=Path, metavar="DIR", help="log folder (default: logs/)")
+    r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sub.add_parser("controllers", help="list the controllers a run can name")
+    return p
+
+
+def _fail(code: int, message: str) -> int:
+    print(f"ehs-bench: error: {message}", file=sys.stderr)
+    return code
+
+
+def cmd_controllers(_: argparse.Namespace) -> int:
+    from ehs_bench.controllers import REGISTRY
+
+    for name, cls in sorted(REGISTRY.items()):
+        gains = ", ".join(f"{k}={f.default}" for k, f in cls.Gains.model_fields.items())
+        print(f"{name:18s} {cls.summary}")
+        print(f"{'':18s}   {cls.equations}; needs: {', '.join(cls.needs)}")
+        print(f"{'':18s}   gains: {gains}")
+    return EXIT_OK
+
+
+def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
+    from ehs_bench.bench import plan_run
+
+    exp, rig_path = load_experiment(args.experiment)
+    if args.mode:
+        exp = exp.model_copy(update={"mode": args.mode})
+    rig = load_rig(args.rig or rig_path)
+    plan = plan_run(exp, args.experiment, rig, controller=args.controller, out_dir=args.out)
+    duration = exp.duration_s if args.duration is None else args.duration
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
+    n = duration * exp.rate_hz
+    if abs(n - round(n)) > 1e-6:
+        raise ConfigError(f"--duration: {duration} s is not a whole number of cycles at "
+                          f"{exp.rate_hz} Hz")
+    seed = exp.seed if args.seed is None else args.seed
+    if seed < 0:
+        raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
+    return plan, duration, seed
+
+
+def _human(s: dict[str, Any]) -> str:
+    m, tm = s["metrics"], s["timing"]
+    lines = [
+        f"{s['status']}: {s['controller']} on {s['rig']} ({s['mode']}, {s['rate_hz']:g} Hz), "
+        f"{s['n_cycles']} cycles, {s['duration_s']:g} s in {s['wall_s']:.2f} s wall",
+        f"  error (measured - reference): rms {m['rms_error_m'] * 1e3:.4f} mm, "
+        f"max {m['max_abs_error_m'] * 1e3:.4f} mm, mean {m['mean_abs_error_m'] * 1e3:.4f} mm",
+    ]
+    if "metrics_true" in s:
+        mt = s["metrics_true"]
+        lines.append(f"  error (true position):        rms {mt['rms_error_m'] * 1e3:.4f} mm, "
+                     f"max {mt['max_abs_error_m'] * 1e3:.4f} mm")
+    lines.append(f"  current: max |u| {m['max_abs_current_ma']:.3f} mA, saturated "
+                 f"{m['saturated_fraction'] * 100:.2f} % of cycles")
+    c = tm["compute_us"]
+    lines.append(f"  timing: compute p50 {c['p50']:.1f} us, p99 {c['p99']:.1f} us, "
+                 f"max {c['max']:.1f} us, overruns {tm['overruns']}")
+    for trip in s["trips"]:
+        lines.append(f"  trip: {trip}")
+    if s.get("stop_reason"):
+        lines.append(f"  stopped: {s['stop_reason']}")
+    lines.append(f"  log: {s['log']}")
+    return "\n".join(lines)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from ehs_bench.bench import execute, summary
+
+    plan, duration, seed = _plan(args)
+    runners = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        for r in runners:
+            r.request_stop(f"operator stop ({signal.Signals(signum).name})")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    progress_ctx = None
+    progress = None
+    if not args.json and sys.stderr.isatty() and duration * (
+            1.0 if plan.mode == "realtime" else 0.05) > 3.0:
+        from rich.progress import Progress
+
+        progress_ctx = Progress(transient=True)
+        task = progress_ctx.add_task(f"{plan.name} ({plan.mode})", total=round(
+            duration * plan.experiment.rate_hz))
+
+        def progress(done: int, total: int) -> None:
+            progress_ctx.update(task, completed=done)
+
+        progress_ctx.start()
+    try:
+        result, path = execute(plan, seed=seed, duration_s=duration, progress=progress,
+                               on_runner=runners.append)
+    finally:
+        if progress_ctx is not None:
+            progress_ctx.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    s = summary(plan, result, path)
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(_human(s))
+    return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    handlers = {"run": cmd_run, "controllers": cmd_controllers}
+    try:
+        return handlers[args.command](args)
+    except ConfigError as exc:
+        return _fail(EXIT_CONFIG, str(exc))
+    except KeyboardInterrupt:
+        return _fail(EXIT_TRIPPED, "interrupted")
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
+        if os.environ.get("EHS_BENCH_DEBUG"):
+            traceback.print_exc()
+        return _fail(EXIT_INTERNAL, f"internal error: {type(exc).__name__}: {exc} "
+                     "(set EHS_BENCH_DEBUG=1 for the traceback)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,25 @@
+"""The controller registry: every controller a run can name, listed by `ehs-bench controllers`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ehs_bench.controllers.base import Command, ControlContext, Controller, Measurement
+from ehs_bench.controllers.pi_ff import PIFF
+
+REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (PIFF,)}
+
+__all__ = ["Command", "ControlContext", "Controller", "Measurement", "REGISTRY", "lookup", "build"]
+
+
+def lookup(name: str) -> type[Controller]:
+    """The controller class called `name`; KeyError lists the known names."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown controller {name!r}; known: {', '.join(sorted(REGISTRY))}") from None
+
+
+def build(name: str, gains: Any, ctx: ControlContext) -> Controller:
+    """A controller with validated gains (a Gains instance)."""
+    return lookup(name)(gains, ctx)

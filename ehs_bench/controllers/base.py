@@ -1,0 +1,74 @@
+"""What every controller is: a pure block with explicit state, gains, needs and internals."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from ehs_bench.references import RefSample
+from ehs_bench.schema import Strict
+
+
+@dataclass(slots=True)
+class Measurement:
+    """One cycle's measurements in SI units; a stale sensor holds its last good value."""
+
+    position_m: float
+    pressure_a_pa: float
+    pressure_b_pa: float
+    load_pressure_pa: float  # PL = PA - PB from the two transducers
+    supply_pressure_pa: float  # nan without a supply transducer
+    force_n: float  # nan without a load cell
+    valve_current_ma: float  # the amplifier's reported actual current
+    stale: tuple[str, ...] = ()  # sensors with no fresh frame this cycle
+
+    FIELDS: ClassVar[tuple[str, ...]] = (
+        "position_m",
+        "pressure_a_pa",
+        "pressure_b_pa",
+        "load_pressure_pa",
+        "supply_pressure_pa",
+        "force_n",
+        "valve_current_ma",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ControlContext:
+    """What the runner tells a controller about the loop it runs in."""
+
+    dt_s: float  # control period
+    current_limit_ma: float  # the saturation applied after the controller
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A controller's output: the requested valve current and its internals, in declared order."""
+
+    current_ma: float
+    internals: tuple[float, ...] = ()
+
+
+class Controller(ABC):
+    """A position controller: no I/O, no clock; the runner calls step() once per cycle."""
+
+    name: ClassVar[str]
+    summary: ClassVar[str]
+    equations: ClassVar[str]  # where it is in the dissertation
+    Gains: ClassVar[type[Strict]]
+    needs: ClassVar[tuple[str, ...]]  # Measurement fields it reads
+    internal_names: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, gains: Any, ctx: ControlContext) -> None:
+        self.gains = gains
+        self.ctx = ctx
+        self.reset()
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Return to the initial state."""
+
+    @abstractmethod
+    def step(self, t: float, meas: Measurement, ref: RefSample) -> Command:
+        """One control update from this cycle's measurement and reference."""

@@ -1,0 +1,49 @@
+"""PI with velocity feedforward, the dissertation's baseline (4.36)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from ehs_bench.controllers.base import Command, Controller, Measurement
+from ehs_bench.references import RefSample
+from ehs_bench.schema import Strict
+
+
+class PIFFGains(Strict):
+    kp: float = Field(default=1500.0, description="proportional gain [mA/m]")
+    ki: float = Field(default=200.0, description="integral gain [mA/(m s)]")
+    kff: float = Field(default=100.0, description="velocity feedforward [mA/(m/s)]")
+    anti_windup: bool = Field(
+        default=True, description="stop integrating while the output saturates outward"
+    )
+
+
+class PIFF(Controller):
+    """u = kp e + ki int(e) + kff xd' with e = xd - x1 (4.36).
+
+    Anti-windup by conditional integration: the integral does not grow while the unsaturated
+    output is beyond the current limit and the error would push it further out.
+    """
+
+    name = "pi_ff"
+    summary = "PI with velocity feedforward (baseline)"
+    equations = "(4.36); chapter 3 prints kp=1500, ki=20, kff=100"
+    Gains = PIFFGains
+    needs = ("position_m",)
+    internal_names = ("e", "integral", "u_p", "u_i", "u_ff")
+
+    def reset(self) -> None:
+        self.integral = 0.0  # int(e) dt [m s]
+
+    def step(self, t: float, meas: Measurement, ref: RefSample) -> Command:
+        g = self.gains
+        e = ref.x - meas.position_m  # (4.36) e = xd1 - x1
+        integral = self.integral + e * self.ctx.dt_s  # backward rectangle: includes this e
+        u_p, u_ff = g.kp * e, g.kff * ref.v
+        u = u_p + g.ki * integral + u_ff
+        limit = self.ctx.current_limit_ma
+        if g.anti_windup and (u > limit and e > 0 or u < -limit and e < 0):
+            integral = self.integral  # hold: integrating would only deepen the saturation
+            u = u_p + g.ki * integral + u_ff
+        self.integral = integral
+        return Command(u, (e, integral, u_p, g.ki * integral, u_ff))

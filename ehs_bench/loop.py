@@ -1,0 +1,232 @@
+"""The bench's cycle: read -> update -> write, paced in lockstep or on the wall clock.
+
+The runner owns time: it sends SYNC, gathers the devices' answers through the drivers, steps
+the controller, saturates its request, sends the setpoint, and hands the cycle to the recorder.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from drivers.protocol import CW_ACTIVE
+from drivers.rig import RigDrivers
+from ehs_bench.controllers import Controller, Measurement
+from ehs_bench.metrics import timing_summary, tracking_metrics
+from ehs_bench.pacing import LockstepPacer, RealtimePacer
+from ehs_bench.recorder import CycleLayout, Recorder
+from ehs_bench.references import Reference
+
+READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
+
+
+class Target(Protocol):
+    """The simulated rig as the runner sees it (sim_target.target.SimTarget)."""
+
+    def poll(self) -> None: ...
+    def truth(self) -> tuple[float, ...]: ...
+
+
+@dataclass
+class RunResult:
+    status: str  # completed | aborted
+    n_cycles: int
+    n_slots: int
+    duration_s: float  # control time covered: slots run x period
+    wall_s: float
+    stop_reason: str
+    metrics: dict[str, float]
+    metrics_true: dict[str, float] | None
+    timing: dict[str, Any]
+    counters: dict[str, Any]
+    trips: list[dict[str, Any]] = field(default_factory=list)
+
+
+def cycle_layout(
+    sensor_names: list[str], controller: Controller, truth_keys: tuple[str, ...] | None
+) -> CycleLayout:
+    """What one /bench/cycle message holds for this bench."""
+    num = "number"
+    groups: list[tuple[str, tuple[tuple[str, str], ...]]] = [
+        ("reference", tuple((n, num) for n in ("x", "v", "a", "j"))),
+        ("measurement", tuple((n, num) for n in Measurement.FIELDS)),
+        ("stale", tuple((n, "boolean") for n in [*sensor_names, "valve"])),
+        ("current", (("requested_ma", num), ("applied_ma", num), ("saturated", "boolean"))),
+        ("controller", tuple((n, num) for n in controller.internal_names)),
+    ]
+    if truth_keys is not None:
+        groups.append(("plant", tuple((n, num) for n in truth_keys)))
+    return CycleLayout(tuple(groups))
+
+
+class Runner:
+    """Runs one experiment's cycles against a rig through its drivers."""
+
+    def __init__(
+        self,
+        drivers: RigDrivers,
+        controller: Controller,
+        reference: Reference,
+        *,
+        period_s: float,
+        n_slots: int,
+        current_limit_ma: float,
+        pacer: LockstepPacer | RealtimePacer,
+        target: Target | None = None,
+        recorder: Recorder | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> None:
+        if not pacer.realtime and target is None:
+            raise ValueError("lockstep pacing needs the simulated target to step")
+        self.drivers = drivers
+        self.controller = controller
+        self.reference = reference
+        self.period_s = period_s
+        self.n_slots = n_slots
+        self.limit = current_limit_ma
+        self.pacer = pacer
+        self.target = target
+        self.recorder = recorder
+        self.progress = progress
+        self.stop_reason = ""  # set (e.g. by a signal handler) to end the run early
+
+    def request_stop(self, reason: str) -> None:
+        self.stop_reason = reason
+
+    def _log_time_ns(self, t: float) -> int:
+        return time.time_ns() if self.pacer.realtime else round(t * 1e9)
+
+    def run(self) -> RunResult:
+        drv, ctl, ref_of, rec, pacer = (
+            self.drivers, self.controller, self.reference.sample, self.recorder, self.pacer)
+        lockstep = not pacer.realtime
+        target = self.target
+        truth = target.truth if target is not None else None
+        poll = target.poll if lockstep and target is not None else None
+        sensors = drv.sensors
+        lvdt, pa, pb = sensors["lvdt"], sensors["pressure_a"], sensors["pressure_b"]
+        ps, cell = sensors.get("pressure_supply"), sensors.get("load_cell")
+        valve = drv.valve
+        sensor_items = list(sensors.items())
+        clients = [c for _, c in sensor_items] + [valve]
+        nan = float("nan")
+        limit, dt = self.limit, self.period_s
+        cw_active = int(CW_ACTIVE)
+        e_meas: list[float] = []
+        e_true: list[float] = []
+        u_applied: list[float] = []
+        saturated: list[bool] = []
+        compute_us: list[float] = []
+        overruns = 0
+        n = 0
+        slot = 0
+        status = "completed"
+        ctl.reset()
+        if rec is not None:
+            rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
+        pacer.start()
+        wall0 = time.perf_counter()
+        try:
+            while slot < self.n_slots:
+                if self.stop_reason:
+                    status = "aborted"
+                    break
+                slot, late_ns = pacer.wait(slot)
+                if slot >= self.n_slots:
+                    break
+                t0 = time.perf_counter_ns()
+                t = slot * dt
+                stamp = t if lockstep else time.time()
+                # read
+                drv.begin_cycle(stamp)
+                if poll is not None:
+                    poll()
+                    drv.drain()
+                else:
+                    drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
+                drv.end_cycle()
+                pa_v, pb_v = pa.value, pb.value
+                meas = Measurement(
+                    lvdt.value, pa_v, pb_v, pa_v - pb_v,
+                    ps.value if ps is not None else nan,
+                    cell.value if cell is not None else nan,
+                    valve.actual_ma,
+                    tuple(name for name, c in sensor_items if not c.fresh),
+                )
+                # update
+                r = ref_of(t)
+                cmd = ctl.step(t, meas, r)
+                u_req = float(cmd.current_ma)
+                if u_req != u_req:  # NaN: never pass it to the valve
+                    u = 0.0
+                else:
+                    u = limit if u_req > limit else -limit if u_req < -limit else u_req
+                sat = u != u_req
+                # write
+                drv.write(u, cw_active, stamp)
+                t1 = time.perf_counter_ns()
+                if pacer.realtime and t1 > pacer.deadline_ns(slot):
+                    overruns += 1
+                u_app = valve.quantise(u)
+                x_true = truth() if truth is not None else ()
+                e_meas.append(meas.position_m - r.x)
+                if x_true:
+                    e_true.append(x_true[0] - r.x)
+                u_applied.append(u_app)
+                saturated.append(sat)
+                c_us = (t1 - t0) * 1e-3
+                compute_us.append(c_us)
+                if rec is not None:
+                    log_ns = self._log_time_ns(t)
+                    rec.cycle(log_ns, (
+                        t, n, r.x, r.v, r.a, r.j,
+                        meas.position_m, pa_v, pb_v, meas.load_pressure_pa,
+                        meas.supply_pressure_pa, meas.force_n, meas.valve_current_ma,
+                        *[not c.fresh for c in clients],
+                        u_req, u_app, sat,
+                        *map(float, cmd.internals),
+                        *x_true,
+                    ))
+                    rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, pacer_skipped(pacer)))
+                n += 1
+                slot += 1
+                if self.progress is not None and n % 250 == 0:
+                    self.progress(slot, self.n_slots)
+        finally:
+            t_end = slot * dt
+            stamp = t_end if lockstep else time.time()
+            drv.disable(stamp)
+            if poll is not None:
+                poll()
+            wall_s = time.perf_counter() - wall0
+            if rec is not None:
+                reason = self.stop_reason or ("completed" if status == "completed" else "error")
+                rec.event(self._log_time_ns(t_end), t_end, n, "stop", f"run ended: {reason}",
+                          {"status": status, "cycles": n})
+                rec.flush()
+        metrics = tracking_metrics(np.asarray(e_meas), np.asarray(u_applied), np.asarray(saturated))
+        metrics_true = (
+            tracking_metrics(np.asarray(e_true), np.asarray(u_applied), np.asarray(saturated))
+            if truth is not None else None
+        )
+        return RunResult(
+            status=status,
+            n_cycles=n,
+            n_slots=self.n_slots,
+            duration_s=t_end,
+            wall_s=wall_s,
+            stop_reason=self.stop_reason,
+            metrics=metrics,
+            metrics_true=metrics_true,
+            timing=timing_summary(np.asarray(compute_us), overruns)
+            | {"skipped_cycles": pacer_skipped(pacer)},
+            counters=drv.counters(),
+        )
+
+
+def pacer_skipped(pacer: LockstepPacer | RealtimePacer) -> int:
+    return getattr(pacer, "skipped", 0)

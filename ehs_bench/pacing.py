@@ -1,0 +1,64 @@
+"""How the runner spends time between cycles: not at all (lockstep) or on the wall clock."""
+
+from __future__ import annotations
+
+import time
+
+
+class LockstepPacer:
+    """Simulated time only: every slot runs, immediately, in order."""
+
+    realtime = False
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, slot: int) -> tuple[int, int]:
+        """(slot to run, lateness in ns)."""
+        return slot, 0
+
+    def deadline_ns(self, slot: int) -> int:
+        return 0
+
+
+class RealtimePacer:
+    """Wall-clock slots of one period: sleep, then spin on perf_counter_ns to the slot start.
+
+    A cycle that starts a whole period late skips ahead to the current slot instead of running
+    the missed ones back to back; the skipped slots are counted.
+    """
+
+    realtime = True
+
+    def __init__(self, period_s: float, spin_s: float = 300e-6) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self.spin_ns = round(spin_s * 1e9)
+        self.t0_ns = 0
+        self.skipped = 0
+
+    def start(self) -> None:
+        self.t0_ns = time.perf_counter_ns() + self.period_ns  # first slot one period out
+
+    def slot_start_ns(self, slot: int) -> int:
+        return self.t0_ns + slot * self.period_ns
+
+    def deadline_ns(self, slot: int) -> int:
+        return self.slot_start_ns(slot + 1)
+
+    def wait(self, slot: int) -> tuple[int, int]:
+        now = time.perf_counter_ns()
+        target = self.slot_start_ns(slot)
+        late = now - target
+        if late >= self.period_ns:  # skip ahead, do not catch up
+            current = (now - self.t0_ns) // self.period_ns
+            self.skipped += current - slot
+            slot = current
+            target = self.slot_start_ns(slot)
+            return slot, now - target
+        sleep_ns = target - now - self.spin_ns
+        if sleep_ns > 0:
+            time.sleep(sleep_ns * 1e-9)
+        now = time.perf_counter_ns()
+        while now < target:
+            now = time.perf_counter_ns()
+        return slot, now - target

@@ -1,0 +1,289 @@
+"""The MCAP log of a run, written by a separate process so the loop never waits on the disk.
+
+The loop side (`Recorder`) only appends tuples to lists and ships them in batches over a pipe;
+the writer process (`_writer_main`) encodes JSON and writes a chunked, compressed, indexed MCAP
+file with a JSON Schema for every channel, so Foxglove and the mcap readers open it. A separate
+process rather than a thread keeps JSON encoding and compression off the loop's GIL (a writer
+thread can delay a 1 kHz cycle by a whole interpreter switch interval). If the loop's process
+dies, the writer sees the pipe close and still finalises the file.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import multiprocessing as mp
+import signal
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+TOPIC_FRAMES = "/can/frames"
+TOPIC_CYCLE = "/bench/cycle"
+TOPIC_TIMING = "/bench/timing"
+TOPIC_EVENTS = "/bench/events"
+
+FLUSH_EVERY = 100  # cycles per batch shipped to the writer
+_PIPE_BYTES = 1 << 20  # room for several batches, so a realtime loop never blocks on the pipe
+
+TIMING_FIELDS = ("t", "cycle", "compute_us", "lateness_us", "overruns", "skipped_cycles")
+
+
+@dataclass(frozen=True)
+class CycleLayout:
+    """The fields of a /bench/cycle message: named groups of (field, kind), flattened in order.
+
+    kind is "number", "integer" or "boolean". The flat values always start with t and cycle.
+    """
+
+    groups: tuple[tuple[str, tuple[tuple[str, str], ...]], ...]
+
+    def names(self) -> list[str]:
+        return ["t", "cycle"] + [f"{g}.{n}" for g, fields in self.groups for n, _ in fields]
+
+    def json_schema(self) -> dict[str, Any]:
+        kinds = {"number": ["number", "null"], "integer": "integer", "boolean": "boolean"}
+        props: dict[str, Any] = {
+            "t": {"type": "number", "description": "control time [s] (cycle / rate)"},
+            "cycle": {"type": "integer"},
+        }
+        for g, fields in self.groups:
+            props[g] = {
+                "type": "object",
+                "properties": {n: {"type": kinds[k]} for n, k in fields},
+                "required": [n for n, _ in fields],
+            }
+        return {"title": "ehs_bench.Cycle", "type": "object", "properties": props,
+                "required": list(props)}
+
+    def nest(self, values: tuple) -> dict[str, Any]:
+        """The message as a dict, non-finite numbers as null (JSON cannot carry NaN)."""
+        it = iter(values)
+        out: dict[str, Any] = {"t": _finite(next(it)), "cycle": next(it)}
+        for g, fields in self.groups:
+            out[g] = {n: _finite(next(it)) if k == "number" else next(it) for n, k in fields}
+        return out
+
+    def template(self) -> tuple[str, list[int]]:
+        """A %-format string giving the message's JSON, and the indices of the booleans."""
+        fmt = {"number": "%r", "integer": "%d", "boolean": "%s"}
+        parts = ['{"t":%r,"cycle":%d']
+        bools: list[int] = []
+        i = 2
+        for g, fields in self.groups:
+            inner = ",".join(f'"{n}":{fmt[k]}' for n, k in fields)
+            parts.append(f',"{g}":{{{inner}}}')
+            bools.extend(i + j for j, (_, k) in enumerate(fields) if k == "boolean")
+            i += len(fields)
+        parts.append("}")
+        return "".join(parts), bools
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+FRAME_SCHEMA = {
+    "title": "ehs_bench.CanFrame",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "number", "description": "bus timestamp [s]"},
+        "id": {"type": "integer", "description": "arbitration id"},
+        "direction": {"type": "string", "enum": ["tx", "rx"], "description": "as seen by the bench"},
+        "dlc": {"type": "integer"},
+        "data": {"type": "string", "description": "payload bytes, hex"},
+        "extended": {"type": "boolean"},
+        "remote": {"type": "boolean"},
+        "error": {"type": "boolean"},
+    },
+    "required": ["timestamp", "id", "direction", "dlc", "data"],
+}
+TIMING_SCHEMA = {
+    "title": "ehs_bench.Timing",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "control time [s]"},
+        "cycle": {"type": "integer"},
+        "compute_us": {"type": "number", "description": "SYNC sent to setpoint sent [us]"},
+        "lateness_us": {"type": "number", "description": "cycle start after its slot [us]"},
+        "overruns": {"type": "integer", "description": "cycles so far that missed their deadline"},
+        "skipped_cycles": {"type": "integer", "description": "slots skipped so far"},
+    },
+    "required": list(TIMING_FIELDS),
+}
+EVENT_SCHEMA = {
+    "title": "ehs_bench.Event",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number"},
+        "cycle": {"type": "integer"},
+        "kind": {"type": "string", "description": "start, stop, warning, trip, ..."},
+        "message": {"type": "string"},
+        "data": {"type": "object"},
+    },
+    "required": ["t", "cycle", "kind", "message"],
+}
+
+
+def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: str,
+                 chunk_size: int, conn: Any) -> None:
+    """The writer process: receive batches until 'close' or the pipe closes, then finalise."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the loop handles Ctrl-C and closes us
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from mcap.writer import CompressionType, Writer
+
+    import ehs_bench
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE}[compression]
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size, compression=comp)
+        w.start(profile="", library=f"ehs-bench {ehs_bench.__version__}")
+
+        def channel(topic: str, schema: dict) -> int:
+            sid = w.register_schema(
+                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            return w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+
+        c_frames = channel(TOPIC_FRAMES, FRAME_SCHEMA)
+        c_cycle = channel(TOPIC_CYCLE, layout.json_schema())
+        c_timing = channel(TOPIC_TIMING, TIMING_SCHEMA)
+        c_events = channel(TOPIC_EVENTS, EVENT_SCHEMA)
+        for name, data in metadata.items():
+            w.add_metadata(name, data)
+        add = w.add_message
+        template, bool_idx = layout.template()
+        timing_t = '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,' \
+                   '"skipped_cycles":%d}'
+        frame_t = '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",' \
+                  '"extended":%s,"remote":%s,"error":%s}'
+        b = {True: "true", False: "false"}
+        seq = {c_frames: 0, c_cycle: 0, c_timing: 0, c_events: 0}
+
+        def write_batch(frames: list, cycles: list, timings: list, events: list) -> None:
+            n = seq[c_frames]
+            for ts, cob, tx, dlc, data, ext, rtr, err in frames:
+                ns = int(ts * 1e9)
+                payload = frame_t % (ts, cob, "tx" if tx else "rx", dlc, data.hex(),
+                                     b[ext], b[rtr], b[err])
+                add(c_frames, ns, payload.encode(), ns, n)
+                n += 1
+            seq[c_frames] = n
+            for ns, values in cycles:
+                if math.isfinite(sum(values)):
+                    vals = list(values)
+                    for i in bool_idx:
+                        vals[i] = b[vals[i]]
+                    payload = template % tuple(vals)
+                else:
+                    payload = json.dumps(layout.nest(values), separators=(",", ":"))
+                add(c_cycle, ns, payload.encode(), ns, values[1])
+            for ns, values in timings:
+                add(c_timing, ns, (timing_t % values).encode(), ns, values[1])
+            for ns, ev in events:
+                add(c_events, ns, json.dumps(ev, separators=(",", ":"), default=str).encode(),
+                    ns, seq[c_events])
+                seq[c_events] += 1
+
+        try:
+            while True:
+                try:
+                    msg = conn.recv()
+                except (EOFError, OSError):
+                    break  # the loop's process is gone: finalise what we have
+                if msg[0] == "batch":
+                    write_batch(*msg[1:])
+                elif msg[0] == "metadata":
+                    w.add_metadata(msg[1], msg[2])
+                elif msg[0] == "close":
+                    break
+        finally:
+            w.finish()
+
+
+@dataclass
+class Recorder:
+    """The loop's handle on the log: cheap appends, batches shipped every FLUSH_EVERY cycles."""
+
+    path: Path
+    layout: CycleLayout
+    metadata: dict[str, dict[str, str]]
+    compression: str = "zstd"
+    chunk_size: int = 1 << 20
+    record_frames: bool = True
+    _frames: list = field(default_factory=list)
+    _cycles: list = field(default_factory=list)
+    _timings: list = field(default_factory=list)
+    _events: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        ctx = mp.get_context("spawn")
+        reader, self._conn = ctx.Pipe(duplex=False)
+        try:
+            fcntl.fcntl(self._conn.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux)
+        except OSError:
+            pass
+        self._proc = ctx.Process(
+            target=_writer_main,
+            args=(str(self.path), self.layout, self.metadata, self.compression,
+                  self.chunk_size, reader),
+            name="ehs-bench-log-writer",
+            daemon=False,
+        )
+        self._proc.start()
+        reader.close()
+        self._closed = False
+
+    def frame(self, msg: can.Message, is_tx: bool) -> None:
+        if self.record_frames:
+            self._frames.append((msg.timestamp, msg.arbitration_id, is_tx, msg.dlc,
+                                 bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
+                                 msg.is_error_frame))
+
+    def cycle(self, log_time_ns: int, values: tuple) -> None:
+        self._cycles.append((log_time_ns, values))
+
+    def timing(self, log_time_ns: int, values: tuple) -> None:
+        self._timings.append((log_time_ns, values))
+        if len(self._timings) >= FLUSH_EVERY:
+            self.flush()
+
+    def event(self, log_time_ns: int, t: float, cycle: int, kind: str, message: str,
+              data: dict | None = None) -> None:
+        ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": kind, "message": message}
+        if data is not None:
+            ev["data"] = data
+        self._events.append((log_time_ns, ev))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self.flush()
+        self._conn.send(("metadata", name, data))
+
+    def flush(self) -> None:
+        if self._frames or self._cycles or self._timings or self._events:
+            self._conn.send(("batch", self._frames, self._cycles, self._timings, self._events))
+            self._frames, self._cycles, self._timings, self._events = [], [], [], []
+
+    def close(self, timeout: float = 60.0) -> None:
+        """Ship what is left, tell the writer to finalise, wait for it."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.flush()
+            self._conn.send(("close",))
+        except OSError:
+            pass
+        finally:
+            self._conn.close()
+        self._proc.join(timeout)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(5)
+        if self._proc.exitcode != 0:
+            raise RuntimeError(f"log writer exited with code {self._proc.exitcode}; {self.path} "
+                               "may be incomplete")

@@ -1,0 +1,11 @@
+"""Base for every typed configuration block: strict types, unknown keys rejected, immutable."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict
+
+
+class Strict(BaseModel):
+    """A config block validated on load; an unknown key or a wrong type is an error."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)

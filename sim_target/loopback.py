@@ -1,0 +1,58 @@
+"""`ehs_loopback`: an in-process CAN bus for the simulated rig, registered as a python-can interface.
+
+Like python-can's `virtual` interface, every bus on a channel sees what the others send. Unlike
+it, frames are handed over as they are (no deepcopy) through a lock-free SimpleQueue, which makes
+a lockstep cycle several times cheaper (see benchmarks/bench_bus.py). Senders must not mutate a
+Message after sending it; the bench and the twins build a new one for every frame.
+"""
+
+from __future__ import annotations
+
+import threading
+from queue import Empty, SimpleQueue
+from typing import Any
+
+import can
+
+_channels: dict[Any, list[LoopbackBus]] = {}
+_lock = threading.Lock()
+
+
+class LoopbackBus(can.BusABC):
+    """One node's view of an in-process bus; thread-safe, so a twin may serve it from a thread."""
+
+    def __init__(self, channel: Any = "ehs-sim", receive_own_messages: bool = False, **kwargs: Any):
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"ehs loopback channel {channel}"
+        self._own = receive_own_messages
+        self._queue: SimpleQueue[can.Message] = SimpleQueue()
+        self._open = True
+        with _lock:
+            self._peers = _channels.setdefault(channel, [])
+            self._peers.append(self)
+        self._channel_id = channel
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot send on a closed bus")
+        for peer in self._peers:
+            if peer is not self or self._own:
+                peer._queue.put(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        q = self._queue
+        if timeout == 0:
+            return (None if q.empty() else q.get_nowait()), False
+        try:
+            return q.get(timeout=timeout), False
+        except Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            with _lock:
+                self._peers.remove(self)
+                if not self._peers:
+                    _channels.pop(self._channel_id, None)
+        super().shutdown()

@@ -1,0 +1,95 @@
+"""Device twins: the simulated ends of the drivers, built from the same device config."""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+
+from drivers.config import SensorConfig, ValveConfig
+from drivers.protocol import (
+    CW_ACTIVE,
+    SENSOR_PDO,
+    SensorStatus,
+    decode_setpoint,
+    encode_valve_status,
+    next_counter,
+)
+from drivers.scaling import CurrentScale, LinearScale
+
+_NOISE_BLOCK = 4096
+
+
+class SensorTwin:
+    """A transducer: samples a true SI value, adds Gaussian noise, quantises to ADC counts."""
+
+    def __init__(
+        self, name: str, cfg: SensorConfig, noise_std: float, rng: np.random.Generator
+    ) -> None:
+        self.name = name
+        self.cob_id = cfg.tpdo_cob_id
+        self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
+        self.noise_std = noise_std
+        self._rng = rng
+        self._noise: list[float] = []
+        self._i = _NOISE_BLOCK
+        self.counter = 0xFF  # the first frame carries counter 0
+
+    def _next_noise(self) -> float:
+        if self.noise_std == 0.0:
+            return 0.0
+        if self._i >= len(self._noise):
+            self._noise = (self.noise_std * self._rng.standard_normal(_NOISE_BLOCK)).tolist()
+            self._i = 0
+        n = self._noise[self._i]
+        self._i += 1
+        return n
+
+    def measure(self, value: float) -> tuple[int, int]:
+        """(raw counts, status byte) for a true value."""
+        raw, clip = self.scale.to_raw(value + self._next_noise())
+        status = 0 if clip == 0 else SensorStatus.OVER_RANGE if clip > 0 else SensorStatus.UNDER_RANGE
+        return raw, int(status)
+
+    def frame(self, value: float, stamp: float) -> can.Message:
+        raw, status = self.measure(value)
+        self.counter = next_counter(self.counter)
+        return can.Message(
+            timestamp=stamp,
+            arbitration_id=self.cob_id,
+            data=SENSOR_PDO.pack(raw, status, self.counter),
+            is_extended_id=False,
+        )
+
+
+class ValveAmplifierTwin:
+    """The amplifier: honours the current setpoint only when commanded ACTIVE (CiA 408 style)."""
+
+    def __init__(self, cfg: ValveConfig) -> None:
+        self.rpdo_cob_id = cfg.rpdo_cob_id
+        self.cob_id = cfg.tpdo_cob_id
+        self.scale = CurrentScale(cfg.rated_current_ma)
+        self.control_word = 0
+        self.setpoint_raw = 0
+        self.current_ma = 0.0  # what drives the torque motor
+        self.counter = 0xFF
+        self.malformed = 0
+
+    def on_setpoint(self, data: bytes | bytearray) -> None:
+        decoded = decode_setpoint(data)
+        if decoded is None:
+            self.malformed += 1
+            return
+        self.control_word, self.setpoint_raw = decoded
+        # HOLD holds the null current and DISABLED switches the output off: both give 0 mA here.
+        active = self.control_word & int(CW_ACTIVE) == CW_ACTIVE
+        self.current_ma = self.scale.to_ma(self.setpoint_raw) if active else 0.0
+
+    def status_frame(self, stamp: float) -> can.Message:
+        self.counter = next_counter(self.counter)
+        status_word = self.control_word & 0x0F
+        return can.Message(
+            timestamp=stamp,
+            arbitration_id=self.cob_id,
+            data=encode_valve_status(status_word, self.scale.to_raw(self.current_ma), self.counter),
+            is_extended_id=False,
+        )
