@@ -74,7 +74,9 @@ class ValveConfig(Strict):
     setpoint_cob_id: int | None = CobId
     status_cob_id: int | None = CobId
     rated_current_ma: float = Field(gt=0, description="current at setpoint 16384 [mA]")
-    current_limit_ma: float = Field(gt=0, description="saturation applied after the controller [mA]")
+    current_limit_ma: float = Field(
+        gt=0, description="saturation applied after the controller [mA]"
+    )
 
     @model_validator(mode="after")
     def _limit(self) -> ValveConfig:
@@ -84,7 +86,9 @@ class ValveConfig(Strict):
 
     @property
     def rpdo_cob_id(self) -> int:
-        return self.setpoint_cob_id if self.setpoint_cob_id is not None else RPDO1_BASE + self.node_id
+        return (
+            self.setpoint_cob_id if self.setpoint_cob_id is not None else RPDO1_BASE + self.node_id
+        )
 
     @property
     def tpdo_cob_id(self) -> int:
@@ -101,7 +105,10 @@ class DevicesConfig(Strict):
     @model_validator(mode="after")
     def _unique_ids(self) -> DevicesConfig:
         ids: dict[int, str] = {self.sync_cob_id: "sync"}
-        pairs = [("valve setpoint", self.valve.rpdo_cob_id), ("valve status", self.valve.tpdo_cob_id)]
+        pairs = [
+            ("valve setpoint", self.valve.rpdo_cob_id),
+            ("valve status", self.valve.tpdo_cob_id),
+        ]
         pairs += [(name, s.tpdo_cob_id) for name, s in self.sensors.present().items()]
         for name, cob in pairs:
             if cob in ids:

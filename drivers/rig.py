@@ -23,7 +23,9 @@ class RigDrivers:
     counted, not raised.
     """
 
-    def __init__(self, bus: can.BusABC, devices: DevicesConfig, tap: FrameTap | None = None) -> None:
+    def __init__(
+        self, bus: can.BusABC, devices: DevicesConfig, tap: FrameTap | None = None
+    ) -> None:
         self.bus = bus
         self.tap = tap
         self.sync_cob_id = devices.sync_cob_id
@@ -65,8 +67,10 @@ class RigDrivers:
     def dispatch(self, msg: can.Message) -> None:
         if self.tap is not None:
             self.tap(msg, False)
-        client = None if msg.is_error_frame or msg.is_extended_id else self._by_id.get(
-            msg.arbitration_id
+        client = (
+            None
+            if msg.is_error_frame or msg.is_extended_id
+            else self._by_id.get(msg.arbitration_id)
         )
         if client is None:
             self.unexpected_frames += 1

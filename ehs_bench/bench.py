@@ -18,7 +18,7 @@ from drivers.rig import RigDrivers
 from ehs_bench import __version__
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, validate
 from ehs_bench.controllers import ControlContext, Controller, lookup
-from ehs_bench.loop import RunResult, Runner, cycle_layout
+from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import Recorder
 from ehs_bench.references import build_reference
@@ -77,8 +77,16 @@ def plan_run(
     if limit > 2 * rig.config.devices.valve.rated_current_ma:
         raise ConfigError(f"{rig.path}: devices.valve.current_limit_ma: beyond 2 x rated")
     name = experiment.name or experiment_path.stem
-    return Plan(experiment, experiment_path, rig, cls, gains, mode,
-                out_dir or Path(experiment.log.dir), name)
+    return Plan(
+        experiment,
+        experiment_path,
+        rig,
+        cls,
+        gains,
+        mode,
+        out_dir or Path(experiment.log.dir),
+        name,
+    )
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:
@@ -110,12 +118,18 @@ def _git_revision() -> str:
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-            timeout=5, check=False,
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
         )
         dirty = subprocess.run(
             ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, timeout=5, check=False,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
         )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -127,8 +141,10 @@ def _git_revision() -> str:
 def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str, str]]:
     """The MCAP metadata records: resolved config, versions, run parameters."""
     exp = plan.experiment.model_dump(mode="json")
-    exp["controller"] = {"name": plan.controller_cls.name,
-                         "gains": plan.gains.model_dump(mode="json")}
+    exp["controller"] = {
+        "name": plan.controller_cls.name,
+        "gains": plan.gains.model_dump(mode="json"),
+    }
     exp["seed"], exp["duration_s"], exp["mode"] = seed, duration_s, plan.mode
     rig = plan.rig.config.model_dump(mode="json")
     if plan.rig.simulation is not None:
@@ -191,22 +207,33 @@ def execute(
             from sim_target.target import TRUTH_KEYS, SimTarget
 
             target_bus = open_bus(rig, plan.mode)
-            target = SimTarget(target_bus, rig.config.devices, rig.simulation, period, seed,
-                               realtime=realtime)
+            target = SimTarget(
+                target_bus, rig.config.devices, rig.simulation, period, seed, realtime=realtime
+            )
             truth_keys = TRUTH_KEYS
         sensor_names = list(rig.config.devices.sensors.present())
         layout = cycle_layout(sensor_names, controller, truth_keys)
         recorder = Recorder(
-            path, layout, run_metadata(plan, seed, duration_s),
-            compression=exp.log.compression, chunk_size=exp.log.chunk_kib * 1024,
+            path,
+            layout,
+            run_metadata(plan, seed, duration_s),
+            compression=exp.log.compression,
+            chunk_size=exp.log.chunk_kib * 1024,
             record_frames=exp.log.frames,
         )
         try:
             drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
             pacer = RealtimePacer(period) if realtime else LockstepPacer()
             runner = Runner(
-                drivers, controller, reference, period_s=period, n_slots=n_slots,
-                current_limit_ma=limit, pacer=pacer, target=target, recorder=recorder,
+                drivers,
+                controller,
+                reference,
+                period_s=period,
+                n_slots=n_slots,
+                current_limit_ma=limit,
+                pacer=pacer,
+                target=target,
+                recorder=recorder,
                 progress=progress,
             )
             if on_runner is not None:
@@ -219,9 +246,7 @@ def execute(
                 if realtime and target is not None:
                     time.sleep(0.01)  # let the twin take the final DISABLED setpoint
                     target.stop()
-            recorder.add_metadata(
-                "summary", {"json": json.dumps(summary(plan, result, path))}
-            )
+            recorder.add_metadata("summary", {"json": json.dumps(summary(plan, result, path))})
         finally:
             recorder.close()
     finally:

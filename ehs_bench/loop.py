@@ -102,7 +102,12 @@ class Runner:
 
     def run(self) -> RunResult:
         drv, ctl, ref_of, rec, pacer = (
-            self.drivers, self.controller, self.reference.sample, self.recorder, self.pacer)
+            self.drivers,
+            self.controller,
+            self.reference.sample,
+            self.recorder,
+            self.pacer,
+        )
         lockstep = not pacer.realtime
         target = self.target
         truth = target.truth if target is not None else None
@@ -151,7 +156,10 @@ class Runner:
                 drv.end_cycle()
                 pa_v, pb_v = pa.value, pb.value
                 meas = Measurement(
-                    lvdt.value, pa_v, pb_v, pa_v - pb_v,
+                    lvdt.value,
+                    pa_v,
+                    pb_v,
+                    pa_v - pb_v,
                     ps.value if ps is not None else nan,
                     cell.value if cell is not None else nan,
                     valve.actual_ma,
@@ -182,15 +190,30 @@ class Runner:
                 compute_us.append(c_us)
                 if rec is not None:
                     log_ns = self._log_time_ns(t)
-                    rec.cycle(log_ns, (
-                        t, n, r.x, r.v, r.a, r.j,
-                        meas.position_m, pa_v, pb_v, meas.load_pressure_pa,
-                        meas.supply_pressure_pa, meas.force_n, meas.valve_current_ma,
-                        *[not c.fresh for c in clients],
-                        u_req, u_app, sat,
-                        *map(float, cmd.internals),
-                        *x_true,
-                    ))
+                    rec.cycle(
+                        log_ns,
+                        (
+                            t,
+                            n,
+                            r.x,
+                            r.v,
+                            r.a,
+                            r.j,
+                            meas.position_m,
+                            pa_v,
+                            pb_v,
+                            meas.load_pressure_pa,
+                            meas.supply_pressure_pa,
+                            meas.force_n,
+                            meas.valve_current_ma,
+                            *[not c.fresh for c in clients],
+                            u_req,
+                            u_app,
+                            sat,
+                            *map(float, cmd.internals),
+                            *x_true,
+                        ),
+                    )
                     rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, pacer_skipped(pacer)))
                 n += 1
                 slot += 1
@@ -205,13 +228,20 @@ class Runner:
             wall_s = time.perf_counter() - wall0
             if rec is not None:
                 reason = self.stop_reason or ("completed" if status == "completed" else "error")
-                rec.event(self._log_time_ns(t_end), t_end, n, "stop", f"run ended: {reason}",
-                          {"status": status, "cycles": n})
+                rec.event(
+                    self._log_time_ns(t_end),
+                    t_end,
+                    n,
+                    "stop",
+                    f"run ended: {reason}",
+                    {"status": status, "cycles": n},
+                )
                 rec.flush()
         metrics = tracking_metrics(np.asarray(e_meas), np.asarray(u_applied), np.asarray(saturated))
         metrics_true = (
             tracking_metrics(np.asarray(e_true), np.asarray(u_applied), np.asarray(saturated))
-            if truth is not None else None
+            if truth is not None
+            else None
         )
         return RunResult(
             status=status,

@@ -17,9 +17,10 @@ import multiprocessing as mp
 import signal
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
+if TYPE_CHECKING:
+    import can
 
 TOPIC_FRAMES = "/can/frames"
 TOPIC_CYCLE = "/bench/cycle"
@@ -28,6 +29,13 @@ TOPIC_EVENTS = "/bench/events"
 
 FLUSH_EVERY = 100  # cycles per batch shipped to the writer
 _PIPE_BYTES = 1 << 20  # room for several batches, so a realtime loop never blocks on the pipe
+
+READY_TIMEOUT_S = 30.0
+
+
+class RecorderError(RuntimeError):
+    """The log could not be written."""
+
 
 TIMING_FIELDS = ("t", "cycle", "compute_us", "lateness_us", "overruns", "skipped_cycles")
 
@@ -56,8 +64,12 @@ class CycleLayout:
                 "properties": {n: {"type": kinds[k]} for n, k in fields},
                 "required": [n for n, _ in fields],
             }
-        return {"title": "ehs_bench.Cycle", "type": "object", "properties": props,
-                "required": list(props)}
+        return {
+            "title": "ehs_bench.Cycle",
+            "type": "object",
+            "properties": props,
+            "required": list(props),
+        }
 
     def nest(self, values: tuple) -> dict[str, Any]:
         """The message as a dict, non-finite numbers as null (JSON cannot carry NaN)."""
@@ -92,7 +104,11 @@ FRAME_SCHEMA = {
     "properties": {
         "timestamp": {"type": "number", "description": "bus timestamp [s]"},
         "id": {"type": "integer", "description": "arbitration id"},
-        "direction": {"type": "string", "enum": ["tx", "rx"], "description": "as seen by the bench"},
+        "direction": {
+            "type": "string",
+            "enum": ["tx", "rx"],
+            "description": "as seen by the bench",
+        },
         "dlc": {"type": "integer"},
         "data": {"type": "string", "description": "payload bytes, hex"},
         "extended": {"type": "boolean"},
@@ -128,8 +144,9 @@ EVENT_SCHEMA = {
 }
 
 
-def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: str,
-                 chunk_size: int, conn: Any) -> None:
+def _writer_main(
+    path: str, layout: CycleLayout, metadata: dict, compression: str, chunk_size: int, conn: Any
+) -> None:
     """The writer process: receive batches until 'close' or the pipe closes, then finalise."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the loop handles Ctrl-C and closes us
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -137,9 +154,17 @@ def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: st
 
     import ehs_bench
 
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE}[compression]
-    with open(path, "wb") as f:
+    comp = {
+        "zstd": CompressionType.ZSTD,
+        "lz4": CompressionType.LZ4,
+        "none": CompressionType.NONE,
+    }[compression]
+    try:
+        f = open(path, "wb")  # noqa: SIM115 - closed in the finally below
+    except OSError as exc:
+        conn.send(("error", f"cannot create {path}: {exc.strerror}"))
+        return
+    with f:
         w = Writer(f, chunk_size=chunk_size, compression=comp)
         w.start(profile="", library=f"ehs-bench {ehs_bench.__version__}")
 
@@ -157,19 +182,36 @@ def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: st
             w.add_metadata(name, data)
         add = w.add_message
         template, bool_idx = layout.template()
-        timing_t = '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,' \
-                   '"skipped_cycles":%d}'
-        frame_t = '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",' \
-                  '"extended":%s,"remote":%s,"error":%s}'
+        timing_t = (
+            '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,"skipped_cycles":%d}'
+        )
+        frame_t = (
+            '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",'
+            '"extended":%s,"remote":%s,"error":%s}'
+        )
         b = {True: "true", False: "false"}
-        seq = {c_frames: 0, c_cycle: 0, c_timing: 0, c_events: 0}
+        topics = {
+            TOPIC_FRAMES: c_frames,
+            TOPIC_CYCLE: c_cycle,
+            TOPIC_TIMING: c_timing,
+            TOPIC_EVENTS: c_events,
+        }
+        seq = dict.fromkeys(topics.values(), 0)
 
         def write_batch(frames: list, cycles: list, timings: list, events: list) -> None:
             n = seq[c_frames]
             for ts, cob, tx, dlc, data, ext, rtr, err in frames:
                 ns = int(ts * 1e9)
-                payload = frame_t % (ts, cob, "tx" if tx else "rx", dlc, data.hex(),
-                                     b[ext], b[rtr], b[err])
+                payload = frame_t % (
+                    ts,
+                    cob,
+                    "tx" if tx else "rx",
+                    dlc,
+                    data.hex(),
+                    b[ext],
+                    b[rtr],
+                    b[err],
+                )
                 add(c_frames, ns, payload.encode(), ns, n)
                 n += 1
             seq[c_frames] = n
@@ -182,13 +224,21 @@ def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: st
                 else:
                     payload = json.dumps(layout.nest(values), separators=(",", ":"))
                 add(c_cycle, ns, payload.encode(), ns, values[1])
+            seq[c_cycle] += len(cycles)
             for ns, values in timings:
                 add(c_timing, ns, (timing_t % values).encode(), ns, values[1])
+            seq[c_timing] += len(timings)
             for ns, ev in events:
-                add(c_events, ns, json.dumps(ev, separators=(",", ":"), default=str).encode(),
-                    ns, seq[c_events])
+                add(
+                    c_events,
+                    ns,
+                    json.dumps(ev, separators=(",", ":"), default=str).encode(),
+                    ns,
+                    seq[c_events],
+                )
                 seq[c_events] += 1
 
+        conn.send(("ready",))
         try:
             while True:
                 try:
@@ -203,6 +253,10 @@ def _writer_main(path: str, layout: CycleLayout, metadata: dict, compression: st
                     break
         finally:
             w.finish()
+    try:
+        conn.send(("done", {topic: seq[c] for topic, c in topics.items()}))
+    except OSError:
+        pass
 
 
 @dataclass
@@ -222,27 +276,49 @@ class Recorder:
 
     def __post_init__(self) -> None:
         ctx = mp.get_context("spawn")
-        reader, self._conn = ctx.Pipe(duplex=False)
-        try:
-            fcntl.fcntl(self._conn.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux)
-        except OSError:
-            pass
+        self._conn, child = ctx.Pipe(duplex=True)
+        for end in (self._conn, child):
+            try:
+                fcntl.fcntl(end.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux)
+            except OSError:
+                pass
         self._proc = ctx.Process(
             target=_writer_main,
-            args=(str(self.path), self.layout, self.metadata, self.compression,
-                  self.chunk_size, reader),
+            args=(
+                str(self.path),
+                self.layout,
+                self.metadata,
+                self.compression,
+                self.chunk_size,
+                child,
+            ),
             name="ehs-bench-log-writer",
             daemon=False,
         )
         self._proc.start()
-        reader.close()
+        child.close()
         self._closed = False
+        self.written: dict[str, int] = {}
+        reply = self._conn.recv() if self._conn.poll(READY_TIMEOUT_S) else ("error", "no answer")
+        if reply[0] != "ready":
+            self._conn.close()
+            self._proc.join(5)
+            raise RecorderError(f"log writer did not start: {reply[1]}")
 
-    def frame(self, msg: can.Message, is_tx: bool) -> None:
+    def frame(self, msg: can.Message, is_tx: bool) -> None:  # the drivers' FrameTap
         if self.record_frames:
-            self._frames.append((msg.timestamp, msg.arbitration_id, is_tx, msg.dlc,
-                                 bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
-                                 msg.is_error_frame))
+            self._frames.append(
+                (
+                    msg.timestamp,
+                    msg.arbitration_id,
+                    is_tx,
+                    msg.dlc,
+                    bytes(msg.data),
+                    msg.is_extended_id,
+                    msg.is_remote_frame,
+                    msg.is_error_frame,
+                )
+            )
 
     def cycle(self, log_time_ns: int, values: tuple) -> None:
         self._cycles.append((log_time_ns, values))
@@ -252,8 +328,15 @@ class Recorder:
         if len(self._timings) >= FLUSH_EVERY:
             self.flush()
 
-    def event(self, log_time_ns: int, t: float, cycle: int, kind: str, message: str,
-              data: dict | None = None) -> None:
+    def event(
+        self,
+        log_time_ns: int,
+        t: float,
+        cycle: int,
+        kind: str,
+        message: str,
+        data: dict | None = None,
+    ) -> None:
         ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": kind, "message": message}
         if data is not None:
             ev["data"] = data
@@ -268,15 +351,19 @@ class Recorder:
             self._conn.send(("batch", self._frames, self._cycles, self._timings, self._events))
             self._frames, self._cycles, self._timings, self._events = [], [], [], []
 
-    def close(self, timeout: float = 60.0) -> None:
-        """Ship what is left, tell the writer to finalise, wait for it."""
+    def close(self, timeout: float = 120.0) -> None:
+        """Ship what is left, have the writer finalise the file, wait for it."""
         if self._closed:
             return
         self._closed = True
         try:
             self.flush()
             self._conn.send(("close",))
-        except OSError:
+            if self._conn.poll(timeout):
+                reply = self._conn.recv()
+                if reply[0] == "done":
+                    self.written = reply[1]
+        except (OSError, EOFError):
             pass
         finally:
             self._conn.close()
@@ -285,5 +372,6 @@ class Recorder:
             self._proc.terminate()
             self._proc.join(5)
         if self._proc.exitcode != 0:
-            raise RuntimeError(f"log writer exited with code {self._proc.exitcode}; {self.path} "
-                               "may be incomplete")
+            raise RecorderError(
+                f"log writer exited with code {self._proc.exitcode}; {self.path} may be incomplete"
+            )

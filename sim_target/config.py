@@ -64,10 +64,19 @@ class PlantConfig(Strict):
 
     def params(self) -> PlantParams:
         common = dict(
-            m=self.m, Ap=self.Ap, k=self.k, b=self.b, kv=self.kv, Ps=self.Ps, wn=self.wn,
-            zeta=self.zeta, valve_dynamics=self.valve_dynamics,
-            stroke_min_m=self.stroke_min_m, stroke_max_m=self.stroke_max_m,
-            coulomb_N=self.coulomb_N, friction_smoothing_mps=self.friction_smoothing_mps,
+            m=self.m,
+            Ap=self.Ap,
+            k=self.k,
+            b=self.b,
+            kv=self.kv,
+            Ps=self.Ps,
+            wn=self.wn,
+            zeta=self.zeta,
+            valve_dynamics=self.valve_dynamics,
+            stroke_min_m=self.stroke_min_m,
+            stroke_max_m=self.stroke_max_m,
+            coulomb_N=self.coulomb_N,
+            friction_smoothing_mps=self.friction_smoothing_mps,
         )
         if self.physical is not None:
             return PlantParams.from_physical(**common, **self.physical.model_dump())
@@ -89,7 +98,7 @@ class ScheduledLoadConfig(Strict):
     def _shape(self) -> ScheduledLoadConfig:
         if len(self.times_s) != len(self.forces_N):
             raise ValueError("times_s and forces_N must have the same length")
-        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:])):
+        if any(b <= a for a, b in zip(self.times_s[:-1], self.times_s[1:], strict=True)):
             raise ValueError("times_s must be strictly increasing")
         return self
 

@@ -1,4 +1,4 @@
-"""`ehs_loopback`: an in-process CAN bus for the simulated rig, registered as a python-can interface.
+"""`ehs_loopback`: an in-process CAN bus for the simulated rig, a python-can interface.
 
 Like python-can's `virtual` interface, every bus on a channel sees what the others send. Unlike
 it, frames are handed over as they are (no deepcopy) through a lock-free SimpleQueue, which makes
@@ -38,6 +38,19 @@ class LoopbackBus(can.BusABC):
         for peer in self._peers:
             if peer is not self or self._own:
                 peer._queue.put(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As BusABC.recv; without filters it skips the base class's per-frame bookkeeping
+        (filter matching, a logging call), which is a third of a lockstep cycle's bus cost."""
+        if self._filters:
+            return super().recv(timeout)
+        q = self._queue
+        if timeout == 0:
+            return None if q.empty() else q.get_nowait()
+        try:
+            return q.get(timeout=timeout)
+        except Empty:
+            return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         q = self._queue

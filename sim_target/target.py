@@ -48,7 +48,7 @@ class SimTarget:
         noise = sim.noise
         self.sensors = {
             name: SensorTwin(name, cfg, getattr(noise, name), np.random.default_rng(ss))
-            for (name, cfg), ss in zip(present.items(), streams)
+            for (name, cfg), ss in zip(present.items(), streams, strict=True)
         }
         self.valve = ValveAmplifierTwin(devices.valve)
         self._synced = False
@@ -74,7 +74,8 @@ class SimTarget:
             "pressure_a": 0.5 * (ps + x3),
             "pressure_b": 0.5 * (ps - x3),
             "pressure_supply": ps,
-            "load_cell": self.params.k * x1 + self.params.b * x2
+            "load_cell": self.params.k * x1
+            + self.params.b * x2
             + self.plant.load_force(self.t, x1, x2),
         }
 

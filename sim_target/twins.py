@@ -47,7 +47,9 @@ class SensorTwin:
     def measure(self, value: float) -> tuple[int, int]:
         """(raw counts, status byte) for a true value."""
         raw, clip = self.scale.to_raw(value + self._next_noise())
-        status = 0 if clip == 0 else SensorStatus.OVER_RANGE if clip > 0 else SensorStatus.UNDER_RANGE
+        status = (
+            0 if clip == 0 else SensorStatus.OVER_RANGE if clip > 0 else SensorStatus.UNDER_RANGE
+        )
         return raw, int(status)
 
     def frame(self, value: float, stamp: float) -> can.Message:

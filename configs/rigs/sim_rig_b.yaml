@@ -44,5 +44,5 @@ simulation:
     coulomb_N: 0.0
   load: {kind: constant, force_N: 0.0}
   noise: {}           # chapter 5 cases 1-5 are noise-free; case 6 adds noise
-  substeps: 2
+  substeps: 4         # RK4 steps per control period (2 leaves ~40 kPa error in x3)
   initial_position_m: 0.0

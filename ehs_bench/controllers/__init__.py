@@ -17,7 +17,9 @@ def lookup(name: str) -> type[Controller]:
     try:
         return REGISTRY[name]
     except KeyError:
-        raise KeyError(f"unknown controller {name!r}; known: {', '.join(sorted(REGISTRY))}") from None
+        raise KeyError(
+            f"unknown controller {name!r}; known: {', '.join(sorted(REGISTRY))}"
+        ) from None
 
 
 def build(name: str, gains: Any, ctx: ControlContext) -> Controller:

@@ -1,0 +1,429 @@
+"""Tests of sim_target.plant: the EHS model (2.39) of Won (2015) and its RK4 stepper.
+
+The reference right-hand side below is written again from the dissertation, on purpose
+independently of Plant.derivatives and of the inlined stepper, so that the comparison
+against scipy's Radau checks the hand-written RK4 against the equations themselves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from sim_target.plant import (
+    ConstantLoad,
+    Plant,
+    PlantParams,
+    ScheduledLoad,
+    rig_a_params,
+    rig_b_params,
+)
+
+DT = 1e-3  # 1 kHz control period, both rigs
+ATOL = [1e-12, 1e-10, 1e-2, 1e-12, 1e-9]  # per state: m, m/s, Pa, m, m/s
+
+
+def rhs_2_39(p: PlantParams, FL: float, t: float, y: np.ndarray, u: float) -> np.ndarray:
+    """(2.39) with smoothed Coulomb friction, constant FL, real-valued orifice term."""
+    x1, x2, x3, x4, x5 = y
+    if not p.valve_dynamics:
+        x4 = p.kv * u  # (4.1)/(5.1)
+    FF = p.coulomb_N * np.tanh(x2 / p.friction_smoothing_mps)
+    dp = p.Ps - np.sign(x4) * x3
+    Q = np.sign(dp) * np.sqrt(abs(dp)) * x4
+    out = np.zeros(5)
+    out[0] = x2
+    out[1] = (-p.k * x1 - p.b * x2 + p.Ap * x3 - FF - FL) / p.m
+    out[2] = -p.h1 * x2 - p.h2 * x3 + p.h3 * Q
+    if p.valve_dynamics:
+        out[3] = x5
+        out[4] = -(p.wn**2) * x4 - 2 * p.zeta * p.wn * x5 + p.wn**2 * p.kv * u
+    return out
+
+
+def current_profile(n: int) -> list[float]:
+    """u = 8 sin(2 pi 2 t) mA sampled at 1 kHz (zero-order hold): both flow directions."""
+    return [8.0 * math.sin(2.0 * math.pi * 2.0 * i * DT) for i in range(n)]
+
+
+def radau_reference(p: PlantParams, FL: float, us: list[float]) -> np.ndarray:
+    """solve_ivp(Radau) sample by sample with u constant in each sample (ZOH)."""
+    x = np.zeros(5)
+    out = [x.copy()]
+    for i, u in enumerate(us):
+        sol = solve_ivp(
+            lambda t, y, u=u: rhs_2_39(p, FL, t, y, u),
+            (i * DT, (i + 1) * DT),
+            x,
+            method="Radau",
+            rtol=1e-9,
+            atol=ATOL,
+        )
+        assert sol.success, sol.message
+        x = sol.y[:, -1].copy()
+        if not p.valve_dynamics:
+            x[3], x[4] = p.kv * u, 0.0
+        out.append(x)
+    return np.array(out)
+
+
+def rk4_run(plant: Plant, us: list[float], substeps: int) -> np.ndarray:
+    x = plant.initial_state()
+    out = [x]
+    for i, u in enumerate(us):
+        x = plant.advance(x, u, i * DT, DT, substeps)
+        out.append(x)
+    return np.array(out)
+
+
+def hydraulic_omega(p: PlantParams) -> float:
+    """Undamped natural frequency of the piston/oil-column mode, sqrt((h1 Ap + k)/m)."""
+    return math.sqrt((p.h1 * p.Ap + p.k) / p.m)
+
+
+# --------------------------------------------------------------------------- 1. accuracy
+
+
+@pytest.fixture(scope="module")
+def rig_a_runs() -> dict[str, np.ndarray]:
+    p = rig_a_params()
+    us = current_profile(500)  # 0.5 s = one full period of the 2 Hz current
+    plant = Plant(p)
+    runs = {"ref": radau_reference(p, 0.0, us), "u": np.array(us)}
+    for n in (4, 8, 16):
+        runs[str(n)] = rk4_run(plant, us, n)
+    return runs
+
+
+def test_rig_a_rk4_matches_radau(rig_a_runs: dict[str, np.ndarray]) -> None:
+    """Rig A, valve dynamics on, dt = 1 ms, 4 RK4 substeps (the preset) vs Radau.
+
+    Bounds: |x1 err| < 5e-8 m and |x3 err| < 2e3 Pa (measured 2.5e-8 m and 8.0e2 Pa).
+    Why: RK4's global error is C h^4 in the asymptotic regime; doubling the substeps
+    8 -> 16 shrinks the error about 16x (asserted below, measured 11.8x on x1 and 13.3x
+    on x3), which fixes C and predicts e(4) ~ 256 e(16) ~ 1.5e-7 m / 4.5 kPa. At 4
+    substeps the run is *not* yet asymptotic: the oil-column mode sqrt((h1 Ap + k)/m)
+    = 5836 rad/s (929 Hz) sits at omega*h = 1.46, where RK4 (|R(i 1.46)| = 0.950 per
+    step) adds ~207 1/s of numerical damping to the lightly damped ringing excited by
+    each ZOH step, so its error saturates at the ringing amplitude and 4 -> 8 only
+    gains ~3.5x (asserted > 2.5x). The measured e(4) lies below the asymptotic estimate;
+    the bounds are the measured error with a 2x margin, and both are far below what
+    matters on rig A: the 16-bit position LSB over +-26 mm is 0.8 um, and 2 kPa is
+    1e-4 Ps. The Radau reference itself agrees with 256-substep RK4 to 6e-14 m, so it
+    does not limit these comparisons.
+    """
+    ref = rig_a_runs["ref"]
+    p = rig_a_params()
+    # the case exercises both flow directions and stays inside the stroke and below Ps
+    assert ref[:, 3].min() < -5e-5 and ref[:, 3].max() > 5e-5
+    assert np.abs(ref[:, 0]).max() < 0.8 * p.stroke_max_m
+    assert np.abs(ref[:, 2]).max() < 0.8 * p.Ps
+
+    err = {n: np.abs(rig_a_runs[n] - ref).max(axis=0) for n in ("4", "8", "16")}
+    assert err["4"][0] < 5e-8
+    assert err["4"][2] < 2e3
+    for i in (0, 2):  # x1, x3
+        assert 10.0 < err["8"][i] / err["16"][i] < 22.0  # fourth order (16x)
+        assert err["4"][i] / err["8"][i] > 2.5  # pre-asymptotic, see docstring
+        assert err["4"][i] < 256.0 * err["16"][i]  # below the asymptotic estimate
+
+
+@pytest.fixture(scope="module")
+def rig_b_runs() -> dict[str, np.ndarray]:
+    p = dataclasses.replace(rig_b_params(), coulomb_N=1.0)
+    FL = -600.0  # C5-2 style constant load
+    us = current_profile(500)
+    plant = Plant(p, ConstantLoad(FL))
+    runs = {"ref": radau_reference(p, FL, us)}
+    for n in (2, 4):
+        runs[str(n)] = rk4_run(plant, us, n)
+    return runs
+
+
+def test_rig_b_rk4_matches_radau(rig_b_runs: dict[str, np.ndarray]) -> None:
+    """Rig B, valve dynamics off (x4 = kv u), Fc = 1 N tanh-smoothed, FL = -600 N,
+    dt = 1 ms, 2 RK4 substeps (the preset) vs Radau.
+
+    Bounds: |x1 err| < 1.5e-6 m and |x3 err| < 1e5 Pa (measured 7.6e-7 m, 4.2e4 Pa).
+    Why: here 2 substeps are already asymptotic (oil-column mode 1640 rad/s, omega*h =
+    0.82): 2 -> 4 substeps shrinks the error ~16x (asserted 10x..25x, measured 18x),
+    and the Richardson estimate (16/15)|y(2) - y(4)|, which uses no reference at all,
+    predicts the measured error within 15 % (asserted). Bounds = measured with a 2x
+    margin. In context: the 12-bit LSB over +-43 mm is 21 um; 42 kPa is just under
+    the chapter 5 pressure noise |x3n| < 5e4 Pa -- use 4 substeps (error 2.4 kPa,
+    ~2x the cost) if pressure fidelity matters. (Further halving is not asymptotic:
+    the tanh friction with v_s = 1 mm/s resolves sub-0.1 ms reversals at start-up.)
+    """
+    ref = rig_b_runs["ref"]
+    assert np.abs(ref[:, 0]).max() < 0.043 * 0.8
+    e2 = np.abs(rig_b_runs["2"] - ref).max(axis=0)
+    e4 = np.abs(rig_b_runs["4"] - ref).max(axis=0)
+    richardson = 16.0 / 15.0 * np.abs(rig_b_runs["2"] - rig_b_runs["4"]).max(axis=0)
+    assert e2[0] < 1.5e-6
+    assert e2[2] < 1e5
+    for i in (0, 2):
+        assert 10.0 < e2[i] / e4[i] < 25.0
+        assert richardson[i] == pytest.approx(e2[i], rel=0.15)
+    # valve dynamics off: the returned spool is algebraic
+    assert np.all(rig_b_runs["2"][1:, 4] == 0.0)
+
+
+def test_derivatives_match_reference_rhs() -> None:
+    """Plant.derivatives is (2.39), including reverse flow when |x3| > Ps."""
+    rng = np.random.default_rng(1)
+    for p in (rig_a_params(), dataclasses.replace(rig_b_params(), coulomb_N=3.0)):
+        plant = Plant(p, ConstantLoad(123.0))
+        for _ in range(200):
+            x = (
+                rng.uniform(-0.02, 0.02),
+                rng.uniform(-0.3, 0.3),
+                rng.uniform(-1.5, 1.5) * p.Ps,
+                rng.uniform(-3e-4, 3e-4),
+                rng.uniform(-0.5, 0.5),
+            )
+            u = rng.uniform(-20, 20)
+            got = plant.derivatives(0.0, x, u)
+            assert all(isinstance(v, float) for v in got)
+            np.testing.assert_allclose(
+                got, rhs_2_39(p, 123.0, 0.0, np.array(x), u), rtol=1e-12, atol=1e-12
+            )
+
+
+def test_reverse_flow_when_load_pressure_exceeds_supply() -> None:
+    """With x3 > Ps and the spool open (x4 > 0), oil flows back: the orifice term is
+    -sqrt(x3 - Ps) * x4, real and negative (the dissertation's sqrt would be complex)."""
+    p = rig_a_params(k=0.0)
+    plant = Plant(p)
+    x4 = 1e-4
+    d = plant.derivatives(0.0, (0.0, 0.0, 1.5 * p.Ps, x4, 0.0), 0.0)
+    expected = -p.h2 * 1.5 * p.Ps - p.h3 * math.sqrt(0.5 * p.Ps) * x4
+    assert d[2] == pytest.approx(expected, rel=1e-12)
+    # spool centred: no flow whatever the pressure (sgn(0) = 0)
+    d0 = plant.derivatives(0.0, (0.0, 0.0, 0.3 * p.Ps, 0.0, 0.0), 0.0)
+    assert d0[2] == pytest.approx(-p.h2 * 0.3 * p.Ps, rel=1e-12)
+
+
+def test_rig_a_substeps_vs_rk4_stability_limit() -> None:
+    """RK4 is stable on the imaginary axis for |omega h| < 2 sqrt(2) = 2.83. Rig A's
+    oil-column mode (5836 rad/s) needs >= 3 substeps at 1 kHz: 4 gives omega h = 1.46,
+    2 gives 2.92 and the simulation blows up. Rig B (1640 rad/s) is fine with 2."""
+    limit = 2.0 * math.sqrt(2.0)
+    pa, pb = rig_a_params(), rig_b_params()
+    assert hydraulic_omega(pa) * DT / 4 < 0.6 * limit
+    assert hydraulic_omega(pb) * DT / 2 < 0.3 * limit
+    assert hydraulic_omega(pa) * DT / 2 > limit
+    x = rk4_run(Plant(pa), current_profile(200), 2)
+    assert not np.all(np.abs(x[:, 2]) < 10 * pa.Ps)  # diverged
+
+
+# --------------------------------------------------------------------------- 2. end stops
+
+
+@pytest.mark.parametrize(
+    ("params", "substeps"),
+    [(rig_a_params(k=0.0), 4), (rig_b_params(), 2)],
+    ids=["rigA-k0-valve", "rigB"],
+)
+def test_end_stops_pin_the_piston(params: PlantParams, substeps: int) -> None:
+    """Full current into each stop: x1 never leaves the stroke; while pinned x2 == 0
+    and PL deadheads towards +-Ps. (Rig A with the ch. 3 spring cannot reach its stop:
+    Ap Ps / k = 19 mm < 26 mm, hence k = 0.)
+
+    Deadhead bound 3 % Ps: the true equilibrium Ps - x3 = (h2 Ps/(h3 x4))^2 is < 1 kPa,
+    but sqrt(Ps - x3) has infinite slope there and the RK4 map settles into a
+    period-2 orbit of size ~0.1 (h h3 x4)^2 (0.02 MPa rig A, 0.2-0.35 MPa rig B at 20 mA).
+    """
+    plant = Plant(params)
+    x = plant.initial_state()
+    lo, hi = params.stroke_min_m, params.stroke_max_m
+    for u_ma, stop, sign in ((20.0, hi, 1.0), (-20.0, lo, -1.0)):
+        pinned_since = None
+        for i in range(800):
+            x = plant.advance(x, u_ma, i * DT, DT, substeps)
+            assert lo <= x[0] <= hi
+            if x[0] == stop and pinned_since is None:
+                pinned_since = i
+            elif pinned_since is not None and i > pinned_since + 5:
+                assert x[0] == stop
+                assert x[1] == 0.0
+        assert pinned_since is not None and pinned_since < 700
+        assert 0.0 < params.Ps - sign * x[2] < 0.03 * params.Ps
+
+
+def test_pinned_derivative_rule() -> None:
+    """At a stop pushed outward the acceleration is zero; pulled inward it is not."""
+    p = rig_b_params()
+    plant = Plant(p)
+    push = plant.derivatives(0.0, (p.stroke_max_m, 0.0, 1e6, 1e-4, 0.0), 5.0)
+    pull = plant.derivatives(0.0, (p.stroke_max_m, 0.0, -1e6, -1e-4, 0.0), -5.0)
+    assert push[1] == 0.0 and push[2] > 0.0
+    assert pull[1] < 0.0
+
+
+# --------------------------------------------------------------------------- 3. physics
+
+
+def steady_velocity(p: PlantParams, u: float, FL: float) -> tuple[float, float]:
+    """Steady (x2, x3) with k = 0 from the equations, by hand:
+
+    x2' = 0  ->  Ap x3 = b x2 + Fc tanh(x2/v_s) + FL              (force balance)
+    x3' = 0  ->  h1 x2 + h2 x3 = h3 kv u sqrt(Ps - x3)  (u > 0)     (flow = motion + leak)
+    Substituting x3(x2) leaves one scalar equation in x2, solved by bisection.
+    """
+
+    def x3_of(v: float) -> float:
+        return (p.b * v + p.coulomb_N * math.tanh(v / p.friction_smoothing_mps) + FL) / p.Ap
+
+    def residual(v: float) -> float:
+        x3 = x3_of(v)
+        return p.h1 * v + p.h2 * x3 - p.h3 * p.kv * u * math.sqrt(p.Ps - x3)
+
+    v = brentq(residual, 0.0, 1.0, xtol=1e-15, rtol=1e-14)
+    return v, x3_of(v)
+
+
+@pytest.mark.parametrize(
+    ("params", "FL", "substeps"),
+    [
+        (rig_a_params(k=0.0, valve_dynamics=False), 2000.0, 4),
+        (dataclasses.replace(rig_b_params(), k=0.0, coulomb_N=1.0), -600.0, 2),
+    ],
+    ids=["rigA-k0-b0", "rigB-k0-friction"],
+)
+def test_constant_current_reaches_analytic_steady_velocity(
+    params: PlantParams, FL: float, substeps: int
+) -> None:
+    """A constant 5 mA gives a steady velocity that differs from the no-load value
+    (h3/h1) sqrt(Ps) kv u: a resisting load (FL > 0) raises x3, leaving less pressure
+    drop across the orifice, and the leakage h2 x3 eats flow; an aiding load (FL < 0,
+    x3 < 0) does the opposite on both counts. The simulation must converge to the
+    hand-derived steady state; the leakage term alone is > 100x the tolerance, so the
+    test sees it. The stroke is widened: this is about the equations, not the stops."""
+    p = dataclasses.replace(params, stroke_min_m=-10.0, stroke_max_m=10.0)
+    u = 5.0
+    v_ss, x3_ss = steady_velocity(p, u, FL)
+    v_no_load = p.h3 / p.h1 * math.sqrt(p.Ps) * p.kv * u
+    v_no_leak, _ = steady_velocity(dataclasses.replace(p, h2=0.0), u, FL)
+    s = math.copysign(1.0, x3_ss)  # resisting load: slower; aiding load: faster
+    assert s * v_ss < s * v_no_leak < s * v_no_load
+
+    plant = Plant(p, ConstantLoad(FL))
+    x = plant.initial_state()
+    for i in range(2000):
+        x = plant.advance(x, u, i * DT, DT, substeps)
+    tol = 1e-6 * v_ss
+    assert abs(x[1] - v_ss) < tol
+    assert abs(x[2] - x3_ss) < 1e-6 * abs(x3_ss)
+    assert abs(v_no_leak - v_ss) > 100 * tol
+
+
+# --------------------------------------------------------------------------- 4. parameters
+
+
+def test_from_physical_rig_b_numbers() -> None:
+    """PAPER_NOTES section 2: h1 ~ 5.588e10, h2 ~ 3.857, h3 kv ~ 1.663e5 per mA, and
+    sqrt(h1 Ap/m) ~ 1640 rad/s. h2 uses Ctl = Cil + Cel/2 (Cil + Cel would give 4.824)."""
+    p = rig_b_params()
+    assert p.h1 == pytest.approx(5.588e10, rel=2e-4)
+    assert p.h2 == pytest.approx(3.857, rel=2e-4)
+    assert p.h3 * p.kv == pytest.approx(1.663e5, rel=2e-4)
+    assert p.h3 == pytest.approx(4 * 1.8e9 * 0.6 * 5.2e-3 / (6.2e-5 * math.sqrt(840)), rel=1e-12)
+    assert math.sqrt(p.h1 * p.Ap / p.m) == pytest.approx(1640, rel=1e-3)
+    assert (p.m, p.k, p.b, p.Ps, p.kv) == (10.0, 50.0, 1000.0, 12.0e6, 1.33e-5)
+    assert not p.valve_dynamics
+    assert (p.stroke_min_m, p.stroke_max_m) == (-0.043, 0.043)
+
+
+def test_rig_a_h3_is_per_metre_of_spool() -> None:
+    """PAPER_NOTES section 5: at 20 mA the no-load velocity is ~0.27 m/s."""
+    p = rig_a_params()
+    assert p.h3 / p.h1 * math.sqrt(p.Ps) * p.kv * 20.0 == pytest.approx(0.269, rel=1e-2)
+
+
+def test_params_validation() -> None:
+    with pytest.raises(ValueError, match="stroke_max_m"):
+        dataclasses.replace(rig_b_params(), stroke_min_m=0.1, stroke_max_m=0.0)
+    with pytest.raises(ValueError, match="wn"):
+        dataclasses.replace(rig_b_params(), valve_dynamics=True)
+    with pytest.raises(ValueError, match="m must be"):
+        dataclasses.replace(rig_b_params(), m=0.0)
+
+
+def test_initial_state_and_algebraic_spool() -> None:
+    plant = Plant(rig_b_params())
+    assert plant.initial_state(0.01) == (0.01, 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="outside the stroke"):
+        plant.initial_state(0.1)
+    x = plant.advance(plant.initial_state(), 3.0, 0.0, DT, 2)
+    assert x[3] == 1.33e-5 * 3.0 and x[4] == 0.0
+    with pytest.raises(ValueError, match="substeps"):
+        plant.advance(x, 3.0, 0.0, DT, 0)
+
+
+# --------------------------------------------------------------------------- 5. loads
+
+
+def test_scheduled_load_step() -> None:
+    load = ScheduledLoad(times_s=(1.0, 2.0, 4.0), forces_N=(10.0, -5.0, 7.0))
+    assert load.interpolation == "step"
+    cases = {0.0: 10.0, 1.0: 10.0, 1.5: 10.0, 2.0: -5.0, 3.999: -5.0, 4.0: 7.0, 99.0: 7.0}
+    for t, f in cases.items():
+        assert load.force(t, 0.0, 0.0) == f
+
+
+def test_scheduled_load_linear() -> None:
+    load = ScheduledLoad(
+        times_s=[1.0, 2.0, 4.0], forces_N=[10.0, -5.0, 7.0], interpolation="linear"
+    )
+    assert load.times_s == (1.0, 2.0, 4.0)  # lists are stored as tuples
+    for t in (0.0, 1.0, 1.25, 2.0, 3.0, 4.0, 5.0):
+        assert load.force(t, 0.0, 0.0) == pytest.approx(np.interp(t, load.times_s, load.forces_N))
+    single = ScheduledLoad(times_s=(0.5,), forces_N=(3.0,), interpolation="linear")
+    assert single.force(0.0, 0, 0) == single.force(9.0, 0, 0) == 3.0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"times_s": (), "forces_N": ()}, "at least one"),
+        ({"times_s": (0.0, 1.0), "forces_N": (1.0,)}, "differ in length"),
+        ({"times_s": (0.0, 1.0, 1.0), "forces_N": (1.0, 2.0, 3.0)}, "strictly increasing"),
+        ({"times_s": (2.0, 1.0), "forces_N": (1.0, 2.0)}, "strictly increasing"),
+        ({"times_s": (0.0,), "forces_N": (1.0,), "interpolation": "cubic"}, "interpolation"),
+        ({"times_s": (0.0, math.nan), "forces_N": (1.0, 2.0)}, "finite"),
+    ],
+)
+def test_scheduled_load_validation(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ScheduledLoad(**kwargs)
+
+
+def test_time_varying_load_path_matches_constant_load() -> None:
+    """A one-point ScheduledLoad goes through the generic (called) load path and must
+    give exactly what the folded ConstantLoad path gives; a step in FL moves the piston."""
+    p = rig_b_params()
+    us = current_profile(100)
+    a = rk4_run(Plant(p, ConstantLoad(-600.0)), us, 2)
+    b = rk4_run(Plant(p, ScheduledLoad(times_s=(0.0,), forces_N=(-600.0,))), us, 2)
+    np.testing.assert_array_equal(a, b)
+    stepped = rk4_run(Plant(p, ScheduledLoad(times_s=(0.0, 0.05), forces_N=(-600.0, 600.0))), us, 2)
+    # samples ending before 0.05 s are untouched; the one ending at 0.05 s sees the
+    # new force in its last RK4 stage (step semantics: t >= 0.05 -> +600 N)
+    np.testing.assert_array_equal(stepped[:50], a[:50])
+    assert stepped[50][1] != a[50][1]
+    assert stepped[-1][0] < a[-1][0]
+    assert Plant(p).load_force(0.0, 0.0, 0.0) == 0.0
+    assert Plant(p, ConstantLoad(5.0)).load_force(0.0, 0.0, 0.0) == 5.0
+
+
+def test_friction_is_smoothed_coulomb() -> None:
+    p = dataclasses.replace(rig_b_params(), coulomb_N=20.0, friction_smoothing_mps=1e-3)
+    plant = Plant(p)
+    assert plant.friction(0.0) == 0.0
+    assert plant.friction(1e-3) == pytest.approx(20.0 * math.tanh(1.0))
+    assert plant.friction(-0.1) == pytest.approx(-20.0, rel=1e-12)
