@@ -1,0 +1,59 @@
+"""Shared fixtures: the preset rigs, and rig YAML variants written to a temp folder."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from ehs_bench.config import read_yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+RIG_A = CONFIGS / "rigs" / "sim_rig_a.yaml"
+RIG_B = CONFIGS / "rigs" / "sim_rig_b.yaml"
+QUICKSTART = CONFIGS / "experiments" / "quickstart.yaml"
+_channels = itertools.count()
+
+
+def deep_update(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in changes.items():
+        out[k] = (
+            deep_update(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        )
+    return out
+
+
+@pytest.fixture
+def write_rig(tmp_path: Path):
+    """Write a variant of a preset rig; each gets its own bus channel so tests never share one."""
+
+    def write(changes: dict[str, Any] | None = None, base: Path = RIG_A, name: str = "rig") -> Path:
+        data = read_yaml(base)
+        data = deep_update(data, changes or {})
+        data.setdefault("bus", {})["channel"] = f"test-{next(_channels)}"
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return path
+
+    return write
+
+
+@pytest.fixture
+def write_experiment(tmp_path: Path):
+    """Write a variant of the quickstart experiment pointing at `rig`."""
+
+    def write(rig: Path = RIG_A, changes: dict[str, Any] | None = None, name: str = "exp") -> Path:
+        data = read_yaml(QUICKSTART)
+        data["rig"] = str(rig)
+        data["log"] = {"dir": str(tmp_path / "logs")}
+        data = deep_update(data, changes or {})
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return path
+
+    return write
