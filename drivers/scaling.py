@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 SETPOINT_FULL_SCALE = 16384  # CiA 408 style: +-16384 counts = +-100 % (rated current)
 INT16_MIN, INT16_MAX = -32768, 32767
@@ -15,28 +15,31 @@ class LinearScale:
     lo: float
     hi: float
     bits: int
+    max_count: int = field(init=False, repr=False)
+    _counts_per_unit: float = field(init=False, repr=False)
+    _units_per_count: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not self.hi > self.lo:
             raise ValueError(f"scale range must have hi > lo, got [{self.lo}, {self.hi}]")
         if not 1 <= self.bits <= 32:
             raise ValueError(f"ADC bits must be in 1..32, got {self.bits}")
-
-    @property
-    def max_count(self) -> int:
-        return (1 << self.bits) - 1
+        top = (1 << self.bits) - 1
+        object.__setattr__(self, "max_count", top)  # precomputed: used every frame
+        object.__setattr__(self, "_counts_per_unit", top / (self.hi - self.lo))
+        object.__setattr__(self, "_units_per_count", (self.hi - self.lo) / top)
 
     @property
     def resolution(self) -> float:
         """SI value of one count (the quantisation step)."""
-        return (self.hi - self.lo) / self.max_count
+        return self._units_per_count
 
     def to_si(self, raw: int) -> float:
-        return self.lo + raw * (self.hi - self.lo) / self.max_count
+        return self.lo + raw * self._units_per_count
 
     def to_raw(self, value: float) -> tuple[int, int]:
         """Quantise a value; returns (counts, clip) with clip -1 below range, +1 above, 0 inside."""
-        c = round((value - self.lo) * self.max_count / (self.hi - self.lo))
+        c = round((value - self.lo) * self._counts_per_unit)
         if c < 0:
             return 0, -1
         if c > self.max_count:

@@ -12,8 +12,6 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from ehs_bench.config import ConfigError, load_experiment, load_rig
-
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_TRIPPED = 0, 1, 2, 3
 
 
@@ -39,8 +37,34 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _fail(code: int, message: str) -> int:
-    print(f"ehs-bench: error: {message}", file=sys.stderr)
+    one_line = " ".join(str(message).split())  # the contract: one line on stderr
+    print(f"ehs-bench: error: {one_line}", file=sys.stderr)
     return code
+
+
+def _finite(value: Any) -> Any:
+    """`value` with NaN and infinities as None: strict JSON has no NaN (a run of 0 cycles)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _check_out_dir(out: Path, where: str) -> None:
+    """Refuse a log folder that cannot be made or written, before anything starts."""
+    from ehs_bench.config import ConfigError
+
+    existing = out
+    while not existing.exists() and existing.parent != existing:
+        existing = existing.parent
+    what = f"{where}: {out}" if existing == out else f"{where}: {out}: {existing}"
+    if not existing.is_dir():
+        raise ConfigError(f"{what} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} is not writable")
 
 
 def cmd_controllers(_: argparse.Namespace) -> int:
@@ -56,22 +80,30 @@ def cmd_controllers(_: argparse.Namespace) -> int:
 
 def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
     from ehs_bench.bench import plan_run
+    from ehs_bench.config import ConfigError, load_experiment, load_rig
 
     exp, rig_path = load_experiment(args.experiment)
     if args.mode:
         exp = exp.model_copy(update={"mode": args.mode})
-    rig = load_rig(args.rig or rig_path)
+    rig_file = args.rig or rig_path
+    if not rig_file.exists():  # name where the path came from: the flag, or the experiment's key
+        where = "--rig" if args.rig else f"{args.experiment}: rig"
+        raise ConfigError(f"{where}: {rig_file}: file not found")
+    rig = load_rig(rig_file)
     plan = plan_run(exp, args.experiment, rig, controller=args.controller, out_dir=args.out)
     duration = exp.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
     n = duration * exp.rate_hz
-    if abs(n - round(n)) > 1e-6:
-        raise ConfigError(f"--duration: {duration} s is not a whole number of cycles at "
-                          f"{exp.rate_hz} Hz")
+    if abs(n - round(n)) > 1e-6 or round(n) < 1:
+        raise ConfigError(
+            f"--duration: {duration:g} s is {n:g} cycles at {exp.rate_hz:g} Hz; "
+            "expected a whole number of cycles, at least one"
+        )
     seed = exp.seed if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
+    _check_out_dir(plan.out_dir, "--out" if args.out else f"{args.experiment}: log.dir")
     return plan, duration, seed
 
 
@@ -85,13 +117,19 @@ def _human(s: dict[str, Any]) -> str:
     ]
     if "metrics_true" in s:
         mt = s["metrics_true"]
-        lines.append(f"  error (true position):        rms {mt['rms_error_m'] * 1e3:.4f} mm, "
-                     f"max {mt['max_abs_error_m'] * 1e3:.4f} mm")
-    lines.append(f"  current: max |u| {m['max_abs_current_ma']:.3f} mA, saturated "
-                 f"{m['saturated_fraction'] * 100:.2f} % of cycles")
+        lines.append(
+            f"  error (true position):        rms {mt['rms_error_m'] * 1e3:.4f} mm, "
+            f"max {mt['max_abs_error_m'] * 1e3:.4f} mm"
+        )
+    lines.append(
+        f"  current: max |u| {m['max_abs_current_ma']:.3f} mA, saturated "
+        f"{m['saturated_fraction'] * 100:.2f} % of cycles"
+    )
     c = tm["compute_us"]
-    lines.append(f"  timing: compute p50 {c['p50']:.1f} us, p99 {c['p99']:.1f} us, "
-                 f"max {c['max']:.1f} us, overruns {tm['overruns']}")
+    lines.append(
+        f"  timing: compute p50 {c['p50']:.1f} us, p99 {c['p99']:.1f} us, "
+        f"max {c['max']:.1f} us, overruns {tm['overruns']}"
+    )
     for trip in s["trips"]:
         lines.append(f"  trip: {trip}")
     if s.get("stop_reason"):
@@ -113,21 +151,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress_ctx = None
     progress = None
-    if not args.json and sys.stderr.isatty() and duration * (
-            1.0 if plan.mode == "realtime" else 0.05) > 3.0:
+    if (
+        not args.json
+        and sys.stderr.isatty()
+        and duration * (1.0 if plan.mode == "realtime" else 0.05) > 3.0
+    ):
         from rich.progress import Progress
 
         progress_ctx = Progress(transient=True)
-        task = progress_ctx.add_task(f"{plan.name} ({plan.mode})", total=round(
-            duration * plan.experiment.rate_hz))
+        task = progress_ctx.add_task(
+            f"{plan.name} ({plan.mode})", total=round(duration * plan.experiment.rate_hz)
+        )
 
         def progress(done: int, total: int) -> None:
             progress_ctx.update(task, completed=done)
 
         progress_ctx.start()
     try:
-        result, path = execute(plan, seed=seed, duration_s=duration, progress=progress,
-                               on_runner=runners.append)
+        result, path = execute(
+            plan, seed=seed, duration_s=duration, progress=progress, on_runner=runners.append
+        )
     finally:
         if progress_ctx is not None:
             progress_ctx.stop()
@@ -135,14 +178,20 @@ def cmd_run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     s = summary(plan, result, path)
     if args.json:
-        print(json.dumps(s))
+        print(json.dumps(_finite(s), allow_nan=False))
     else:
         print(_human(s))
     return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    # heavy imports stay inside the commands: the log writer process re-imports this module
+    from ehs_bench.config import ConfigError
+
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # usage error (2, one line already printed) or --help (0)
+        return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
     handlers = {"run": cmd_run, "controllers": cmd_controllers}
     try:
         return handlers[args.command](args)
@@ -153,8 +202,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
         if os.environ.get("EHS_BENCH_DEBUG"):
             traceback.print_exc()
-        return _fail(EXIT_INTERNAL, f"internal error: {type(exc).__name__}: {exc} "
-                     "(set EHS_BENCH_DEBUG=1 for the traceback)")
+        return _fail(
+            EXIT_INTERNAL,
+            f"internal error: {type(exc).__name__}: {exc} "
+            "(set EHS_BENCH_DEBUG=1 for the traceback)",
+        )
 
 
 if __name__ == "__main__":

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -20,21 +22,38 @@ class ConfigError(Exception):
     """A config problem, already phrased for the user as 'FILE: KEY: what was expected'."""
 
 
-# -- YAML: floats as YAML 1.2 reads them (PyYAML would read 2.1e7 as a string), no duplicates --
+# -- YAML: scalars as the YAML 1.2 core schema reads them, no duplicate keys -------------------
+# PyYAML implements YAML 1.1: it reads 2.1e7 and -.5 as strings, 010 as 8, `no` as False and
+# 2024-01-01 as a date. The rig and experiment files are YAML 1.2: true/false only, decimal,
+# 0x and 0o integers, floats with or without a dot, .inf and .nan; anything else is a string.
 class _Loader(yaml.SafeLoader):
     pass
 
 
+_YAML11_ONLY = {
+    "tag:yaml.org,2002:bool",
+    "tag:yaml.org,2002:int",
+    "tag:yaml.org,2002:float",
+    "tag:yaml.org,2002:timestamp",
+    "tag:yaml.org,2002:value",
+}
 _Loader.yaml_implicit_resolvers = {
-    k: [r for r in v if r[0] != "tag:yaml.org,2002:float"]
+    k: [r for r in v if r[0] not in _YAML11_ONLY]
     for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
 _Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+# int before float: the float pattern also matches 123
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int",
+    re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$"),
+    list("-+0123456789"),
+)
+_Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(
-        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?
         |[-+]?\.(?:inf|Inf|INF)
         |\.(?:nan|NaN|NAN))$""",
         re.X,
@@ -43,11 +62,35 @@ _Loader.add_implicit_resolver(
 )
 
 
+def _construct_int(loader: _Loader, node: yaml.ScalarNode) -> int:
+    text = str(loader.construct_scalar(node))
+    digits = text.lstrip("+-")
+    sign = -1 if text.startswith("-") else 1
+    try:
+        if digits[:2] in ("0x", "0X"):
+            return sign * int(digits[2:], 16)
+        if digits[:2] in ("0o", "0O"):
+            return sign * int(digits[2:], 8)
+        return sign * int(digits, 10)
+    except ValueError:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"not an integer: {text!r}", node.start_mark
+        ) from None
+
+
 def _no_duplicates(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
     seen: set[Any] = set()
     for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor`; construct_mapping merges
+            continue
         key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
+        try:
+            duplicate = key in seen
+        except TypeError:
+            raise yaml.constructor.ConstructorError(
+                None, None, "a mapping key must be a scalar", key_node.start_mark
+            ) from None
+        if duplicate:
             raise yaml.constructor.ConstructorError(
                 None, None, f"duplicate key {key!r}", key_node.start_mark
             )
@@ -55,53 +98,181 @@ def _no_duplicates(loader: _Loader, node: yaml.MappingNode, deep: bool = False) 
     return loader.construct_mapping(node, deep=deep)
 
 
+_Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
-    """A YAML file's top-level mapping, or a ConfigError naming the file."""
+    """A YAML file's top-level mapping, or a ConfigError naming the file (and line)."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a YAML file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{path}: {where}invalid YAML: {problem}") from None
+    except yaml.reader.ReaderError as exc:
+        raise ConfigError(
+            f"{path}: invalid YAML: {exc.reason}: character #x{exc.character:04x} "
+            f"at offset {exc.position}"
+        ) from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = exc.problem or exc.context or "cannot parse"
+        raise ConfigError(f"{path}: {where}invalid YAML: {_one_line(problem)}") from None
+    except (yaml.YAMLError, ValueError, TypeError) as exc:  # e.g. `!!float abc`
+        raise ConfigError(f"{path}: invalid YAML: {_one_line(exc)}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level")
     return data
 
 
-def describe(exc: ValidationError, prefix: str = "") -> str:
-    """The first pydantic error as 'key.path: message', with a count of the others."""
-    errors = exc.errors()
-    first = errors[0]
-    loc = [str(p) for p in first["loc"] if not str(p).startswith("function-")]
-    # discriminated unions put the tag in the path; it is noise for the user
-    loc = [p for p in loc if p not in {"constant", "schedule", "sine", "step", "near_rectangular"}]
-    key = ".".join(filter(None, [prefix, *loc])) or "(top level)"
+# -- pydantic errors as 'key.path: message' ------------------------------------------------
+_NO_DATA = object()
+_MAPPING_TYPES = {"model_type", "model_attributes_type", "dict_type"}
+_KEY_IN_MESSAGE = re.compile(r"^([A-Za-z_][\w.]*): (.+)$", re.S)
+
+
+def _user_path(loc: tuple[Any, ...], data: Any, missing: bool) -> list[str]:
+    """The keys the user wrote, from a pydantic error location.
+
+    pydantic puts a union member's tag (`sine`, `str`, `function-after[...]`) into the location;
+    walking the data along it tells a key the user wrote from such a tag. A `missing` error's
+    last element is a key the user did not write, so it is kept.
+    """
+    out: list[str] = []
+    cur = data
+    for i, part in enumerate(loc):
+        if isinstance(cur, dict) and part in cur:
+            out.append(str(part))
+            cur = cur[part]
+        elif isinstance(cur, list) and isinstance(part, int) and -len(cur) <= part < len(cur):
+            out.append(str(part))
+            cur = cur[part]
+        elif missing and i == len(loc) - 1:
+            out.append(str(part))
+    return out
+
+
+def _members(annotation: Any) -> list[type[BaseModel]]:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    out: list[type[BaseModel]] = []
+    for arg in typing.get_args(annotation):
+        out += _members(arg)
+    return out
+
+
+def _model_at(model: type[BaseModel], keys: list[str], data: Any) -> type[BaseModel] | None:
+    """The config model that validates the block at `keys`, if there is exactly one."""
+    for key in keys:
+        field = model.model_fields.get(key)
+        data = data.get(key) if isinstance(data, dict) else None
+        if field is None:
+            return None
+        members = _members(field.annotation)
+        if len(members) > 1 and isinstance(data, dict):  # a discriminated union: by its tag
+            members = [
+                m
+                for m in members
+                if "kind" in m.model_fields
+                and data.get("kind") in typing.get_args(m.model_fields["kind"].annotation)
+            ]
+        if len(members) != 1:
+            return None
+        model = members[0]
+    return model
+
+
+def _unknown_key(model: type[BaseModel] | None, keys: list[str], data: Any) -> str:
+    parent = _model_at(model, keys[:-1], data) if model is not None and keys else None
+    if parent is None:
+        return "unknown key"
+    known = list(parent.model_fields)
+    close = difflib.get_close_matches(keys[-1], known, n=1)
+    if close:
+        return f"unknown key; did you mean {close[0]!r}?"
+    return f"unknown key; expected one of: {', '.join(known)}"
+
+
+def _got(value: Any) -> str:
+    text = repr(value)
+    return f" (got {text if len(text) <= 60 else text[:57] + '...'})"
+
+
+def describe(
+    exc: ValidationError,
+    prefix: str = "",
+    *,
+    model: type[BaseModel] | None = None,
+    data: Any = _NO_DATA,
+) -> str:
+    """The first problem as 'key.path: message', with a count of the others.
+
+    Give `data` (what was validated) so union tags are told from keys, and `model` so an
+    unknown key is answered with the known ones. A model validator names a key by starting its
+    message with it: ValueError("range_max: must be greater than range_min").
+    """
+    problems: dict[str, list[dict[str, Any]]] = {}
+    for err in exc.errors():
+        if data is _NO_DATA:
+            loc = [str(p) for p in err["loc"] if not str(p).startswith("function-")]
+        else:
+            loc = _user_path(err["loc"], data, err["type"] == "missing")
+        problems.setdefault(".".join(loc), []).append(err)
+    path, errs = next(iter(problems.items()))
+    keys = path.split(".") if path else []
+    first = errs[0]
+    kind = first["type"]
     msg = first["msg"].removeprefix("Value error, ")
-    if first["type"] == "extra_forbidden":
-        msg = "unknown key"
-    elif first["type"] == "missing":
+    if kind == "extra_forbidden":
+        msg = _unknown_key(model, keys, data)
+    elif kind == "missing":
         msg = "required key is missing"
-    elif "input" in first and first["type"] not in ("value_error",):
-        msg += f" (got {first['input']!r})"
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{key}: {msg}{more}"
+    elif kind in _MAPPING_TYPES:
+        msg = "expected a mapping of keys" + _got(first.get("input"))
+    elif kind == "union_tag_invalid":
+        ctx = first["ctx"]
+        disc = ctx["discriminator"].strip("'")
+        keys.append(disc)
+        msg = f"unknown {disc} {ctx['tag']!r}; expected one of {ctx['expected_tags']}"
+    elif kind == "union_tag_not_found":
+        if isinstance(first.get("input"), dict):
+            keys.append(first["ctx"]["discriminator"].strip("'"))
+            msg = "required key is missing"
+        else:
+            msg = "expected a mapping of keys" + _got(first.get("input"))
+    elif kind == "value_error":
+        named = _KEY_IN_MESSAGE.match(msg)
+        if named:
+            keys += named.group(1).split(".")
+            msg = named.group(2)
+    else:
+        if len(errs) > 1:  # one value against each member of a union: what would have done
+            wants = [e["msg"].removeprefix("Input should be ") for e in errs]
+            msg = "Input should be " + ", ".join(wants[:-1]) + " or " + wants[-1]
+        if "input" in first:
+            msg += _got(first["input"])
+    key = ".".join(filter(None, [prefix, *keys])) or "(top level)"
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return _one_line(f"{key}: {msg}{more}")
 
 
 def validate(model: type[BaseModel], data: Any, path: Path | str, prefix: str = "") -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(f"{path}: {describe(exc, prefix)}") from None
+        raise ConfigError(f"{path}: {describe(exc, prefix, model=model, data=data)}") from None
 
 
 # -- the rig -------------------------------------------------------------------------------
@@ -109,9 +280,9 @@ class RigConfig(Strict):
     """A rig: its bus, its devices, and (for a simulated rig) what stands behind the devices."""
 
     name: str = Field(description="rig name, recorded in logs and summaries")
-    description: str = ""
-    bus: BusConfig = Field(default_factory=BusConfig)
-    devices: DevicesConfig
+    description: str = Field(default="", description="free text")
+    bus: BusConfig = Field(default_factory=BusConfig, description="the CAN bus the bench opens")
+    devices: DevicesConfig = Field(description="valve amplifier, transducers, SYNC")
     max_rate_hz: float = Field(default=10000.0, gt=0, description="fastest control rate allowed")
     simulation: dict[str, Any] | None = Field(
         default=None,
@@ -134,9 +305,36 @@ class Rig:
         return self.simulation is not None
 
 
+def _check_simulation(sim: Any, path: Path) -> None:
+    """What the simulated target would refuse when the run starts, refused at load instead."""
+    from sim_target.config import build_load
+
+    plant = sim.plant
+    try:
+        plant.params()
+    except ValueError as exc:
+        raise ConfigError(f"{path}: simulation.plant: {_one_line(exc)}") from None
+    if not plant.stroke_min_m <= sim.initial_position_m <= plant.stroke_max_m:
+        raise ConfigError(
+            f"{path}: simulation.initial_position_m: {sim.initial_position_m} is outside the "
+            f"stroke [{plant.stroke_min_m}, {plant.stroke_max_m}]"
+        )
+    try:
+        build_load(sim.load)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: simulation.load: {_one_line(exc)}") from None
+
+
 def load_rig(path: Path | str) -> Rig:
     path = Path(path)
     cfg: RigConfig = validate(RigConfig, read_yaml(path), path)
+    from can.interfaces import VALID_INTERFACES
+
+    if cfg.bus.interface not in VALID_INTERFACES:
+        raise ConfigError(
+            f"{path}: bus.interface: unknown python-can interface {cfg.bus.interface!r}; "
+            f"known: {', '.join(sorted(VALID_INTERFACES))}"
+        )
     sim = None
     if cfg.simulation is not None:
         from sim_target.config import SimulationConfig
@@ -145,6 +343,7 @@ def load_rig(path: Path | str) -> Rig:
         for name in sim.noise.model_fields_set:
             if getattr(cfg.devices.sensors, name) is None and getattr(sim.noise, name) > 0:
                 raise ConfigError(f"{path}: simulation.noise.{name}: no such sensor in devices")
+        _check_simulation(sim, path)
     elif cfg.bus.interface in ("ehs_loopback", "virtual"):
         raise ConfigError(
             f"{path}: bus.interface: '{cfg.bus.interface}' is an in-process bus, but the rig has "
@@ -155,6 +354,8 @@ def load_rig(path: Path | str) -> Rig:
 
 # -- the experiment ------------------------------------------------------------------------
 class ControllerChoice(Strict):
+    """Which controller runs, and its gains (see `ehs-bench controllers`)."""
+
     name: str = Field(default="pi_ff", description="a name from `ehs-bench controllers`")
     gains: dict[str, Any] = Field(
         default_factory=dict, description="the controller's gains; omitted ones take defaults"
@@ -162,33 +363,44 @@ class ControllerChoice(Strict):
 
 
 class LogConfig(Strict):
+    """Where and how the run's MCAP log is written."""
+
     dir: str = Field(default="logs", description="run output folder, relative to the cwd")
     frames: bool = Field(default=True, description="record every CAN frame on /can/frames")
     chunk_kib: int = Field(default=1024, ge=16, description="MCAP chunk size [KiB]")
-    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    compression: Literal["zstd", "lz4", "none"] = Field(
+        default="zstd", description="chunk compression"
+    )
 
 
 class ExperimentConfig(Strict):
     """One run: which rig, which controller and gains, which reference, how long, how fast."""
 
     name: str | None = Field(default=None, description="defaults to the file's stem")
-    description: str = ""
+    description: str = Field(default="", description="free text, recorded in the log")
     rig: str = Field(description="rig YAML, relative to this file")
-    controller: ControllerChoice = Field(default_factory=ControllerChoice)
-    reference: ReferenceConfig
-    duration_s: float = Field(gt=0, description="run length [s]")
-    rate_hz: float = Field(default=1000.0, gt=0, description="control rate [Hz]")
+    controller: ControllerChoice = Field(
+        default_factory=ControllerChoice, description="controller name and gains"
+    )
+    reference: ReferenceConfig = Field(description="the position setpoint; `kind` selects it")
+    duration_s: float = Field(gt=0, allow_inf_nan=False, description="run length [s]")
+    rate_hz: float = Field(
+        default=1000.0, gt=0, allow_inf_nan=False, description="control rate [Hz]"
+    )
     mode: Literal["auto", "lockstep", "realtime"] = Field(
         default="auto", description="auto: lockstep on a simulated rig, realtime on hardware"
     )
     seed: int = Field(default=0, ge=0, description="seeds the simulated sensor noise")
-    log: LogConfig = Field(default_factory=LogConfig)
+    log: LogConfig = Field(default_factory=LogConfig, description="MCAP log options")
 
     @model_validator(mode="after")
     def _whole_cycles(self) -> ExperimentConfig:
         n = self.duration_s * self.rate_hz
-        if not math.isclose(n, round(n), rel_tol=0, abs_tol=1e-6):
-            raise ValueError("duration_s x rate_hz must be a whole number of cycles")
+        if not math.isclose(n, round(n), rel_tol=0, abs_tol=1e-6) or round(n) < 1:
+            raise ValueError(
+                f"duration_s: {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {n:g} "
+                "cycles; expected a whole number of cycles, at least one"
+            )
         return self
 
     @property

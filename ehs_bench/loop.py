@@ -155,6 +155,7 @@ class Runner:
                     drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
                 drv.end_cycle()
                 pa_v, pb_v = pa.value, pb.value
+                stale_flags = [not c.fresh for c in clients]
                 meas = Measurement(
                     lvdt.value,
                     pa_v,
@@ -163,7 +164,7 @@ class Runner:
                     ps.value if ps is not None else nan,
                     cell.value if cell is not None else nan,
                     valve.actual_ma,
-                    tuple(name for name, c in sensor_items if not c.fresh),
+                    tuple(n for n, c in sensor_items if not c.fresh) if any(stale_flags) else (),
                 )
                 # update
                 r = ref_of(t)
@@ -206,7 +207,7 @@ class Runner:
                             meas.supply_pressure_pa,
                             meas.force_n,
                             meas.valve_current_ma,
-                            *[not c.fresh for c in clients],
+                            *stale_flags,
                             u_req,
                             u_app,
                             sat,

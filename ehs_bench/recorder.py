@@ -144,117 +144,130 @@ EVENT_SCHEMA = {
 }
 
 
+def _payloads(layout: CycleLayout) -> dict[str, Any]:
+    """Encoders from the loop's tuples to JSON bytes, as %-templates (a third of json.dumps)."""
+    template, bool_idx = layout.template()
+    timing_t = (
+        '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,"skipped_cycles":%d}'
+    )
+    frame_t = (
+        '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",'
+        '"extended":%s,"remote":%s,"error":%s}'
+    )
+    b = {True: "true", False: "false"}
+
+    def frame(
+        ts: float, cob: int, tx: bool, dlc: int, data: bytes, ext: bool, rtr: bool, err: bool
+    ) -> bytes:
+        return (
+            frame_t % (ts, cob, "tx" if tx else "rx", dlc, data.hex(), b[ext], b[rtr], b[err])
+        ).encode()
+
+    def cycle(values: tuple) -> bytes:
+        if math.isfinite(sum(values)):  # fast path; NaN/inf go through json as null
+            vals = list(values)
+            for i in bool_idx:
+                vals[i] = b[vals[i]]
+            return (template % tuple(vals)).encode()
+        return json.dumps(layout.nest(values), separators=(",", ":")).encode()
+
+    def timing(values: tuple) -> bytes:
+        return (timing_t % values).encode()
+
+    def event(ev: dict) -> bytes:
+        return json.dumps(ev, separators=(",", ":"), default=str).encode()
+
+    return {"frame": frame, "cycle": cycle, "timing": timing, "event": event}
+
+
 def _writer_main(
     path: str, layout: CycleLayout, metadata: dict, compression: str, chunk_size: int, conn: Any
 ) -> None:
-    """The writer process: receive batches until 'close' or the pipe closes, then finalise."""
+    """The writer process: receive batches until 'close' or the pipe closes, then finalise.
+
+    Writes through the Foxglove SDK's MCAP writer (Rust): about 1 us a message against 3.4 us
+    for the pure-Python mcap writer, which made the log the bench's bottleneck
+    (benchmarks/bench_run.py measures both).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the loop handles Ctrl-C and closes us
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    from mcap.writer import CompressionType, Writer
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
     import ehs_bench
 
-    comp = {
-        "zstd": CompressionType.ZSTD,
-        "lz4": CompressionType.LZ4,
-        "none": CompressionType.NONE,
-    }[compression]
+    ctx = foxglove.Context()
+    options = MCAPWriteOptions(
+        compression={"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[
+            compression
+        ],
+        chunk_size=chunk_size,
+        profile="ehs-bench",
+    )
     try:
-        f = open(path, "wb")  # noqa: SIM115 - closed in the finally below
-    except OSError as exc:
-        conn.send(("error", f"cannot create {path}: {exc.strerror}"))
+        writer = foxglove.open_mcap(path, context=ctx, writer_options=options)
+    except Exception as exc:  # noqa: BLE001 - reported to the loop, which names the path
+        conn.send(("error", f"cannot create {path}: {exc}"))
         return
-    with f:
-        w = Writer(f, chunk_size=chunk_size, compression=comp)
-        w.start(profile="", library=f"ehs-bench {ehs_bench.__version__}")
 
-        def channel(topic: str, schema: dict) -> int:
-            sid = w.register_schema(
+    def channel(topic: str, schema: dict) -> Any:
+        ch = foxglove.Channel(
+            topic,
+            schema=foxglove.Schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            return w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-
-        c_frames = channel(TOPIC_FRAMES, FRAME_SCHEMA)
-        c_cycle = channel(TOPIC_CYCLE, layout.json_schema())
-        c_timing = channel(TOPIC_TIMING, TIMING_SCHEMA)
-        c_events = channel(TOPIC_EVENTS, EVENT_SCHEMA)
-        for name, data in metadata.items():
-            w.add_metadata(name, data)
-        add = w.add_message
-        template, bool_idx = layout.template()
-        timing_t = (
-            '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,"skipped_cycles":%d}'
+            ),
+            message_encoding="json",
+            context=ctx,
         )
-        frame_t = (
-            '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",'
-            '"extended":%s,"remote":%s,"error":%s}'
-        )
-        b = {True: "true", False: "false"}
-        topics = {
-            TOPIC_FRAMES: c_frames,
-            TOPIC_CYCLE: c_cycle,
-            TOPIC_TIMING: c_timing,
-            TOPIC_EVENTS: c_events,
-        }
-        seq = dict.fromkeys(topics.values(), 0)
+        # Channel.log type-checks every message in Python; its native `base.log` takes bytes
+        # as they are and is twice as fast. Fall back to the public method if that changes.
+        base = getattr(ch, "base", None)
+        if base is not None and hasattr(base, "log"):
+            return lambda data, log_time: base.log(data, log_time, None)
+        return lambda data, log_time: ch.log(data, log_time=log_time)
 
-        def write_batch(frames: list, cycles: list, timings: list, events: list) -> None:
-            n = seq[c_frames]
-            for ts, cob, tx, dlc, data, ext, rtr, err in frames:
-                ns = int(ts * 1e9)
-                payload = frame_t % (
-                    ts,
-                    cob,
-                    "tx" if tx else "rx",
-                    dlc,
-                    data.hex(),
-                    b[ext],
-                    b[rtr],
-                    b[err],
-                )
-                add(c_frames, ns, payload.encode(), ns, n)
-                n += 1
-            seq[c_frames] = n
-            for ns, values in cycles:
-                if math.isfinite(sum(values)):
-                    vals = list(values)
-                    for i in bool_idx:
-                        vals[i] = b[vals[i]]
-                    payload = template % tuple(vals)
-                else:
-                    payload = json.dumps(layout.nest(values), separators=(",", ":"))
-                add(c_cycle, ns, payload.encode(), ns, values[1])
-            seq[c_cycle] += len(cycles)
-            for ns, values in timings:
-                add(c_timing, ns, (timing_t % values).encode(), ns, values[1])
-            seq[c_timing] += len(timings)
-            for ns, ev in events:
-                add(
-                    c_events,
-                    ns,
-                    json.dumps(ev, separators=(",", ":"), default=str).encode(),
-                    ns,
-                    seq[c_events],
-                )
-                seq[c_events] += 1
+    frames_ch = channel(TOPIC_FRAMES, FRAME_SCHEMA)
+    cycle_ch = channel(TOPIC_CYCLE, layout.json_schema())
+    timing_ch = channel(TOPIC_TIMING, TIMING_SCHEMA)
+    events_ch = channel(TOPIC_EVENTS, EVENT_SCHEMA)
+    writer.write_metadata("writer", {"library": f"ehs-bench {ehs_bench.__version__}"})
+    for name, data in metadata.items():
+        writer.write_metadata(name, data)
+    enc = _payloads(layout)
+    counts = dict.fromkeys((TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
 
-        conn.send(("ready",))
-        try:
-            while True:
-                try:
-                    msg = conn.recv()
-                except (EOFError, OSError):
-                    break  # the loop's process is gone: finalise what we have
-                if msg[0] == "batch":
-                    write_batch(*msg[1:])
-                elif msg[0] == "metadata":
-                    w.add_metadata(msg[1], msg[2])
-                elif msg[0] == "close":
-                    break
-        finally:
-            w.finish()
+    def write_batch(frames: list, cycles: list, timings: list, events: list) -> None:
+        frame, cycle, timing, event = enc["frame"], enc["cycle"], enc["timing"], enc["event"]
+        for f in frames:
+            frames_ch(frame(*f), int(f[0] * 1e9))
+        for ns, values in cycles:
+            cycle_ch(cycle(values), ns)
+        for ns, values in timings:
+            timing_ch(timing(values), ns)
+        for ns, ev in events:
+            events_ch(event(ev), ns)
+        counts[TOPIC_FRAMES] += len(frames)
+        counts[TOPIC_CYCLE] += len(cycles)
+        counts[TOPIC_TIMING] += len(timings)
+        counts[TOPIC_EVENTS] += len(events)
+
+    conn.send(("ready",))
     try:
-        conn.send(("done", {topic: seq[c] for topic, c in topics.items()}))
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break  # the loop's process is gone: finalise what we have
+            if msg[0] == "batch":
+                write_batch(*msg[1:])
+            elif msg[0] == "metadata":
+                writer.write_metadata(msg[1], msg[2])
+            elif msg[0] == "close":
+                break
+    finally:
+        writer.close()
+    try:
+        conn.send(("done", counts))
     except OSError:
         pass
 

@@ -1,0 +1,148 @@
+"""How fast the bench runs in lockstep, and where a cycle's time goes.
+
+Run: .venv/bin/python benchmarks/bench_run.py [--repeat N]
+
+Prints, for the quickstart (rig A, PI+FF, 5 s at 1 kHz), simulated seconds per wall second:
+  full      the CLI's path: ehs_loopback bus, MCAP writer process, every frame logged
+  no-log    the same loop without a recorder (baseline: the loop's own cost)
+  virtual   no-log over python-can's `virtual` bus instead of ehs_loopback
+  writer    the writer process's encoding + MCAP writing alone, fed recorded batches
+and the ratios between them. Best of N repeats (the machine is noisy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from drivers.rig import RigDrivers  # noqa: E402
+from ehs_bench.bench import execute, open_bus, plan_run  # noqa: E402
+from ehs_bench.config import load_experiment, load_rig  # noqa: E402
+from ehs_bench.controllers import ControlContext  # noqa: E402
+from ehs_bench.loop import Runner, cycle_layout  # noqa: E402
+from ehs_bench.pacing import LockstepPacer  # noqa: E402
+from ehs_bench.recorder import _writer_main  # noqa: E402
+from ehs_bench.references import build_reference  # noqa: E402
+from sim_target.target import TRUTH_KEYS, SimTarget  # noqa: E402
+
+EXP = ROOT / "configs" / "experiments" / "quickstart.yaml"
+
+
+class _Capture:
+    """Stands in for the Recorder: keeps the tuples, for feeding the writer alone."""
+
+    def __init__(self) -> None:
+        self.frames: list = []
+        self.cycles: list = []
+        self.timings: list = []
+
+    def frame(self, msg, is_tx):
+        self.frames.append((msg.timestamp, msg.arbitration_id, is_tx, msg.dlc, bytes(msg.data),
+                            msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame))
+
+    def cycle(self, ns, values):
+        self.cycles.append((ns, values))
+
+    def timing(self, ns, values):
+        self.timings.append((ns, values))
+
+    def event(self, *a, **k):
+        pass
+
+    def flush(self):
+        pass
+
+
+def loop_only(plan, interface: str, capture: _Capture | None = None) -> float:
+    rig = plan.rig
+    if interface != rig.config.bus.interface:
+        bus_cfg = rig.config.bus.model_copy(update={"interface": interface})
+        rig = type(rig)(rig.config.model_copy(update={"bus": bus_cfg}), rig.path, rig.simulation)
+    bus, tbus = open_bus(rig, "lockstep"), open_bus(rig, "lockstep")
+    try:
+        limit = rig.config.devices.valve.current_limit_ma
+        target = SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0)
+        ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit))
+        drv = RigDrivers(bus, rig.config.devices, tap=capture.frame if capture else None)
+        runner = Runner(drv, ctl, build_reference(plan.experiment.reference),
+                        period_s=plan.period_s, n_slots=plan.experiment.n_cycles,
+                        current_limit_ma=limit, pacer=LockstepPacer(), target=target,
+                        recorder=capture)
+        t = time.perf_counter()
+        runner.run()
+        return time.perf_counter() - t
+    finally:
+        bus.shutdown()
+        tbus.shutdown()
+
+
+def writer_only(plan, capture: _Capture, path: Path) -> float:
+    ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, 20.0))
+    layout = cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
+    per = len(capture.frames) // max(1, len(capture.cycles))
+    batches = [
+        ("batch", capture.frames[i * per:(i + 100) * per], capture.cycles[i:i + 100],
+         capture.timings[i:i + 100], [])
+        for i in range(0, len(capture.cycles), 100)
+    ]
+
+    class Conn:
+        def __init__(self):
+            self.it = iter(batches)
+
+        def recv(self):
+            try:
+                return next(self.it)
+            except StopIteration:
+                raise EOFError from None
+
+        def send(self, _):
+            pass
+
+    path.unlink(missing_ok=True)
+    t = time.perf_counter()
+    _writer_main(str(path), layout, {}, "zstd", 1 << 20, Conn())
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    exp, rig_path = load_experiment(EXP)
+    plan = plan_run(exp, EXP, load_rig(rig_path))
+    sim_s = exp.duration_s
+    best: dict[str, float] = {}
+
+    def keep(name: str, wall: float) -> None:
+        best[name] = min(best.get(name, float("inf")), wall)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = plan_run(exp, EXP, load_rig(rig_path), out_dir=Path(tmp))
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            result, _ = execute(plan, seed=0, duration_s=sim_s)
+            keep("full (process)", time.perf_counter() - t)
+            keep("full", result.wall_s)
+            keep("no-log", loop_only(plan, "ehs_loopback"))
+            keep("virtual", loop_only(plan, "virtual"))
+            cap = _Capture()
+            keep("no-log+tap", loop_only(plan, "ehs_loopback", cap))
+            keep("writer", writer_only(plan, cap, Path(tmp) / "w.mcap"))
+    print(f"quickstart: {exp.n_cycles} cycles, {sim_s:g} s simulated; best of {args.repeat}")
+    print(f"{'path':16s} {'wall s':>8s} {'sim s/wall s':>13s} {'us/cycle':>9s}")
+    for name, wall in best.items():
+        print(f"{name:16s} {wall:8.3f} {sim_s / wall:13.1f} {wall / exp.n_cycles * 1e6:9.1f}")
+    print(f"ehs_loopback vs virtual (no-log): {best['virtual'] / best['no-log']:.2f}x faster")
+    print(f"full loop vs no-log loop: {best['full'] / best['no-log']:.2f}x the time")
+    print("full (process) includes starting and finalising the writer process; full is the loop")
+
+
+if __name__ == "__main__":
+    main()
