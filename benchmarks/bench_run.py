@@ -27,7 +27,7 @@ from ehs_bench.config import load_experiment, load_rig  # noqa: E402
 from ehs_bench.controllers import ControlContext  # noqa: E402
 from ehs_bench.loop import Runner, cycle_layout  # noqa: E402
 from ehs_bench.pacing import LockstepPacer  # noqa: E402
-from ehs_bench.recorder import _writer_main  # noqa: E402
+from ehs_bench.recorder import _writer_main, frame_record  # noqa: E402
 from ehs_bench.references import build_reference  # noqa: E402
 from sim_target.target import TRUTH_KEYS, SimTarget  # noqa: E402
 
@@ -43,8 +43,7 @@ class _Capture:
         self.timings: list = []
 
     def frame(self, msg, is_tx):
-        self.frames.append((msg.timestamp, msg.arbitration_id, is_tx, msg.dlc, bytes(msg.data),
-                            msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame))
+        self.frames.append(frame_record(msg, is_tx))
 
     def cycle(self, ns, values):
         self.cycles.append((ns, values))
@@ -70,10 +69,17 @@ def loop_only(plan, interface: str, capture: _Capture | None = None) -> float:
         target = SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0)
         ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit))
         drv = RigDrivers(bus, rig.config.devices, tap=capture.frame if capture else None)
-        runner = Runner(drv, ctl, build_reference(plan.experiment.reference),
-                        period_s=plan.period_s, n_slots=plan.experiment.n_cycles,
-                        current_limit_ma=limit, pacer=LockstepPacer(), target=target,
-                        recorder=capture)
+        runner = Runner(
+            drv,
+            ctl,
+            build_reference(plan.experiment.reference),
+            period_s=plan.period_s,
+            n_slots=plan.experiment.n_cycles,
+            current_limit_ma=limit,
+            pacer=LockstepPacer(),
+            target=target,
+            recorder=capture,
+        )
         t = time.perf_counter()
         runner.run()
         return time.perf_counter() - t
@@ -87,8 +93,13 @@ def writer_only(plan, capture: _Capture, path: Path) -> float:
     layout = cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
     per = len(capture.frames) // max(1, len(capture.cycles))
     batches = [
-        ("batch", capture.frames[i * per:(i + 100) * per], capture.cycles[i:i + 100],
-         capture.timings[i:i + 100], [])
+        (
+            "batch",
+            capture.frames[i * per : (i + 100) * per],
+            capture.cycles[i : i + 100],
+            capture.timings[i : i + 100],
+            [],
+        )
         for i in range(0, len(capture.cycles), 100)
     ]
 

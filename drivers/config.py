@@ -40,7 +40,7 @@ class SensorConfig(Strict):
     @model_validator(mode="after")
     def _range(self) -> SensorConfig:
         if not self.range_max > self.range_min:
-            raise ValueError("range_max must be greater than range_min")
+            raise ValueError("range_max: must be greater than range_min")
         return self
 
     @property
@@ -81,7 +81,9 @@ class ValveConfig(Strict):
     @model_validator(mode="after")
     def _limit(self) -> ValveConfig:
         if self.current_limit_ma > 2 * self.rated_current_ma:
-            raise ValueError("current_limit_ma exceeds the INT16 setpoint's reach (2 x rated)")
+            raise ValueError(
+                "current_limit_ma: exceeds the INT16 setpoint's reach (2 x rated_current_ma)"
+            )
         return self
 
     @property
@@ -104,14 +106,14 @@ class DevicesConfig(Strict):
 
     @model_validator(mode="after")
     def _unique_ids(self) -> DevicesConfig:
-        ids: dict[int, str] = {self.sync_cob_id: "sync"}
+        ids: dict[int, str] = {self.sync_cob_id: "sync_cob_id"}
         pairs = [
-            ("valve setpoint", self.valve.rpdo_cob_id),
-            ("valve status", self.valve.tpdo_cob_id),
+            ("valve.setpoint_cob_id", self.valve.rpdo_cob_id),
+            ("valve.status_cob_id", self.valve.tpdo_cob_id),
         ]
-        pairs += [(name, s.tpdo_cob_id) for name, s in self.sensors.present().items()]
-        for name, cob in pairs:
+        pairs += [(f"sensors.{n}.cob_id", s.tpdo_cob_id) for n, s in self.sensors.present().items()]
+        for key, cob in pairs:
             if cob in ids:
-                raise ValueError(f"COB-id 0x{cob:03X} used by both {ids[cob]} and {name}")
-            ids[cob] = name
+                raise ValueError(f"{key}: COB-id 0x{cob:03X} is already used by {ids[cob]}")
+            ids[cob] = key
         return self

@@ -107,6 +107,11 @@ class RigDrivers:
                 break
         self.drain()
 
+    def silent(self) -> list[str]:
+        """Devices that have not sent one valid frame yet."""
+        names = [*self.sensors, "valve"]
+        return [n for n, c in zip(names, self.clients, strict=True) if c.frames == 0]
+
     def end_cycle(self) -> None:
         for c in self.clients:
             c.end_cycle()

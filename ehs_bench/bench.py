@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import platform
 import subprocess
 import time
@@ -49,6 +50,7 @@ def plan_run(
     *,
     controller: str | None = None,
     out_dir: Path | None = None,
+    mode_flag: bool = False,
 ) -> Plan:
     """Check that the pieces fit together; ConfigError names the file and key if not."""
     ctl_name = controller or experiment.controller.name
@@ -64,18 +66,15 @@ def plan_run(
     if mode == "auto":
         mode = "lockstep" if rig.simulated else "realtime"
     if mode == "lockstep" and not rig.simulated:
+        where = "--mode" if mode_flag else f"{experiment_path}: mode"
         raise ConfigError(
-            f"{experiment_path}: mode: lockstep needs a simulated rig; {rig.path} has no "
-            "`simulation` block"
+            f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
     if experiment.rate_hz > rig.config.max_rate_hz:
         raise ConfigError(
             f"{experiment_path}: rate_hz: {experiment.rate_hz} exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
-    limit = rig.config.devices.valve.current_limit_ma
-    if limit > 2 * rig.config.devices.valve.rated_current_ma:
-        raise ConfigError(f"{rig.path}: devices.valve.current_limit_ma: beyond 2 x rated")
     name = experiment.name or experiment_path.stem
     return Plan(
         experiment,
@@ -194,8 +193,6 @@ def execute(
     limit = rig.config.devices.valve.current_limit_ma
     controller = plan.controller_cls(plan.gains, ControlContext(period, limit))
     reference = build_reference(exp.reference)
-    plan.out_dir.mkdir(parents=True, exist_ok=True)
-    path = log_path(plan, seed)
     realtime = plan.mode == "realtime"
 
     bus = open_bus(rig, plan.mode)
@@ -213,6 +210,8 @@ def execute(
             truth_keys = TRUTH_KEYS
         sensor_names = list(rig.config.devices.sensors.present())
         layout = cycle_layout(sensor_names, controller, truth_keys)
+        plan.out_dir.mkdir(parents=True, exist_ok=True)
+        path = log_path(plan, seed)
         recorder = Recorder(
             path,
             layout,
@@ -256,8 +255,19 @@ def execute(
     return result, path
 
 
+def finite(value: Any) -> Any:
+    """`value` with NaN and infinities as None: strict JSON has no NaN (a run of 0 cycles)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    return value
+
+
 def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
-    """The run's JSON summary, as `ehs-bench run --json` prints it."""
+    """The run's JSON summary, as `ehs-bench run --json` prints it (NaN as null)."""
     out: dict[str, Any] = {
         "status": result.status,
         "controller": plan.controller_cls.name,
@@ -277,4 +287,4 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
         out["stop_reason"] = result.stop_reason
     out["counters"] = result.counters
     out["log"] = str(path)
-    return out
+    return finite(out)

@@ -33,6 +33,27 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, metavar="DIR", help="log folder (default: logs/)")
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sub.add_parser("controllers", help="list the controllers a run can name")
+    s = sub.add_parser(
+        "sim-serve", help="serve a simulated rig to benches in other processes (python-can-remote)"
+    )
+    s.add_argument("rig", type=Path, help="simulated rig YAML")
+    s.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    s.add_argument("--port", type=int, default=54701, help="TCP port (default 54701)")
+    s.add_argument(
+        "--rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="the benches' control rate: the plant advances in periods of 1/HZ",
+    )
+    s.add_argument("--seed", type=int, default=0, metavar="N", help="sensor-noise seed")
+    s.add_argument(
+        "--reset-after",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="a SYNC after S seconds of silence starts a new run from rest",
+    )
     return p
 
 
@@ -40,17 +61,6 @@ def _fail(code: int, message: str) -> int:
     one_line = " ".join(str(message).split())  # the contract: one line on stderr
     print(f"ehs-bench: error: {one_line}", file=sys.stderr)
     return code
-
-
-def _finite(value: Any) -> Any:
-    """`value` with NaN and infinities as None: strict JSON has no NaN (a run of 0 cycles)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _check_out_dir(out: Path, where: str) -> None:
@@ -90,7 +100,14 @@ def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
         where = "--rig" if args.rig else f"{args.experiment}: rig"
         raise ConfigError(f"{where}: {rig_file}: file not found")
     rig = load_rig(rig_file)
-    plan = plan_run(exp, args.experiment, rig, controller=args.controller, out_dir=args.out)
+    plan = plan_run(
+        exp,
+        args.experiment,
+        rig,
+        controller=args.controller,
+        out_dir=args.out,
+        mode_flag=bool(args.mode),
+    )
     duration = exp.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
@@ -107,28 +124,33 @@ def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
     return plan, duration, seed
 
 
+def _num(value: float | None, scale: float = 1.0, fmt: str = ".4f") -> str:
+    return "n/a" if value is None else format(value * scale, fmt)
+
+
 def _human(s: dict[str, Any]) -> str:
     m, tm = s["metrics"], s["timing"]
     lines = [
         f"{s['status']}: {s['controller']} on {s['rig']} ({s['mode']}, {s['rate_hz']:g} Hz), "
         f"{s['n_cycles']} cycles, {s['duration_s']:g} s in {s['wall_s']:.2f} s wall",
-        f"  error (measured - reference): rms {m['rms_error_m'] * 1e3:.4f} mm, "
-        f"max {m['max_abs_error_m'] * 1e3:.4f} mm, mean {m['mean_abs_error_m'] * 1e3:.4f} mm",
+        f"  error (measured - reference): rms {_num(m['rms_error_m'], 1e3)} mm, "
+        f"max {_num(m['max_abs_error_m'], 1e3)} mm, mean {_num(m['mean_abs_error_m'], 1e3)} mm",
     ]
     if "metrics_true" in s:
         mt = s["metrics_true"]
         lines.append(
-            f"  error (true position):        rms {mt['rms_error_m'] * 1e3:.4f} mm, "
-            f"max {mt['max_abs_error_m'] * 1e3:.4f} mm"
+            f"  error (true position):        rms {_num(mt['rms_error_m'], 1e3)} mm, "
+            f"max {_num(mt['max_abs_error_m'], 1e3)} mm"
         )
     lines.append(
-        f"  current: max |u| {m['max_abs_current_ma']:.3f} mA, saturated "
-        f"{m['saturated_fraction'] * 100:.2f} % of cycles"
+        f"  current: max |u| {_num(m['max_abs_current_ma'], fmt='.3f')} mA, saturated "
+        f"{_num(m['saturated_fraction'], 100, '.2f')} % of cycles"
     )
     c = tm["compute_us"]
     lines.append(
-        f"  timing: compute p50 {c['p50']:.1f} us, p99 {c['p99']:.1f} us, "
-        f"max {c['max']:.1f} us, overruns {tm['overruns']}"
+        f"  timing: compute p50 {_num(c['p50'], fmt='.1f')} us, p99 {_num(c['p99'], fmt='.1f')} "
+        f"us, max {_num(c['max'], fmt='.1f')} us, overruns {tm['overruns']}, skipped "
+        f"{tm.get('skipped_cycles', 0)}"
     )
     for trip in s["trips"]:
         lines.append(f"  trip: {trip}")
@@ -178,10 +200,56 @@ def cmd_run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     s = summary(plan, result, path)
     if args.json:
-        print(json.dumps(_finite(s), allow_nan=False))
+        print(json.dumps(s, allow_nan=False))
     else:
         print(_human(s))
     return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
+
+
+def cmd_sim_serve(args: argparse.Namespace) -> int:
+    import threading
+
+    from ehs_bench.config import ConfigError, load_rig
+
+    rig = load_rig(args.rig)
+    if not rig.simulated:
+        raise ConfigError(f"{args.rig}: simulation: a rig to serve needs a `simulation` block")
+    if not 0 < args.port < 65536:
+        raise ConfigError(f"--port: expected 1..65535, got {args.port}")
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise ConfigError(f"--rate: expected a positive rate in Hz, got {args.rate}")
+    from sim_target.serve import serve
+
+    stop, ready = threading.Event(), threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    threading.Thread(
+        target=lambda: (
+            ready.wait()
+            and print(
+                f"serving {rig.config.name} on ws://{args.host}:{args.port}/ "
+                f"(rate {args.rate:g} Hz); stop with Ctrl-C",
+                flush=True,
+            )
+        ),
+        daemon=True,
+    ).start()
+    try:
+        serve(
+            rig,
+            host=args.host,
+            port=args.port,
+            rate_hz=args.rate,
+            seed=args.seed,
+            reset_after_s=args.reset_after,
+            stop=stop,
+            ready=ready,
+        )
+    except OSError as exc:
+        raise ConfigError(
+            f"--port: cannot listen on {args.host}:{args.port}: {exc.strerror}"
+        ) from None
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -192,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # usage error (2, one line already printed) or --help (0)
         return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
-    handlers = {"run": cmd_run, "controllers": cmd_controllers}
+    handlers = {"run": cmd_run, "controllers": cmd_controllers, "sim-serve": cmd_sim_serve}
     try:
         return handlers[args.command](args)
     except ConfigError as exc:

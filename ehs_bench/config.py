@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 import typing
 from dataclasses import dataclass
@@ -164,12 +165,13 @@ def _user_path(loc: tuple[Any, ...], data: Any, missing: bool) -> list[str]:
     return out
 
 
-def _members(annotation: Any) -> list[type[BaseModel]]:
+def models_in(annotation: Any) -> list[type[BaseModel]]:
+    """The config models an annotation can hold (a model, or the members of a union)."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return [annotation]
     out: list[type[BaseModel]] = []
     for arg in typing.get_args(annotation):
-        out += _members(arg)
+        out += models_in(arg)
     return out
 
 
@@ -180,7 +182,7 @@ def _model_at(model: type[BaseModel], keys: list[str], data: Any) -> type[BaseMo
         data = data.get(key) if isinstance(data, dict) else None
         if field is None:
             return None
-        members = _members(field.annotation)
+        members = models_in(field.annotation)
         if len(members) > 1 and isinstance(data, dict):  # a discriminated union: by its tag
             members = [
                 m
@@ -279,6 +281,11 @@ def validate(model: type[BaseModel], data: Any, path: Path | str, prefix: str = 
 class RigConfig(Strict):
     """A rig: its bus, its devices, and (for a simulated rig) what stands behind the devices."""
 
+    extends: str | None = Field(
+        default=None,
+        description="a rig file (relative to this one) whose keys this file overrides; "
+        "a key set to null removes the base's",
+    )
     name: str = Field(description="rig name, recorded in logs and summaries")
     description: str = Field(default="", description="free text")
     bus: BusConfig = Field(default_factory=BusConfig, description="the CAN bus the bench opens")
@@ -305,6 +312,9 @@ class Rig:
         return self.simulation is not None
 
 
+RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83 imaginary)
+
+
 def _check_simulation(sim: Any, path: Path) -> None:
     """What the simulated target would refuse when the run starts, refused at load instead."""
     from sim_target.config import build_load
@@ -319,15 +329,52 @@ def _check_simulation(sim: Any, path: Path) -> None:
             f"{path}: simulation.initial_position_m: {sim.initial_position_m} is outside the "
             f"stroke [{plant.stroke_min_m}, {plant.stroke_max_m}]"
         )
+    rate = sim.fastest_rate()
+    if rate * sim.max_step_s > RK4_STABLE:
+        raise ConfigError(
+            f"{path}: simulation.max_step_s: {sim.max_step_s:g} s is too long for RK4 on this "
+            f"plant (fastest mode {rate:.0f} 1/s); use at most {RK4_STABLE / rate:.3g} s"
+        )
     try:
         build_load(sim.load)
     except ValueError as exc:
         raise ConfigError(f"{path}: simulation.load: {_one_line(exc)}") from None
 
 
+def _overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """`top` over `base`, mapping by mapping; a None in `top` removes the key."""
+    out = dict(base)
+    for key, value in top.items():
+        if value is None:
+            out.pop(key, None)
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _overlay(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_rig_yaml(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A rig file's mapping with its `extends` chain resolved."""
+    data = read_yaml(path)
+    base = data.get("extends")
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends: expected a file name, got {_got(base)}")
+    base_path = Path(os.path.normpath(path.parent / base))
+    if base_path.resolve() in {p.resolve() for p in (*_chain, path)}:
+        raise ConfigError(f"{path}: extends: {base_path} extends itself (a cycle)")
+    if not base_path.exists():
+        raise ConfigError(f"{path}: extends: {base_path}: file not found")
+    merged = _overlay(read_rig_yaml(base_path, (*_chain, path)), data)
+    merged["extends"] = str(base_path)
+    return merged
+
+
 def load_rig(path: Path | str) -> Rig:
     path = Path(path)
-    cfg: RigConfig = validate(RigConfig, read_yaml(path), path)
+    cfg: RigConfig = validate(RigConfig, read_rig_yaml(path), path)
     from can.interfaces import VALID_INTERFACES
 
     if cfg.bus.interface not in VALID_INTERFACES:
@@ -412,4 +459,4 @@ def load_experiment(path: Path | str) -> tuple[ExperimentConfig, Path]:
     """The experiment and the resolved path of its rig file."""
     path = Path(path)
     exp: ExperimentConfig = validate(ExperimentConfig, read_yaml(path), path)
-    return exp, (path.parent / exp.rig)
+    return exp, Path(os.path.normpath(path.parent / exp.rig))

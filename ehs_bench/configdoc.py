@@ -13,14 +13,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
-
-def _models_in(annotation: Any) -> list[type[BaseModel]]:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return [annotation]
-    out: list[type[BaseModel]] = []
-    for arg in typing.get_args(annotation):
-        out += _models_in(arg)
-    return out
+from ehs_bench.config import models_in
 
 
 def _type_name(annotation: Any) -> str:
@@ -64,7 +57,7 @@ def model_tables(model: type[BaseModel], prefix: str) -> list[str]:
     for name, field in model.model_fields.items():
         desc = (field.description or "").replace("|", "\\|")
         rows.append(f"| `{name}` | {_type_name(field.annotation)} | {_default(field)} | {desc} |")
-        for sub in _models_in(field.annotation):
+        for sub in models_in(field.annotation):
             nested.append((f"{prefix}.{name}" if prefix else name, sub))
     title = f"`{prefix}`" if prefix else "top level"
     doc = (model.__doc__ or "").strip().splitlines()[0] if model.__doc__ else ""

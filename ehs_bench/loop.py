@@ -22,6 +22,7 @@ from ehs_bench.recorder import CycleLayout, Recorder
 from ehs_bench.references import Reference
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
+PREFLIGHT_TIMEOUT_S = 2.0  # realtime: how long every device gets to answer a first SYNC
 
 
 class Target(Protocol):
@@ -97,6 +98,35 @@ class Runner:
     def request_stop(self, reason: str) -> None:
         self.stop_reason = reason
 
+    def _preflight(self) -> str:
+        """Realtime: SYNC each period, valve DISABLED, until every device has answered one.
+
+        Returns '' when all answered, else the reason the run cannot start. (Lockstep needs no
+        pre-flight: the twins answer within the cycle, and cycle 0 checks it.)
+        """
+        drv = self.drivers
+        period_ns = round(self.period_s * 1e9)
+        deadline = time.perf_counter_ns() + round(PREFLIGHT_TIMEOUT_S * 1e9)
+        while True:
+            start = time.perf_counter_ns()
+            drv.begin_cycle(time.time())
+            drv.collect(start + period_ns)
+            drv.end_cycle()
+            silent = drv.silent()
+            if not silent:
+                return ""
+            drv.disable(time.time())
+            if time.perf_counter_ns() > deadline:
+                return (
+                    f"pre-flight: no answer to SYNC from {', '.join(silent)} within "
+                    f"{PREFLIGHT_TIMEOUT_S:g} s"
+                )
+            if self.stop_reason:
+                return self.stop_reason
+            rest = start + period_ns - time.perf_counter_ns()
+            if rest > 0:
+                time.sleep(rest * 1e-9)
+
     def _log_time_ns(self, t: float) -> int:
         return time.time_ns() if self.pacer.realtime else round(t * 1e9)
 
@@ -133,9 +163,13 @@ class Runner:
         ctl.reset()
         if rec is not None:
             rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
-        pacer.start()
         wall0 = time.perf_counter()
         try:
+            if pacer.realtime:
+                failed = self._preflight()
+                if failed:
+                    self.stop_reason = self.stop_reason or failed
+            pacer.start()
             while slot < self.n_slots:
                 if self.stop_reason:
                     status = "aborted"
@@ -154,6 +188,10 @@ class Runner:
                 else:
                     drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
                 drv.end_cycle()
+                if n == 0 and lockstep and drv.silent():
+                    self.stop_reason = f"no answer to the first SYNC from {', '.join(drv.silent())}"
+                    status = "aborted"
+                    break
                 pa_v, pb_v = pa.value, pb.value
                 stale_flags = [not c.fresh for c in clients]
                 meas = Measurement(
@@ -174,7 +212,7 @@ class Runner:
                     u = 0.0
                 else:
                     u = limit if u_req > limit else -limit if u_req < -limit else u_req
-                sat = u != u_req
+                sat = u_req > limit or u_req < -limit
                 # write
                 drv.write(u, cw_active, stamp)
                 t1 = time.perf_counter_ns()

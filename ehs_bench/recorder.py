@@ -144,6 +144,20 @@ EVENT_SCHEMA = {
 }
 
 
+def frame_record(msg: can.Message, is_tx: bool) -> tuple:
+    """What the log keeps of a frame, in the order the writer's frame encoder takes it."""
+    return (
+        msg.timestamp,
+        msg.arbitration_id,
+        is_tx,
+        msg.dlc,
+        bytes(msg.data),
+        msg.is_extended_id,
+        msg.is_remote_frame,
+        msg.is_error_frame,
+    )
+
+
 def _payloads(layout: CycleLayout) -> dict[str, Any]:
     """Encoders from the loop's tuples to JSON bytes, as %-templates (a third of json.dumps)."""
     template, bool_idx = layout.template()
@@ -320,18 +334,7 @@ class Recorder:
 
     def frame(self, msg: can.Message, is_tx: bool) -> None:  # the drivers' FrameTap
         if self.record_frames:
-            self._frames.append(
-                (
-                    msg.timestamp,
-                    msg.arbitration_id,
-                    is_tx,
-                    msg.dlc,
-                    bytes(msg.data),
-                    msg.is_extended_id,
-                    msg.is_remote_frame,
-                    msg.is_error_frame,
-                )
-            )
+            self._frames.append(frame_record(msg, is_tx))
 
     def cycle(self, log_time_ns: int, values: tuple) -> None:
         self._cycles.append((log_time_ns, values))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -55,11 +56,11 @@ class PlantConfig(Strict):
     def _hydraulics(self) -> PlantConfig:
         direct = [self.h1, self.h2, self.h3]
         if self.physical is None and None in direct:
-            raise ValueError("give h1, h2 and h3, or a `physical` block")
+            raise ValueError("h1: give h1, h2 and h3, or a `physical` block")
         if self.physical is not None and any(v is not None for v in direct):
-            raise ValueError("give either h1/h2/h3 or `physical`, not both")
+            raise ValueError("physical: give either h1/h2/h3 or `physical`, not both")
         if not self.stroke_max_m > self.stroke_min_m:
-            raise ValueError("stroke_max_m must be greater than stroke_min_m")
+            raise ValueError("stroke_max_m: must be greater than stroke_min_m")
         return self
 
     def params(self) -> PlantParams:
@@ -97,9 +98,9 @@ class ScheduledLoadConfig(Strict):
     @model_validator(mode="after")
     def _shape(self) -> ScheduledLoadConfig:
         if len(self.times_s) != len(self.forces_N):
-            raise ValueError("times_s and forces_N must have the same length")
+            raise ValueError("forces_N: must have as many entries as times_s")
         if any(b <= a for a, b in zip(self.times_s[:-1], self.times_s[1:], strict=True)):
-            raise ValueError("times_s must be strictly increasing")
+            raise ValueError("times_s: must be strictly increasing")
         return self
 
 
@@ -128,5 +129,24 @@ class SimulationConfig(Strict):
     plant: PlantConfig
     load: LoadConfig = Field(default_factory=ConstantLoadConfig)
     noise: SensorNoise = Field(default_factory=SensorNoise)
-    substeps: int = Field(default=4, ge=1, le=1000, description="RK4 steps per control period")
+    max_step_s: float = Field(
+        default=2.5e-4,
+        gt=0,
+        allow_inf_nan=False,
+        description="longest RK4 step [s]: each control period is split into "
+        "ceil(period / max_step_s) equal steps, so any control rate integrates stably",
+    )
     initial_position_m: float = Field(default=0.0, description="x1 at t = 0 [m]")
+
+    def substeps(self, period_s: float) -> int:
+        """RK4 steps per control period of `period_s`."""
+        return max(1, math.ceil(period_s / self.max_step_s - 1e-9))
+
+    def fastest_rate(self) -> float:
+        """The plant's fastest linearised mode [1/s]: the oil column sqrt((h1 Ap + k)/m), the
+        valve's wn, or friction's stiffness near zero velocity; RK4 needs rate x step < 2.78."""
+        p = self.plant.params()
+        oil = math.sqrt((p.h1 * p.Ap + p.k) / p.m)
+        friction = (p.b + p.coulomb_N / p.friction_smoothing_mps) / p.m
+        valve = p.wn if p.valve_dynamics else 0.0
+        return max(oil, friction, valve)

@@ -33,15 +33,18 @@ class SimTarget:
         period_s: float,
         seed: int,
         realtime: bool = False,
+        reset_after_s: float | None = None,
     ) -> None:
         self.bus = bus
         self.period_s = period_s
         self.realtime = realtime
-        self.substeps = sim.substeps
+        self.substeps = sim.substeps(period_s)
         self.params = sim.plant.params()
         self.plant = Plant(self.params, build_load(sim.load))
         self.x: State = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
+        self.reset_after_s = reset_after_s  # realtime: a SYNC after this much silence = new run
+        self._x0 = self.x
         self.sync_cob_id = devices.sync_cob_id
         present = devices.sensors.present()
         streams = np.random.SeedSequence(seed).spawn(len(present))
@@ -55,6 +58,7 @@ class SimTarget:
         self._last_sync_ns = 0
         self.syncs = 0
         self.ignored_frames = 0
+        self.error = ""  # realtime: why the serving thread stopped, if it did
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -103,9 +107,11 @@ class SimTarget:
         periods = 1
         if self.realtime:
             now = time.perf_counter_ns()
+            gap_s = (now - self._last_sync_ns) * 1e-9
+            if self._synced and self.reset_after_s is not None and gap_s > self.reset_after_s:
+                self.reset()
             if self._synced:
-                periods = round((now - self._last_sync_ns) * 1e-9 / self.period_s)
-                periods = min(max(periods, 1), MAX_CATCH_UP_PERIODS)
+                periods = min(max(round(gap_s / self.period_s), 1), MAX_CATCH_UP_PERIODS)
             self._last_sync_ns = now
         if self._synced:
             dt, u = self.period_s, self.valve.current_ma
@@ -120,6 +126,11 @@ class SimTarget:
         for name, twin in self.sensors.items():
             send(twin.frame(values[name], stamp))
         send(self.valve.status_frame(stamp))
+
+    def reset(self) -> None:
+        """Back to the initial state (plant at rest, valve output off), as a fresh rig."""
+        self.x, self.t, self._synced = self._x0, 0.0, False
+        self.valve.control_word, self.valve.setpoint_raw, self.valve.current_ma = 0, 0, 0.0
 
     def poll(self) -> None:
         """Process every frame waiting on the bus (lockstep: called by the runner each cycle)."""
@@ -142,7 +153,11 @@ class SimTarget:
             except can.CanError:
                 continue
             if msg is not None:
-                self.handle(msg)
+                try:
+                    self.handle(msg)
+                except Exception as exc:  # noqa: BLE001 - a broken simulation goes silent
+                    self.error = f"{type(exc).__name__}: {exc}"
+                    return
 
     def stop(self) -> None:
         self._stop.set()

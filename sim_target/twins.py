@@ -46,7 +46,10 @@ class SensorTwin:
 
     def measure(self, value: float) -> tuple[int, int]:
         """(raw counts, status byte) for a true value."""
-        raw, clip = self.scale.to_raw(value + self._next_noise())
+        value += self._next_noise()
+        if value != value:  # NaN: a transducer reports a fault, it does not crash
+            return 0, int(SensorStatus.FAULT)
+        raw, clip = self.scale.to_raw(value)
         status = (
             0 if clip == 0 else SensorStatus.OVER_RANGE if clip > 0 else SensorStatus.UNDER_RANGE
         )

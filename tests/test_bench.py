@@ -127,7 +127,7 @@ def test_bench_over_virtual_bus_equals_the_ideal_sampled_loop(
         ideal_x.append(x[0])
         cmd = ctl.step(t, Measurement(x[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), ref.sample(t))
         u = max(-limit, min(limit, cmd.current_ma))
-        x = plant.advance(x, u, t, 1e-3, r.simulation.substeps)
+        x = plant.advance(x, u, t, 1e-3, r.simulation.substeps(1e-3))
     worst = max(abs(a - b) for a, b in zip(bench_x, ideal_x, strict=True))
     print(f"bench vs ideal loop: worst |dx| = {worst:.3e} m")
     assert worst < 1e-6, worst

@@ -193,7 +193,12 @@ def test_case_baseline_runs(case: Case, capsys: pytest.CaptureFixture[str]) -> N
         # unknown keys
         ("exp", "seed: 0", "seed: 0\nsede: 1", "sede"),
         ("rig", "bits: 16}", "bits: 16, foo: 1}", "devices.sensors.lvdt.foo"),
-        ("rig", "  substeps: 4", "  substeps: 4\n  substep: 2", "simulation.substep"),
+        (
+            "rig",
+            "  max_step_s: 2.5e-4",
+            "  max_step_s: 2.5e-4\n  max_step: 2",
+            "simulation.max_step",
+        ),
         ("exp", "kff: 100.0", "kq: 1.0", "controller.gains.kq"),
         ("exp", "kind: sine,", "kind: sine, periode_s: 1,", "reference.periode_s"),
         # wrong types
@@ -391,7 +396,9 @@ def test_unexpected_exception_is_exit_1_one_line(
 
 
 def test_json_has_no_nan() -> None:
-    assert cli._finite({"a": float("nan"), "b": [1.0, float("inf")], "c": "x"}) == {
+    from ehs_bench.bench import finite
+
+    assert finite({"a": float("nan"), "b": [1.0, float("inf")], "c": "x"}) == {
         "a": None,
         "b": [1.0, None],
         "c": "x",

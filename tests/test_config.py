@@ -110,7 +110,8 @@ def test_shipped_rig_floats_are_floats() -> None:
 @pytest.mark.parametrize("path", RIGS, ids=lambda p: p.name)
 def test_shipped_rigs_load(path: Path) -> None:
     rig = load_rig(path)
-    assert rig.simulated
+    # sim_* presets carry a simulation; the others describe hardware (or a served sim)
+    assert rig.simulated == path.name.startswith("sim_")
 
 
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)

@@ -48,5 +48,5 @@ simulation:
     pressure_b: 1.0e4
     pressure_supply: 1.0e4
     load_cell: 1.0
-  substeps: 4         # RK4 steps per control period; checked against solve_ivp in tests
+  max_step_s: 2.5e-4   # RK4 step: 4 per period at 1 kHz, checked against solve_ivp in tests
   initial_position_m: 0.0

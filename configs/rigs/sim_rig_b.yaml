@@ -44,5 +44,5 @@ simulation:
     coulomb_N: 0.0
   load: {kind: constant, force_N: 0.0}
   noise: {}           # chapter 5 cases 1-5 are noise-free; case 6 adds noise
-  substeps: 4         # RK4 steps per control period (2 leaves ~40 kPa error in x3)
+  max_step_s: 2.5e-4   # RK4 step: 4 per period at 1 kHz, checked against solve_ivp in tests
   initial_position_m: 0.0
