@@ -6,6 +6,7 @@ the controller, saturates its request, sends the setpoint, and hands the cycle t
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -160,9 +161,15 @@ class Runner:
         n = 0
         slot = 0
         status = "completed"
+        failure = ""
         ctl.reset()
         if rec is not None:
             rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
+        # A cycle allocates only acyclic objects that reference counting frees; the cyclic
+        # collector would only add pauses (milliseconds for a full pass) to the cycle times.
+        gc.collect()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         wall0 = time.perf_counter()
         try:
             if pacer.realtime:
@@ -258,7 +265,12 @@ class Runner:
                 slot += 1
                 if self.progress is not None and n % 250 == 0:
                     self.progress(slot, self.n_slots)
+        except BaseException as exc:
+            failure = f"{type(exc).__name__}: {exc}"
+            raise
         finally:
+            if gc_was_enabled:
+                gc.enable()
             t_end = slot * dt
             stamp = t_end if lockstep else time.time()
             drv.disable(stamp)
@@ -266,15 +278,11 @@ class Runner:
                 poll()
             wall_s = time.perf_counter() - wall0
             if rec is not None:
-                reason = self.stop_reason or ("completed" if status == "completed" else "error")
-                rec.event(
-                    self._log_time_ns(t_end),
-                    t_end,
-                    n,
-                    "stop",
-                    f"run ended: {reason}",
-                    {"status": status, "cycles": n},
-                )
+                if failure:
+                    message, data = "run ended: error", {"status": "error", "error": failure}
+                else:
+                    message, data = f"run ended: {self.stop_reason or status}", {"status": status}
+                rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data | {"cycles": n})
                 rec.flush()
         metrics = tracking_metrics(np.asarray(e_meas), np.asarray(u_applied), np.asarray(saturated))
         metrics_true = (

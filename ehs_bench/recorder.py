@@ -326,7 +326,18 @@ class Recorder:
         child.close()
         self._closed = False
         self.written: dict[str, int] = {}
-        reply = self._conn.recv() if self._conn.poll(READY_TIMEOUT_S) else ("error", "no answer")
+        try:
+            reply = (
+                self._conn.recv() if self._conn.poll(READY_TIMEOUT_S) else ("error", "no answer")
+            )
+        except (EOFError, OSError):
+            self._proc.join(5)
+            reply = (
+                "error",
+                f"it exited with code {self._proc.exitcode} (a script that starts "
+                "runs needs an `if __name__ == '__main__':` guard: the writer process "
+                "re-imports it)",
+            )
         if reply[0] != "ready":
             self._conn.close()
             self._proc.join(5)

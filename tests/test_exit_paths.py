@@ -1,0 +1,91 @@
+"""Every way a run can end leaves a finalised log and a DISABLED valve."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+from mcap.reader import make_reader
+
+from ehs_bench import cli
+from ehs_bench.controllers import pi_ff
+
+from .logutil import decoded, summary_and_metadata
+
+
+def test_sigterm_in_realtime_finalises_the_log_and_disables_the_valve(
+    tmp_path, write_rig, write_experiment
+):
+    rig = write_rig({"bus": {"interface": "virtual"}})
+    exp = write_experiment(rig, {"mode": "realtime", "duration_s": 60.0})
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ehs_bench.cli", "run", str(exp), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == cli.EXIT_TRIPPED, err
+    s = json.loads(out)
+    assert s["status"] == "aborted" and "SIGTERM" in s["stop_reason"]
+    assert 0 < s["n_cycles"] < 60000
+    mcap_summary, meta = summary_and_metadata(s["log"])  # readable: summary section written
+    counts = {
+        mcap_summary.channels[c].topic: n
+        for c, n in mcap_summary.statistics.channel_message_counts.items()
+    }
+    assert counts["/bench/cycle"] == s["n_cycles"]
+    assert json.loads(meta["summary"]["json"])["status"] == "aborted"
+    frames = decoded(s["log"], "/can/frames")
+    setpoints = [f for f in frames if f["id"] == 0x201]
+    assert setpoints[-1]["data"] == "01000000"  # control word DISABLED, 0 mA
+    events = decoded(s["log"], "/bench/events")
+    assert events[-1]["kind"] == "stop" and events[-1]["data"]["status"] == "aborted"
+
+
+def test_controller_exception_mid_run_still_finalises_the_log(
+    tmp_path, monkeypatch, capsys, write_experiment
+):
+    real_step = pi_ff.PIFF.step
+
+    def step(self, t, meas, ref):
+        if t >= 0.1:
+            raise ZeroDivisionError("controller bug")
+        return real_step(self, t, meas, ref)
+
+    monkeypatch.setattr(pi_ff.PIFF, "step", step)
+    exp = write_experiment(changes={"duration_s": 1.0})
+    out_dir = tmp_path / "logs"
+    code = cli.main(["run", str(exp), "--out", str(out_dir)])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_INTERNAL and "ZeroDivisionError" in err
+    (log,) = out_dir.glob("*.mcap")
+    with open(log, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # finalised, indexed
+    cycles = decoded(log, "/bench/cycle")
+    assert len(cycles) == 100  # cycles 0..99 ran; cycle 100 raised
+    frames = decoded(log, "/can/frames")
+    assert [f for f in frames if f["id"] == 0x201][-1]["data"] == "01000000"
+    stop = decoded(log, "/bench/events")[-1]
+    assert stop["message"] == "run ended: error" and "controller bug" in stop["data"]["error"]
+
+
+def test_nan_request_never_reaches_the_valve(tmp_path, monkeypatch, write_experiment):
+    def step(self, t, meas, ref):
+        from ehs_bench.controllers import Command
+
+        return Command(float("nan"), (0.0,) * len(self.internal_names))
+
+    monkeypatch.setattr(pi_ff.PIFF, "step", step)
+    exp = write_experiment(changes={"duration_s": 0.05})
+    code = cli.main(["run", str(exp), "--out", str(tmp_path / "logs")])
+    assert code == cli.EXIT_OK  # the supervisor that trips on NaN comes with the safety layer
+    (log,) = (tmp_path / "logs").glob("*.mcap")
+    for c in decoded(log, "/bench/cycle"):
+        assert c["current"]["requested_ma"] is None  # NaN is logged as null
+        assert c["current"]["applied_ma"] == 0.0
