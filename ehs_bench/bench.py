@@ -42,6 +42,11 @@ class Plan:
     def period_s(self) -> float:
         return 1.0 / self.experiment.rate_hz
 
+    def context(self) -> ControlContext:
+        """What the controller is told: period, current limit, the rig's nominal model."""
+        valve = self.rig.config.devices.valve
+        return ControlContext(self.period_s, valve.current_limit_ma, self.rig.model)
+
 
 def plan_run(
     experiment: ExperimentConfig,
@@ -62,6 +67,11 @@ def plan_run(
     # gains written for another controller do not carry over to a --controller override
     raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
     gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
+    if cls.needs_model and rig.model is None:
+        raise ConfigError(
+            f"{rig.path}: model: {ctl_name} is model-based and the rig gives no nominal model "
+            "(a `model` block, or a `simulation` block whose plant serves as one)"
+        )
     mode = experiment.mode
     if mode == "auto":
         mode = "lockstep" if rig.simulated else "realtime"
@@ -191,7 +201,7 @@ def execute(
     period = plan.period_s
     n_slots = round(duration_s * exp.rate_hz)
     limit = rig.config.devices.valve.current_limit_ma
-    controller = plan.controller_cls(plan.gains, ControlContext(period, limit))
+    controller = plan.controller_cls(plan.gains, plan.context())
     reference = build_reference(exp.reference)
     realtime = plan.mode == "realtime"
 

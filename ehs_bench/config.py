@@ -15,6 +15,7 @@ import yaml
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from drivers.config import BusConfig, DevicesConfig
+from ehs_bench.model import PlantConfig, PlantParams
 from ehs_bench.references import ReferenceConfig
 from ehs_bench.schema import Strict
 
@@ -291,6 +292,11 @@ class RigConfig(Strict):
     bus: BusConfig = Field(default_factory=BusConfig, description="the CAN bus the bench opens")
     devices: DevicesConfig = Field(description="valve amplifier, transducers, SYNC")
     max_rate_hz: float = Field(default=10000.0, gt=0, description="fastest control rate allowed")
+    model: PlantConfig | None = Field(
+        default=None,
+        description="the nominal actuator model the model-based controllers use; on a "
+        "simulated rig it defaults to simulation.plant (without plant_scale)",
+    )
     simulation: dict[str, Any] | None = Field(
         default=None,
         description="plant and sensor models (sim_target.config.SimulationConfig); "
@@ -310,6 +316,16 @@ class Rig:
     @property
     def simulated(self) -> bool:
         return self.simulation is not None
+
+    @property
+    def model(self) -> PlantParams | None:
+        """The nominal model for controllers: `model`, else the simulated plant's nominal
+        parameters; None for a real rig that gives none."""
+        if self.config.model is not None:
+            return self.config.model.params()
+        if self.simulation is not None:
+            return self.simulation.plant.params()
+        return None
 
 
 RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83 imaginary)
@@ -387,7 +403,8 @@ def load_rig(path: Path | str) -> Rig:
         from sim_target.config import SimulationConfig
 
         sim = validate(SimulationConfig, cfg.simulation, path, "simulation")
-        for name in sim.noise.model_fields_set:
+        sensor_fields = set(type(cfg.devices.sensors).model_fields)
+        for name in sim.noise.model_fields_set & sensor_fields:
             if getattr(cfg.devices.sensors, name) is None and getattr(sim.noise, name) > 0:
                 raise ConfigError(f"{path}: simulation.noise.{name}: no such sensor in devices")
         _check_simulation(sim, path)

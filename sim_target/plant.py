@@ -22,101 +22,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
+from ehs_bench.model import PlantParams
+
+__all__ = ["PlantParams", "Plant", "State", "LoadForce", "ConstantLoad", "ScheduledLoad"]
+
 State = tuple[float, float, float, float, float]
 """(x1 [m], x2 [m/s], x3 = PL [Pa], x4 spool [m], x5 spool velocity [m/s])."""
 
 
 # --------------------------------------------------------------------------- parameters
-
-
-@dataclass(frozen=True, slots=True)
-class PlantParams:
-    """Lumped parameters of (2.39). h1, h2, h3 as defined under (2.39); h3 excludes kv."""
-
-    m: float  # kg, moving mass
-    Ap: float  # m^2, piston area
-    k: float  # N/m, load spring
-    b: float  # N*s/m, viscous damping
-    h1: float  # 4*beta_e*Ap/Vt   [Pa/m]
-    h2: float  # 4*beta_e*Ctl/Vt  [1/s]
-    h3: float  # 4*beta_e*Cd*w/(Vt*sqrt(rho)), per metre of spool (kv not included)
-    kv: float  # m/mA, spool position per valve current
-    Ps: float  # Pa, supply pressure
-    wn: float  # rad/s, valve natural frequency
-    zeta: float  # valve damping ratio
-    valve_dynamics: bool  # False -> x4 = kv*u algebraically, x5 = 0 (eq. 4.1 / 5.1)
-    stroke_min_m: float
-    stroke_max_m: float
-    coulomb_N: float = 0.0  # Coulomb friction amplitude Fc
-    friction_smoothing_mps: float = 1e-3  # FF = Fc*tanh(x2/v_s) (Remark 3.1 style)
-
-    def __post_init__(self) -> None:
-        for name in ("m", "Ap", "h1", "kv", "Ps"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"PlantParams.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("k", "b", "h2", "h3", "coulomb_N"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"PlantParams.{name} must be >= 0, got {getattr(self, name)}")
-        if self.valve_dynamics and not (self.wn > 0.0 and self.zeta >= 0.0):
-            raise ValueError(
-                f"valve dynamics need wn > 0 and zeta >= 0, got wn={self.wn}, zeta={self.zeta}"
-            )
-        if not self.stroke_max_m > self.stroke_min_m:
-            raise ValueError(
-                f"stroke_max_m must exceed stroke_min_m, got [{self.stroke_min_m}, "
-                f"{self.stroke_max_m}]"
-            )
-        if not self.friction_smoothing_mps > 0.0:
-            raise ValueError(
-                f"friction_smoothing_mps must be > 0, got {self.friction_smoothing_mps}"
-            )
-
-    @classmethod
-    def from_physical(
-        cls,
-        *,
-        m: float,
-        Ap: float,
-        k: float,
-        b: float,
-        beta_e: float,
-        Vt: float,
-        Cd: float,
-        w: float,
-        rho: float,
-        Cil: float,
-        Cel: float,
-        kv: float,
-        Ps: float,
-        wn: float,
-        zeta: float,
-        valve_dynamics: bool,
-        stroke_min_m: float,
-        stroke_max_m: float,
-        coulomb_N: float = 0.0,
-        friction_smoothing_mps: float = 1e-3,
-    ) -> PlantParams:
-        """Build from physical data: h1 = 4 beta_e Ap/Vt, h2 = 4 beta_e Ctl/Vt with
-        Ctl = Cil + Cel/2 (2.27), h3 = 4 beta_e Cd w/(Vt sqrt(rho)) (under (2.39))."""
-        Ctl = Cil + 0.5 * Cel
-        return cls(
-            m=m,
-            Ap=Ap,
-            k=k,
-            b=b,
-            h1=4.0 * beta_e * Ap / Vt,
-            h2=4.0 * beta_e * Ctl / Vt,
-            h3=4.0 * beta_e * Cd * w / (Vt * math.sqrt(rho)),
-            kv=kv,
-            Ps=Ps,
-            wn=wn,
-            zeta=zeta,
-            valve_dynamics=valve_dynamics,
-            stroke_min_m=stroke_min_m,
-            stroke_max_m=stroke_max_m,
-            coulomb_N=coulomb_N,
-            friction_smoothing_mps=friction_smoothing_mps,
-        )
 
 
 # --------------------------------------------------------------------------- load force

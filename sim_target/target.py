@@ -11,7 +11,7 @@ import numpy as np
 from drivers.config import DevicesConfig
 from sim_target.config import SimulationConfig, build_load
 from sim_target.plant import Plant, State
-from sim_target.twins import SensorTwin, ValveAmplifierTwin
+from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
 MAX_CATCH_UP_PERIODS = 50  # realtime: a longer gap between SYNCs is not simulated in full
@@ -39,7 +39,7 @@ class SimTarget:
         self.period_s = period_s
         self.realtime = realtime
         self.substeps = sim.substeps(period_s)
-        self.params = sim.plant.params()
+        self.params = sim.true_params()
         self.plant = Plant(self.params, build_load(sim.load))
         self.x: State = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
@@ -47,13 +47,18 @@ class SimTarget:
         self._x0 = self.x
         self.sync_cob_id = devices.sync_cob_id
         present = devices.sensors.present()
-        streams = np.random.SeedSequence(seed).spawn(len(present))
+        # one independent stream per sensor (and one for the valve current), all from `seed`
+        streams = np.random.SeedSequence(seed).spawn(len(present) + 1)
         noise = sim.noise
+
+        def source(level: float, ss: np.random.SeedSequence) -> NoiseSource:
+            return NoiseSource(level, noise.distribution, np.random.default_rng(ss))
+
         self.sensors = {
-            name: SensorTwin(name, cfg, getattr(noise, name), np.random.default_rng(ss))
-            for (name, cfg), ss in zip(present.items(), streams, strict=True)
+            name: SensorTwin(name, cfg, source(getattr(noise, name), ss))
+            for (name, cfg), ss in zip(present.items(), streams[:-1], strict=True)
         }
-        self.valve = ValveAmplifierTwin(devices.valve)
+        self.valve = ValveAmplifierTwin(devices.valve, source(noise.valve_current, streams[-1]))
         self._synced = False
         self._last_sync_ns = 0
         self.syncs = 0

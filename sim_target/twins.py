@@ -19,30 +19,41 @@ from drivers.scaling import CurrentScale, LinearScale
 _NOISE_BLOCK = 4096
 
 
+class NoiseSource:
+    """White noise samples drawn in blocks (one numpy call per 4096 samples, not per frame)."""
+
+    def __init__(self, level: float, distribution: str, rng: np.random.Generator) -> None:
+        self.level = level
+        self.uniform = distribution == "uniform"
+        self._rng = rng
+        self._block: list[float] = []
+        self._i = 0
+
+    def __call__(self) -> float:
+        if self.level == 0.0:
+            return 0.0
+        if self._i >= len(self._block):
+            raw = (
+                self._rng.uniform(-1.0, 1.0, _NOISE_BLOCK)
+                if self.uniform
+                else self._rng.standard_normal(_NOISE_BLOCK)
+            )
+            self._block = (self.level * raw).tolist()
+            self._i = 0
+        n = self._block[self._i]
+        self._i += 1
+        return n
+
+
 class SensorTwin:
     """A transducer: samples a true SI value, adds Gaussian noise, quantises to ADC counts."""
 
-    def __init__(
-        self, name: str, cfg: SensorConfig, noise_std: float, rng: np.random.Generator
-    ) -> None:
+    def __init__(self, name: str, cfg: SensorConfig, noise: NoiseSource) -> None:
         self.name = name
         self.cob_id = cfg.tpdo_cob_id
         self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
-        self.noise_std = noise_std
-        self._rng = rng
-        self._noise: list[float] = []
-        self._i = _NOISE_BLOCK
+        self._next_noise = noise
         self.counter = 0xFF  # the first frame carries counter 0
-
-    def _next_noise(self) -> float:
-        if self.noise_std == 0.0:
-            return 0.0
-        if self._i >= len(self._noise):
-            self._noise = (self.noise_std * self._rng.standard_normal(_NOISE_BLOCK)).tolist()
-            self._i = 0
-        n = self._noise[self._i]
-        self._i += 1
-        return n
 
     def measure(self, value: float) -> tuple[int, int]:
         """(raw counts, status byte) for a true value."""
@@ -69,7 +80,8 @@ class SensorTwin:
 class ValveAmplifierTwin:
     """The amplifier: honours the current setpoint only when commanded ACTIVE (CiA 408 style)."""
 
-    def __init__(self, cfg: ValveConfig) -> None:
+    def __init__(self, cfg: ValveConfig, noise: NoiseSource | None = None) -> None:
+        self._noise = noise
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
         self.scale = CurrentScale(cfg.rated_current_ma)
@@ -88,6 +100,8 @@ class ValveAmplifierTwin:
         # HOLD holds the null current and DISABLED switches the output off: both give 0 mA here.
         active = self.control_word & int(CW_ACTIVE) == CW_ACTIVE
         self.current_ma = self.scale.to_ma(self.setpoint_raw) if active else 0.0
+        if active and self._noise is not None:
+            self.current_ma += self._noise()  # input noise on the torque-motor current
 
     def status_frame(self, stamp: float) -> can.Message:
         self.counter = next_counter(self.counter)

@@ -11,7 +11,7 @@ from drivers.protocol import CW_ACTIVE, CW_HOLD, encode_sensor
 from drivers.rig import RigDrivers
 from drivers.sensor import SensorClient
 from ehs_bench.config import load_rig
-from sim_target.twins import SensorTwin, ValveAmplifierTwin
+from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 from .conftest import RIG_A
 
@@ -37,7 +37,7 @@ def msg(cob: int, data: bytes, **kw) -> can.Message:
 def test_sensor_twin_to_client_recovers_value_within_half_a_count(devices, buses):
     bench, sim = buses
     cfg = devices.sensors.lvdt
-    twin = SensorTwin("lvdt", cfg, 0.0, np.random.default_rng(0))
+    twin = SensorTwin("lvdt", cfg, NoiseSource(0.0, "gaussian", np.random.default_rng(0)))
     drv = RigDrivers(bench, devices)
     lsb = (cfg.range_max - cfg.range_min) / ((1 << cfg.bits) - 1)
     for value in np.linspace(-0.0299, 0.0299, 101):
@@ -53,7 +53,9 @@ def test_sensor_twin_to_client_recovers_value_within_half_a_count(devices, buses
 
 def test_stale_cycles_count_up_and_value_holds(devices, buses):
     bench, sim = buses
-    twin = SensorTwin("lvdt", devices.sensors.lvdt, 0.0, np.random.default_rng(0))
+    twin = SensorTwin(
+        "lvdt", devices.sensors.lvdt, NoiseSource(0.0, "gaussian", np.random.default_rng(0))
+    )
     drv = RigDrivers(bench, devices)
     drv.begin_cycle(0.0)
     sim.send(twin.frame(0.01, 0.0))

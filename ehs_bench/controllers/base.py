@@ -6,6 +6,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from ehs_bench.model import PlantParams
 from ehs_bench.references import RefSample
 from ehs_bench.schema import Strict
 
@@ -36,10 +37,21 @@ class Measurement:
 
 @dataclass(frozen=True, slots=True)
 class ControlContext:
-    """What the runner tells a controller about the loop it runs in."""
+    """What the runner tells a controller about the loop it runs in and the actuator."""
 
     dt_s: float  # control period
     current_limit_ma: float  # the saturation applied after the controller
+    model: PlantParams | None = None  # nominal actuator model (rig `model`), for model-based laws
+
+
+@dataclass(frozen=True, slots=True)
+class Check:
+    """One gain condition the dissertation states, evaluated with its numbers."""
+
+    name: str  # e.g. "Theorem 5.2: eps2 < 4 k2"
+    holds: bool
+    detail: str  # the numbers, e.g. "eps2 = 6.7e-04 < 4 k2 = 2800"
+    necessary: bool = True  # a failed necessary condition stops `run` (unless overridden)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,10 +72,18 @@ class Controller(ABC):
     needs: ClassVar[tuple[str, ...]]  # Measurement fields it reads
     internal_names: ClassVar[tuple[str, ...]] = ()
 
+    needs_model: ClassVar[bool] = False  # uses ctx.model (the nominal actuator model)
+
     def __init__(self, gains: Any, ctx: ControlContext) -> None:
         self.gains = gains
         self.ctx = ctx
         self.reset()
+
+    @classmethod
+    def checks(cls, gains: Any, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
+        """The dissertation's conditions on these gains (x1_0, xd_0: initial position and
+        reference). None by default."""
+        return []
 
     @abstractmethod
     def reset(self) -> None:

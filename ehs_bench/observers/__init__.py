@@ -1,0 +1,1 @@
+"""Observers: state and disturbance estimators, pure blocks the controllers compose."""
