@@ -18,7 +18,7 @@ import can
 from drivers.rig import RigDrivers
 from ehs_bench import __version__
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, validate
-from ehs_bench.controllers import ControlContext, Controller, lookup
+from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import Recorder
@@ -37,10 +37,20 @@ class Plan:
     mode: str  # lockstep | realtime
     out_dir: Path
     name: str
+    force_gains: bool = False  # run although a necessary gain condition fails (logged)
 
     @property
     def period_s(self) -> float:
         return 1.0 / self.experiment.rate_hz
+
+    def checks(self) -> list[Check]:
+        """The dissertation's gain conditions for this controller, gains and start."""
+        x1_0 = self.rig.simulation.initial_position_m if self.rig.simulated else 0.0
+        xd_0 = build_reference(self.experiment.reference).sample(0.0).x
+        return self.controller_cls.checks(self.gains, self.context(), x1_0, xd_0)
+
+    def failed_checks(self) -> list[Check]:
+        return [c for c in self.checks() if c.necessary and not c.holds]
 
     def context(self) -> ControlContext:
         """What the controller is told: period, current limit, the rig's nominal model."""
@@ -56,6 +66,7 @@ def plan_run(
     controller: str | None = None,
     out_dir: Path | None = None,
     mode_flag: bool = False,
+    force_gains: bool = False,
 ) -> Plan:
     """Check that the pieces fit together; ConfigError names the file and key if not."""
     ctl_name = controller or experiment.controller.name
@@ -86,7 +97,7 @@ def plan_run(
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
     name = experiment.name or experiment_path.stem
-    return Plan(
+    plan = Plan(
         experiment,
         experiment_path,
         rig,
@@ -95,7 +106,17 @@ def plan_run(
         mode,
         out_dir or Path(experiment.log.dir),
         name,
+        force_gains,
     )
+    failed = plan.failed_checks()
+    if failed and not force_gains:
+        first = failed[0]
+        more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+        raise ConfigError(
+            f"{experiment_path}: controller.gains: {first.name} fails: {first.detail}{more}; "
+            "see `ehs-bench check`, or run with --force-gains"
+        )
+    return plan
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:
@@ -245,6 +266,17 @@ def execute(
                 recorder=recorder,
                 progress=progress,
             )
+            for c in plan.checks():
+                kind = "check" if c.holds or not c.necessary else "warning"
+                note = "" if c.holds or not c.necessary else " (overridden by --force-gains)"
+                recorder.event(
+                    0 if not realtime else time.time_ns(),
+                    0.0,
+                    0,
+                    kind,
+                    f"{c.name}: {'holds' if c.holds else 'fails'}{note}",
+                    {"detail": c.detail, "necessary": c.necessary},
+                )
             if on_runner is not None:
                 on_runner(runner)
             if realtime and target is not None:

@@ -32,6 +32,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--mode", choices=["auto", "lockstep", "realtime"], help="pacing")
     r.add_argument("--out", type=Path, metavar="DIR", help="log folder (default: logs/)")
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    r.add_argument(
+        "--force-gains",
+        action="store_true",
+        help="run although a necessary gain condition fails (logged as a warning)",
+    )
+    k = sub.add_parser("check", help="evaluate the dissertation's gain conditions for a run")
+    k.add_argument("experiment", type=Path, help="experiment YAML")
+    k.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    k.add_argument("--controller", help="controller name (its default gains)")
+    k.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sub.add_parser("controllers", help="list the controllers a run can name")
     s = sub.add_parser(
         "sim-serve", help="serve a simulated rig to benches in other processes (python-can-remote)"
@@ -88,13 +98,15 @@ def cmd_controllers(_: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
+def _load_plan(args: argparse.Namespace) -> Any:
+    """Experiment + rig + controller, validated (shared by `run` and `check`)."""
     from ehs_bench.bench import plan_run
     from ehs_bench.config import ConfigError, load_experiment, load_rig
 
+    mode = getattr(args, "mode", None)
     exp, rig_path = load_experiment(args.experiment)
-    if args.mode:
-        exp = exp.model_copy(update={"mode": args.mode})
+    if mode:
+        exp = exp.model_copy(update={"mode": mode})
     rig_file = args.rig or rig_path
     if not rig_file.exists():  # name where the path came from: the flag, or the experiment's key
         where = "--rig" if args.rig else f"{args.experiment}: rig"
@@ -105,9 +117,18 @@ def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
         args.experiment,
         rig,
         controller=args.controller,
-        out_dir=args.out,
-        mode_flag=bool(args.mode),
+        out_dir=getattr(args, "out", None),
+        mode_flag=bool(mode),
+        force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
     )
+    return plan
+
+
+def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
+    from ehs_bench.config import ConfigError
+
+    plan = _load_plan(args)
+    exp = plan.experiment
     duration = exp.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
@@ -206,6 +227,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    plan = _load_plan(args)
+    checks = plan.checks()
+    ok = all(c.holds or not c.necessary for c in checks)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "controller": plan.controller_cls.name,
+                    "rig": plan.rig.config.name,
+                    "ok": ok,
+                    "checks": [
+                        {
+                            "name": c.name,
+                            "holds": c.holds,
+                            "necessary": c.necessary,
+                            "detail": c.detail,
+                        }
+                        for c in checks
+                    ],
+                }
+            )
+        )
+    else:
+        print(f"{plan.controller_cls.name} on {plan.rig.config.name} ({args.experiment}):")
+        if not checks:
+            print("  no gain conditions stated for this controller")
+        for c in checks:
+            mark = "holds" if c.holds else "FAILS" if c.necessary else "fails (informational)"
+            print(f"  {mark:21s} {c.name}: {c.detail}")
+    return EXIT_OK if ok else EXIT_CONFIG
+
+
 def cmd_sim_serve(args: argparse.Namespace) -> int:
     import threading
 
@@ -260,7 +314,12 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # usage error (2, one line already printed) or --help (0)
         return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
-    handlers = {"run": cmd_run, "controllers": cmd_controllers, "sim-serve": cmd_sim_serve}
+    handlers = {
+        "run": cmd_run,
+        "check": cmd_check,
+        "controllers": cmd_controllers,
+        "sim-serve": cmd_sim_serve,
+    }
     try:
         return handlers[args.command](args)
     except ConfigError as exc:

@@ -4,12 +4,21 @@ from __future__ import annotations
 
 from typing import Any
 
-from ehs_bench.controllers.base import Command, ControlContext, Controller, Measurement
+from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
 from ehs_bench.controllers.pi_ff import PIFF
 
 REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (PIFF,)}
 
-__all__ = ["Command", "ControlContext", "Controller", "Measurement", "REGISTRY", "lookup", "build"]
+__all__ = [
+    "Check",
+    "Command",
+    "ControlContext",
+    "Controller",
+    "Measurement",
+    "REGISTRY",
+    "lookup",
+    "build",
+]
 
 
 def lookup(name: str) -> type[Controller]:
