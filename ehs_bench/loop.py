@@ -158,6 +158,7 @@ class Runner:
         saturated: list[bool] = []
         compute_us: list[float] = []
         overruns = 0
+        skipped = 0  # realtime slots passed over after a stall
         n = 0
         slot = 0
         status = "completed"
@@ -181,7 +182,9 @@ class Runner:
                 if self.stop_reason:
                     status = "aborted"
                     break
-                slot, late_ns = pacer.wait(slot)
+                woke, late_ns = pacer.wait(slot)
+                skipped += min(woke, self.n_slots) - slot  # only slots of this run count
+                slot = woke
                 if slot >= self.n_slots:
                     break
                 t0 = time.perf_counter_ns()
@@ -260,7 +263,7 @@ class Runner:
                             *x_true,
                         ),
                     )
-                    rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, pacer_skipped(pacer)))
+                    rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, skipped))
                 n += 1
                 slot += 1
                 if self.progress is not None and n % 250 == 0:
@@ -271,7 +274,7 @@ class Runner:
         finally:
             if gc_was_enabled:
                 gc.enable()
-            t_end = slot * dt
+            t_end = min(slot, self.n_slots) * dt
             stamp = t_end if lockstep else time.time()
             drv.disable(stamp)
             if poll is not None:
@@ -299,11 +302,6 @@ class Runner:
             stop_reason=self.stop_reason,
             metrics=metrics,
             metrics_true=metrics_true,
-            timing=timing_summary(np.asarray(compute_us), overruns)
-            | {"skipped_cycles": pacer_skipped(pacer)},
+            timing=timing_summary(np.asarray(compute_us), overruns) | {"skipped_cycles": skipped},
             counters=drv.counters(),
         )
-
-
-def pacer_skipped(pacer: LockstepPacer | RealtimePacer) -> int:
-    return getattr(pacer, "skipped", 0)

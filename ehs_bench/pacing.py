@@ -25,7 +25,7 @@ class RealtimePacer:
     """Wall-clock slots of one period: sleep, then spin on perf_counter_ns to the slot start.
 
     A cycle that starts a whole period late skips ahead to the current slot instead of running
-    the missed ones back to back; the skipped slots are counted.
+    the missed ones back to back (the runner counts the slots passed over).
     """
 
     realtime = True
@@ -34,7 +34,6 @@ class RealtimePacer:
         self.period_ns = round(period_s * 1e9)
         self.spin_ns = round(spin_s * 1e9)
         self.t0_ns = 0
-        self.skipped = 0
 
     def start(self) -> None:
         self.t0_ns = time.perf_counter_ns() + self.period_ns  # first slot one period out
@@ -50,9 +49,7 @@ class RealtimePacer:
         target = self.slot_start_ns(slot)
         late = now - target
         if late >= self.period_ns:  # skip ahead, do not catch up
-            current = (now - self.t0_ns) // self.period_ns
-            self.skipped += current - slot
-            slot = current
+            slot = (now - self.t0_ns) // self.period_ns
             target = self.slot_start_ns(slot)
             return slot, now - target
         sleep_ns = target - now - self.spin_ns
