@@ -116,9 +116,10 @@ def writer_only(plan, capture: _Capture, path: Path) -> float:
         def send(self, _):
             pass
 
+    conn = Conn()
     path.unlink(missing_ok=True)
     t = time.perf_counter()
-    _writer_main(str(path), layout, {}, "zstd", 1 << 20, Conn())
+    _writer_main(str(path), layout, {}, "zstd", 1 << 20, conn, conn)
     return time.perf_counter() - t
 
 

@@ -24,7 +24,8 @@ class TpdoClient:
         self.frames = 0
         self.malformed = 0
         self.counter_gaps = 0
-        self.duplicates = 0  # more than one frame in a cycle
+        self.duplicates = 0  # more than one frame in a cycle, or a repeated counter
+        self.faults = 0  # frames whose status says the sample is not valid
 
     def begin_cycle(self) -> None:
         self.fresh = False
@@ -37,19 +38,25 @@ class TpdoClient:
         if msg.dlc != self.length or len(data) != self.length or msg.is_remote_frame:
             self.malformed += 1
             return
-        if not self._accept(data):
+        accepted = self._accept(data)
+        if accepted is False:
             self.malformed += 1
             return
         counter = data[-1]
-        if self.counter >= 0 and counter != next_counter(self.counter):
-            self.counter_gaps += 1
-        if self.fresh:
+        if self.fresh or counter == self.counter:  # a second frame this cycle, or a repeat
             self.duplicates += 1
+        elif self.counter >= 0 and counter != next_counter(self.counter):
+            self.counter_gaps += 1
         self.counter = counter
-        self.fresh = True
         self.frames += 1
+        if accepted is None:  # a well-formed frame that says its sample is not valid
+            self.faults += 1
+            return
+        self.fresh = True
 
-    def _accept(self, data: bytes | bytearray) -> bool:
+    def _accept(self, data: bytes | bytearray) -> bool | None:
+        """Decode the payload: True a valid sample, None a frame flagging a device fault (no
+        sample), False a malformed payload."""
         raise NotImplementedError
 
     def counters(self) -> dict[str, int]:
@@ -58,4 +65,5 @@ class TpdoClient:
             "malformed": self.malformed,
             "counter_gaps": self.counter_gaps,
             "duplicates": self.duplicates,
+            "faults": self.faults,
         }

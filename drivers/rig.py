@@ -37,13 +37,14 @@ class RigDrivers:
         self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
         self._sync_counter = 0
         self.unexpected_frames = 0  # ids no client listens to, error frames
+        self.late_frames = 0  # arrived after their cycle's read had ended
         self.tx_errors = 0
         self.rx_errors = 0
 
     def send(self, msg: can.Message) -> bool:
         try:
             self.bus.send(msg)
-        except can.CanError:
+        except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
             self.tx_errors += 1
             return False
         if self.tap is not None:
@@ -51,7 +52,15 @@ class RigDrivers:
         return True
 
     def begin_cycle(self, stamp: float) -> None:
-        """Start a cycle: clear the fresh flags and send SYNC."""
+        """Start a cycle: take frames that arrived after the last cycle's read (late answers:
+        their values are kept, but they do not make this cycle fresh), clear the fresh flags,
+        send SYNC."""
+        recv = self._recv
+        msg = recv(0.0)
+        while msg is not None:
+            self.late_frames += 1
+            self.dispatch(msg)
+            msg = recv(0.0)
         for c in self.clients:
             c.begin_cycle()
         self._sync_counter = next_sync(self._sync_counter)
@@ -80,8 +89,10 @@ class RigDrivers:
     def _recv(self, timeout: float) -> can.Message | None:
         try:
             return self.bus.recv(timeout)
-        except can.CanError:
+        except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
             self.rx_errors += 1
+            if timeout:
+                time.sleep(min(timeout, 1e-3))  # a dead link must not become a busy loop
             return None
 
     def drain(self) -> None:
@@ -129,6 +140,7 @@ class RigDrivers:
         }
         out["valve"] = self.valve.counters()
         out["unexpected_frames"] = self.unexpected_frames
+        out["late_frames"] = self.late_frames
         out["tx_errors"] = self.tx_errors
         out["rx_errors"] = self.rx_errors
         return out

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from drivers.config import SensorConfig
 from drivers.pdo import TpdoClient
-from drivers.protocol import SENSOR_PDO
+from drivers.protocol import SENSOR_PDO, SensorStatus
 from drivers.scaling import LinearScale
 
 
@@ -19,13 +19,21 @@ class SensorClient(TpdoClient):
         self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
         self.value = float("nan")  # SI
         self.raw = -1
-        self.status = 0
+        self.status = 0  # the last frame's status byte (SensorStatus bits)
+        self.out_of_range = 0
 
-    def _accept(self, data: bytes | bytearray) -> bool:
+    def _accept(self, data: bytes | bytearray) -> bool | None:
         raw, status, _ = SENSOR_PDO.unpack(data)
         if raw > self.scale.max_count:
             return False
-        self.raw = raw
         self.status = status
+        if status & SensorStatus.FAULT:
+            return None  # the transducer says this sample is invalid: keep the last good one
+        if status & (SensorStatus.OVER_RANGE | SensorStatus.UNDER_RANGE):
+            self.out_of_range += 1  # clipped at the ADC rail: a valid but saturated sample
+        self.raw = raw
         self.value = self.scale.to_si(raw)
         return True
+
+    def counters(self) -> dict[str, int]:
+        return super().counters() | {"out_of_range": self.out_of_range}

@@ -37,7 +37,7 @@ class ValveAmplifierClient(TpdoClient):
     def faulted(self) -> bool:
         return bool(self.status_word & STATUS_FAULT)
 
-    def _accept(self, data: bytes | bytearray) -> bool:
+    def _accept(self, data: bytes | bytearray) -> bool | None:
         status_word, actual, _ = VALVE_STATUS_PDO.unpack(data)
         self.status_word = status_word
         self.actual_ma = self.scale.to_ma(actual)

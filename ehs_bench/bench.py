@@ -21,7 +21,7 @@ from ehs_bench.config import ConfigError, ExperimentConfig, Rig, validate
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
-from ehs_bench.recorder import Recorder
+from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
 from ehs_bench.references import build_reference
 
 
@@ -136,7 +136,7 @@ def open_bus(rig: Rig, mode: str) -> can.BusABC:
 
 def _versions() -> dict[str, str]:
     out = {"ehs-bench": __version__, "python": platform.python_version()}
-    for dist in ("python-can", "numpy", "mcap", "pydantic", "pyyaml", "scipy"):
+    for dist in ("python-can", "foxglove-sdk", "numpy", "mcap", "pydantic", "pyyaml", "scipy"):
         try:
             out[dist] = importlib_metadata.version(dist)
         except importlib_metadata.PackageNotFoundError:
@@ -250,6 +250,7 @@ def execute(
             compression=exp.log.compression,
             chunk_size=exp.log.chunk_kib * 1024,
             record_frames=exp.log.frames,
+            flush_every=FLUSH_EVERY_REALTIME if realtime else FLUSH_EVERY,
         )
         try:
             drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
@@ -291,9 +292,12 @@ def execute(
         finally:
             recorder.close()
     finally:
-        bus.shutdown()
-        if target_bus is not None:
-            target_bus.shutdown()
+        for b in (bus, target_bus):
+            if b is not None:
+                try:
+                    b.shutdown()
+                except Exception:  # noqa: BLE001, S110 - a dead link must not hide the cause
+                    pass
     return result, path
 
 

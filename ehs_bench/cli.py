@@ -42,6 +42,23 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
     k.add_argument("--controller", help="controller name (its default gains)")
     k.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    rp = sub.add_parser("reproduce", help="run the dissertation's cases and check its claims")
+    rp.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
+    rp.add_argument(
+        "--rate",
+        default="1000",
+        metavar="HZ[,HZ...]",
+        help="control rate(s) in Hz, e.g. 1000,2000,5000 (default 1000)",
+    )
+    rp.add_argument(
+        "--out",
+        type=Path,
+        default=Path("logs/reproduce"),
+        metavar="DIR",
+        help="logs and figures (default logs/reproduce)",
+    )
+    rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     sub.add_parser("controllers", help="list the controllers a run can name")
     s = sub.add_parser(
         "sim-serve", help="serve a simulated rig to benches in other processes (python-can-remote)"
@@ -185,11 +202,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ehs_bench.bench import execute, summary
 
     plan, duration, seed = _plan(args)
-    runners = []
+    stop: list[str] = []  # a stop asked for before the runner exists still counts
 
     def on_signal(signum: int, _frame: Any) -> None:
-        for r in runners:
-            r.request_stop(f"operator stop ({signal.Signals(signum).name})")
+        stop.append(f"operator stop ({signal.Signals(signum).name})")
+        if runner is not None:
+            runner.request_stop(stop[0])
+
+    runner = None
+
+    def on_runner(r: Any) -> None:
+        nonlocal runner
+        runner = r
+        if stop:
+            r.request_stop(stop[0])
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress_ctx = None
@@ -212,7 +238,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress_ctx.start()
     try:
         result, path = execute(
-            plan, seed=seed, duration_s=duration, progress=progress, on_runner=runners.append
+            plan, seed=seed, duration_s=duration, progress=progress, on_runner=on_runner
         )
     finally:
         if progress_ctx is not None:
@@ -258,6 +284,65 @@ def cmd_check(args: argparse.Namespace) -> int:
             mark = "holds" if c.holds else "FAILS" if c.necessary else "fails (informational)"
             print(f"  {mark:21s} {c.name}: {c.detail}")
     return EXIT_OK if ok else EXIT_CONFIG
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from ehs_bench.config import ConfigError
+    from ehs_bench.reproduce import CHAPTERS, claims_text, figures, reproduce, table
+
+    try:
+        rates = [float(r) for r in args.rate.split(",")]
+    except ValueError:
+        raise ConfigError(
+            f"--rate: expected Hz values separated by commas, got {args.rate!r}"
+        ) from None
+    if not all(r > 0 and math.isfinite(r) for r in rates):
+        raise ConfigError(f"--rate: rates must be positive, got {args.rate!r}")
+    _check_out_dir(args.out, "--out")
+    chapters = CHAPTERS if args.chapter == "all" else (args.chapter,)
+    report: dict[str, Any] = {"rates_hz": rates, "results": []}
+    verdicts: dict[tuple[str, str], dict[float, bool | None]] = {}
+    for rate in rates:
+        for ch in chapters:
+            out = args.out / f"{rate:g}Hz"
+            out.mkdir(parents=True, exist_ok=True)
+            note = None if args.json else (lambda msg: print(f"  running {msg}", file=sys.stderr))
+            rows, claims = reproduce(ch, rate, out, progress=note)
+            pngs = [] if args.no_figures else figures(rows, out / ch)
+            for c in claims:
+                verdicts.setdefault((c.case, c.text), {})[rate] = c.holds
+            report["results"].append(
+                {
+                    "chapter": ch,
+                    "rate_hz": rate,
+                    "rows": [r.as_dict() for r in rows],
+                    "claims": [c.as_dict() for c in claims],
+                    "figures": [str(p) for p in pngs],
+                }
+            )
+            if not args.json:
+                print(f"\n{ch} at {rate:g} Hz (true position; logs and figures in {out / ch})")
+                print(table(rows))
+                for r in rows:
+                    for f in r.failed_checks:
+                        print(f"  note: {r.case} {r.controller}: gain condition fails: {f}")
+                print("claims:")
+                print(claims_text(claims))
+    mark = {True: "holds", False: "no", None: "?"}
+    report["claims_by_rate"] = [
+        {"case": case, "claim": text, "holds": {f"{r:g}": v for r, v in by_rate.items()}}
+        for (case, text), by_rate in verdicts.items()
+    ]
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+    elif len(rates) > 1:
+        print("\nclaims by control rate:")
+        print("  " + " ".join(f"{r:>7g}" for r in rates) + "  Hz")
+        for (case, text), by_rate in verdicts.items():
+            print(
+                "  " + " ".join(f"{mark[by_rate.get(r)]:>7s}" for r in rates) + f"  {case}: {text}"
+            )
+    return EXIT_OK
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
@@ -317,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {
         "run": cmd_run,
         "check": cmd_check,
+        "reproduce": cmd_reproduce,
         "controllers": cmd_controllers,
         "sim-serve": cmd_sim_serve,
     }

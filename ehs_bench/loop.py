@@ -57,6 +57,7 @@ def cycle_layout(
         ("reference", tuple((n, num) for n in ("x", "v", "a", "j"))),
         ("measurement", tuple((n, num) for n in Measurement.FIELDS)),
         ("stale", tuple((n, "boolean") for n in [*sensor_names, "valve"])),
+        ("status", tuple((n, "integer") for n in [*sensor_names, "valve"])),
         ("current", (("requested_ma", num), ("applied_ma", num), ("saturated", "boolean"))),
         ("controller", tuple((n, num) for n in controller.internal_names)),
     ]
@@ -100,7 +101,8 @@ class Runner:
         self.stop_reason = reason
 
     def _preflight(self) -> str:
-        """Realtime: SYNC each period, valve DISABLED, until every device has answered one.
+        """Realtime: SYNC each period with the valve commanded DISABLED, until every device
+        has answered once.
 
         Returns '' when all answered, else the reason the run cannot start. (Lockstep needs no
         pre-flight: the twins answer within the cycle, and cycle 0 checks it.)
@@ -113,10 +115,10 @@ class Runner:
             drv.begin_cycle(time.time())
             drv.collect(start + period_ns)
             drv.end_cycle()
+            drv.disable(time.time())
             silent = drv.silent()
             if not silent:
                 return ""
-            drv.disable(time.time())
             if time.perf_counter_ns() > deadline:
                 return (
                     f"pre-flight: no answer to SYNC from {', '.join(silent)} within "
@@ -148,7 +150,8 @@ class Runner:
         ps, cell = sensors.get("pressure_supply"), sensors.get("load_cell")
         valve = drv.valve
         sensor_items = list(sensors.items())
-        clients = [c for _, c in sensor_items] + [valve]
+        sensor_clients = [c for _, c in sensor_items]
+        clients = [*sensor_clients, valve]
         nan = float("nan")
         limit, dt = self.limit, self.period_s
         cw_active = int(CW_ACTIVE)
@@ -256,6 +259,8 @@ class Runner:
                             meas.force_n,
                             meas.valve_current_ma,
                             *stale_flags,
+                            *[c.status for c in sensor_clients],
+                            valve.status_word,
                             u_req,
                             u_app,
                             sat,
@@ -276,9 +281,12 @@ class Runner:
                 gc.enable()
             t_end = min(slot, self.n_slots) * dt
             stamp = t_end if lockstep else time.time()
-            drv.disable(stamp)
-            if poll is not None:
-                poll()
+            try:  # whatever failed above, the valve is commanded off and the log is closed
+                drv.disable(stamp)
+                if poll is not None:
+                    poll()
+            except Exception as exc:  # noqa: BLE001 - a broken bus must not cost the log
+                failure = failure or f"{type(exc).__name__}: {exc}"
             wall_s = time.perf_counter() - wall0
             if rec is not None:
                 if failure:

@@ -58,4 +58,7 @@ class RealtimePacer:
         now = time.perf_counter_ns()
         while now < target:
             now = time.perf_counter_ns()
+        if now - target >= self.period_ns:  # overslept a whole period: run the current slot
+            slot = (now - self.t0_ns) // self.period_ns
+            target = self.slot_start_ns(slot)
         return slot, now - target

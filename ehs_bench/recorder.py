@@ -27,8 +27,9 @@ TOPIC_CYCLE = "/bench/cycle"
 TOPIC_TIMING = "/bench/timing"
 TOPIC_EVENTS = "/bench/events"
 
-FLUSH_EVERY = 100  # cycles per batch shipped to the writer
-_PIPE_BYTES = 1 << 20  # room for several batches, so a realtime loop never blocks on the pipe
+FLUSH_EVERY = 100  # cycles per batch shipped to the writer (lockstep: fewer, larger sends)
+FLUSH_EVERY_REALTIME = 10  # small batches: pickling one costs the loop ~50 us, not ~0.5 ms
+_PIPE_BYTES = 1 << 20  # room for many batches, so a realtime loop rarely waits on the writer
 
 READY_TIMEOUT_S = 30.0
 
@@ -195,7 +196,13 @@ def _payloads(layout: CycleLayout) -> dict[str, Any]:
 
 
 def _writer_main(
-    path: str, layout: CycleLayout, metadata: dict, compression: str, chunk_size: int, conn: Any
+    path: str,
+    layout: CycleLayout,
+    metadata: dict,
+    compression: str,
+    chunk_size: int,
+    inbox: Any,
+    outbox: Any,
 ) -> None:
     """The writer process: receive batches until 'close' or the pipe closes, then finalise.
 
@@ -221,7 +228,7 @@ def _writer_main(
     try:
         writer = foxglove.open_mcap(path, context=ctx, writer_options=options)
     except Exception as exc:  # noqa: BLE001 - reported to the loop, which names the path
-        conn.send(("error", f"cannot create {path}: {exc}"))
+        outbox.send(("error", f"cannot create {path}: {exc}"))
         return
 
     def channel(topic: str, schema: dict) -> Any:
@@ -265,11 +272,11 @@ def _writer_main(
         counts[TOPIC_TIMING] += len(timings)
         counts[TOPIC_EVENTS] += len(events)
 
-    conn.send(("ready",))
+    outbox.send(("ready",))
     try:
         while True:
             try:
-                msg = conn.recv()
+                msg = inbox.recv()
             except (EOFError, OSError):
                 break  # the loop's process is gone: finalise what we have
             if msg[0] == "batch":
@@ -281,7 +288,7 @@ def _writer_main(
     finally:
         writer.close()
     try:
-        conn.send(("done", counts))
+        outbox.send(("done", counts))
     except OSError:
         pass
 
@@ -296,6 +303,7 @@ class Recorder:
     compression: str = "zstd"
     chunk_size: int = 1 << 20
     record_frames: bool = True
+    flush_every: int = FLUSH_EVERY
     _frames: list = field(default_factory=list)
     _cycles: list = field(default_factory=list)
     _timings: list = field(default_factory=list)
@@ -303,12 +311,14 @@ class Recorder:
 
     def __post_init__(self) -> None:
         ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe(duplex=True)
-        for end in (self._conn, child):
-            try:
-                fcntl.fcntl(end.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux)
-            except OSError:
-                pass
+        # two one-way OS pipes: batches out (enlarged, so a realtime loop rarely waits on it),
+        # replies back (ready, done, errors)
+        inbox, self._conn = ctx.Pipe(duplex=False)
+        self._replies, outbox = ctx.Pipe(duplex=False)
+        try:
+            fcntl.fcntl(self._conn.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux only)
+        except OSError:
+            pass
         self._proc = ctx.Process(
             target=_writer_main,
             args=(
@@ -317,19 +327,20 @@ class Recorder:
                 self.metadata,
                 self.compression,
                 self.chunk_size,
-                child,
+                inbox,
+                outbox,
             ),
             name="ehs-bench-log-writer",
             daemon=False,
         )
         self._proc.start()
-        child.close()
+        inbox.close()
+        outbox.close()
         self._closed = False
         self.written: dict[str, int] = {}
         try:
-            reply = (
-                self._conn.recv() if self._conn.poll(READY_TIMEOUT_S) else ("error", "no answer")
-            )
+            replies = self._replies
+            reply = replies.recv() if replies.poll(READY_TIMEOUT_S) else ("error", "no answer")
         except (EOFError, OSError):
             self._proc.join(5)
             reply = (
@@ -340,6 +351,7 @@ class Recorder:
             )
         if reply[0] != "ready":
             self._conn.close()
+            self._replies.close()
             self._proc.join(5)
             raise RecorderError(f"log writer did not start: {reply[1]}")
 
@@ -352,7 +364,7 @@ class Recorder:
 
     def timing(self, log_time_ns: int, values: tuple) -> None:
         self._timings.append((log_time_ns, values))
-        if len(self._timings) >= FLUSH_EVERY:
+        if len(self._timings) >= self.flush_every:
             self.flush()
 
     def event(
@@ -386,14 +398,15 @@ class Recorder:
         try:
             self.flush()
             self._conn.send(("close",))
-            if self._conn.poll(timeout):
-                reply = self._conn.recv()
+            if self._replies.poll(timeout):
+                reply = self._replies.recv()
                 if reply[0] == "done":
                     self.written = reply[1]
         except (OSError, EOFError):
             pass
         finally:
             self._conn.close()
+            self._replies.close()
         self._proc.join(timeout)
         if self._proc.is_alive():
             self._proc.terminate()

@@ -2,7 +2,7 @@
 
 Like python-can's `virtual` interface, every bus on a channel sees what the others send. Unlike
 it, frames are handed over as they are (no deepcopy) through a lock-free SimpleQueue, which makes
-a lockstep cycle several times cheaper (see benchmarks/bench_bus.py). Senders must not mutate a
+a lockstep cycle several times cheaper (see benchmarks/bench_run.py: "virtual" against "no-log"). Senders must not mutate a
 Message after sending it; the bench and the twins build a new one for every frame.
 """
 

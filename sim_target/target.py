@@ -43,6 +43,7 @@ class SimTarget:
         self.plant = Plant(self.params, build_load(sim.load))
         self.x: State = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
+        self._k = 0  # periods simulated
         self.reset_after_s = reset_after_s  # realtime: a SYNC after this much silence = new run
         self._x0 = self.x
         self.sync_cob_id = devices.sync_cob_id
@@ -122,7 +123,8 @@ class SimTarget:
             dt, u = self.period_s, self.valve.current_ma
             for _ in range(periods):
                 self.x = self.plant.advance(self.x, u, self.t, dt, self.substeps)
-                self.t += dt
+                self._k += 1
+                self.t = self._k * dt  # k x period: no drift from summing dt
         self._synced = True
         self.syncs += 1
         stamp = time.time() if self.realtime else self.t
@@ -134,7 +136,7 @@ class SimTarget:
 
     def reset(self) -> None:
         """Back to the initial state (plant at rest, valve output off), as a fresh rig."""
-        self.x, self.t, self._synced = self._x0, 0.0, False
+        self.x, self.t, self._k, self._synced = self._x0, 0.0, 0, False
         self.valve.control_word, self.valve.setpoint_raw, self.valve.current_ma = 0, 0, 0.0
 
     def poll(self) -> None:

@@ -48,7 +48,14 @@ def test_sensor_twin_to_client_recovers_value_within_half_a_count(devices, buses
         lvdt = drv.sensors["lvdt"]
         assert lvdt.fresh and lvdt.stale_cycles == 0
         assert abs(lvdt.value - value) <= 0.5 * lsb * (1 + 1e-9)
-    assert lvdt.counters() == {"frames": 101, "malformed": 0, "counter_gaps": 0, "duplicates": 0}
+    assert lvdt.counters() == {
+        "frames": 101,
+        "malformed": 0,
+        "counter_gaps": 0,
+        "duplicates": 0,
+        "faults": 0,
+        "out_of_range": 0,
+    }
 
 
 def test_stale_cycles_count_up_and_value_holds(devices, buses):
@@ -149,5 +156,47 @@ def test_send_errors_are_counted(devices):
     drv.begin_cycle(0.0)
     drv.write(1.0, int(CW_ACTIVE), 0.0)
     drv.drain()
-    assert drv.tx_errors == 2 and drv.rx_errors == 1
+    # SYNC and setpoint fail to send; the reads before SYNC and in drain() fail to receive
+    assert drv.tx_errors == 2 and drv.rx_errors == 2
     bus.shutdown()
+
+
+def test_fault_status_is_not_a_fresh_sample_and_out_of_range_is_counted(devices):
+    from drivers.protocol import SensorStatus
+
+    c = SensorClient("lvdt", devices.sensors.lvdt)
+    cob = devices.sensors.lvdt.tpdo_cob_id
+    c.begin_cycle()
+    c.handle(msg(cob, encode_sensor(40000, 0, 0)))
+    good = c.value
+    c.begin_cycle()
+    c.handle(msg(cob, encode_sensor(0, int(SensorStatus.FAULT), 1)))
+    assert not c.fresh and c.faults == 1 and c.value == good  # the last good sample holds
+    c.begin_cycle()
+    c.handle(msg(cob, encode_sensor(65535, int(SensorStatus.OVER_RANGE), 2)))
+    assert c.fresh and c.out_of_range == 1 and c.value == devices.sensors.lvdt.range_max
+
+
+def test_a_repeated_counter_is_a_duplicate_not_a_gap(devices):
+    c = SensorClient("lvdt", devices.sensors.lvdt)
+    cob = devices.sensors.lvdt.tpdo_cob_id
+    for counter in (0, 1, 1, 2):
+        c.begin_cycle()
+        c.handle(msg(cob, encode_sensor(100, 0, counter)))
+    assert c.duplicates == 1 and c.counter_gaps == 0
+
+
+def test_an_answer_arriving_after_its_cycle_is_late_not_fresh(devices, buses):
+    bench, sim = buses
+    twin = SensorTwin(
+        "lvdt", devices.sensors.lvdt, NoiseSource(0.0, "gaussian", np.random.default_rng(0))
+    )
+    drv = RigDrivers(bench, devices)
+    drv.begin_cycle(0.0)
+    drv.end_cycle()  # cycle k: the answer did not come in time
+    sim.send(twin.frame(0.01, 0.0))  # ... it arrives now, after the read ended
+    drv.begin_cycle(0.0)  # cycle k+1
+    drv.end_cycle()
+    lvdt = drv.sensors["lvdt"]
+    assert drv.late_frames == 1 and not lvdt.fresh and lvdt.stale_cycles == 2
+    assert abs(lvdt.value - 0.01) < 1e-6  # its value is kept (it is the newest there is)
