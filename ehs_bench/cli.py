@@ -125,9 +125,11 @@ def _load_plan(args: argparse.Namespace) -> Any:
     if mode:
         exp = exp.model_copy(update={"mode": mode})
     rig_file = args.rig or rig_path
-    if not rig_file.exists():  # name where the path came from: the flag, or the experiment's key
-        where = "--rig" if args.rig else f"{args.experiment}: rig"
+    where = "--rig" if args.rig else f"{args.experiment}: rig"  # where the path came from
+    if not rig_file.exists():
         raise ConfigError(f"{where}: {rig_file}: file not found")
+    if not rig_file.is_file():
+        raise ConfigError(f"{where}: {rig_file}: is not a file")
     rig = load_rig(rig_file)
     plan = plan_run(
         exp,
@@ -357,6 +359,8 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         raise ConfigError(f"--port: expected 1..65535, got {args.port}")
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise ConfigError(f"--rate: expected a positive rate in Hz, got {args.rate}")
+    if not (args.reset_after > 0 and math.isfinite(args.reset_after)):
+        raise ConfigError(f"--reset-after: expected a positive time in s, got {args.reset_after}")
     from sim_target.serve import serve
 
     stop, ready = threading.Event(), threading.Event()
@@ -386,7 +390,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         )
     except OSError as exc:
         raise ConfigError(
-            f"--port: cannot listen on {args.host}:{args.port}: {exc.strerror}"
+            f"--host/--port: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}"
         ) from None
     return EXIT_OK
 

@@ -440,7 +440,11 @@ class LogConfig(Strict):
 class ExperimentConfig(Strict):
     """One run: which rig, which controller and gains, which reference, how long, how fast."""
 
-    name: str | None = Field(default=None, description="defaults to the file's stem")
+    name: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        description="names the log file; letters, digits, _ . - (default: the file's stem)",
+    )
     description: str = Field(default="", description="free text, recorded in the log")
     rig: str = Field(description="rig YAML, relative to this file")
     controller: ControllerChoice = Field(

@@ -34,6 +34,7 @@ def serve(
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     channel = f"ehs-sim-serve-{port}"
+    server = RemoteServer(host, port, interface="ehs_loopback", channel=channel)  # binds first
     bus = can.Bus(interface="ehs_loopback", channel=channel)
     target = SimTarget(
         bus,
@@ -44,7 +45,6 @@ def serve(
         realtime=True,
         reset_after_s=reset_after_s,
     )
-    server = RemoteServer(host, port, interface="ehs_loopback", channel=channel)
     target.start()
     thread = threading.Thread(target=server.serve_forever, name="can-remote", daemon=True)
     thread.start()

@@ -277,3 +277,17 @@ def test_in_process_bus_needs_simulation(tmp_path: Path) -> None:
     assert _error(load_rig, path).startswith(f"{path}: bus.interface: 'virtual'")
     path.write_text(text.replace("virtual", "socketcan"))
     assert not load_rig(path).simulated
+
+
+def test_yaml_presets_are_the_plants_the_integration_tests_check() -> None:
+    """tests/test_plant.py checks rig_a_params()/rig_b_params() against Radau; the bench runs
+    the YAML presets. They must be the same plant (rig B's valve data is unused: no dynamics)."""
+    import dataclasses
+
+    from sim_target.plant import rig_a_params, rig_b_params
+
+    a = load_rig(RIG_A).simulation.plant.params()
+    assert a == rig_a_params()
+    b = load_rig(ROOT / "configs" / "rigs" / "sim_rig_b.yaml").simulation.plant.params()
+    assert not b.valve_dynamics
+    assert dataclasses.replace(b, wn=0.0, zeta=0.0) == rig_b_params()
