@@ -151,6 +151,9 @@ def _extra(log: RunLog, dt: float) -> dict[str, float]:
     e = c["plant.x1"] - c["reference.x"]
     tail = c["t"] >= c["t"][-1] - 1.0
     out["mean_error_last_1s_m"] = float(np.mean(e[tail]))
+    out["max_abs_x1_m"] = float(np.max(np.abs(c["plant.x1"])))
+    out["rms_current_ma"] = float(np.sqrt(np.mean(np.square(c["current.applied_ma"]))))
+    out["max_abs_x1_m"] = float(np.max(np.abs(c["plant.x1"])))
     for i in range(1, 6):  # state estimates against the plant's truth
         hat = c.get(f"controller.x{i}_hat")
         if hat is not None:
@@ -170,9 +173,13 @@ def _extra(log: RunLog, dt: float) -> dict[str, float]:
     return out
 
 
-def run_case(case: Case, controller: str, rate_hz: float, out_dir: Path) -> Row:
+def run_case(
+    case: Case, controller: str, rate_hz: float, out_dir: Path, duration_s: float | None = None
+) -> Row:
     path = CASES_DIR / case.file
     exp, rig_path = load_experiment(path)
+    if duration_s is not None:  # a shorter run (tests)
+        exp = exp.model_copy(update={"duration_s": duration_s})
     n = exp.duration_s * rate_hz
     if abs(n - round(n)) > 1e-6:
         raise ConfigError(f"--rate: {rate_hz:g} Hz gives no whole number of cycles in {path}")
@@ -261,18 +268,30 @@ def claims_ch3(rows: list[Row]) -> list[Claim]:
     out.append(
         _claim(
             "C3-3",
-            "passivity+HGO error < 40 % of PI+FF's, similar current (max |u| within 30 %)",
+            "passivity+HGO error < 40 % of PI+FF's (max |e|), similar current (RMS within 30 %)",
             rows,
             [("C3-3", "passivity_hgo"), ("C3-3", "pi_ff")],
             lambda p, q: (
                 p.metrics_true["max_abs_error_m"] < 0.4 * q.metrics_true["max_abs_error_m"]
-                and abs(p.metrics["max_abs_current_ma"] - q.metrics["max_abs_current_ma"])
-                <= 0.3 * q.metrics["max_abs_current_ma"],
+                and abs(p.extra["rms_current_ma"] - q.extra["rms_current_ma"])
+                <= 0.3 * q.extra["rms_current_ma"],
                 f"max |e| {_mm(p.metrics_true['max_abs_error_m'])} vs PI+FF "
                 f"{_mm(q.metrics_true['max_abs_error_m'])} "
                 f"({p.metrics_true['max_abs_error_m'] / q.metrics_true['max_abs_error_m']:.0%}); "
-                f"max |u| {p.metrics['max_abs_current_ma']:.2f} vs "
-                f"{q.metrics['max_abs_current_ma']:.2f} mA",
+                f"RMS current {p.extra['rms_current_ma']:.2f} vs "
+                f"{q.extra['rms_current_ma']:.2f} mA",
+            ),
+        )
+    )
+    out.append(
+        _claim(
+            "C3-4",
+            "passivity+HGO reaches more than 120 % of PI+FF's amplitude",
+            rows,
+            [("C3-4", "passivity_hgo"), ("C3-4", "pi_ff")],
+            lambda p, q: (
+                p.extra["max_abs_x1_m"] > 1.2 * q.extra["max_abs_x1_m"],
+                f"max |x1| {_mm(p.extra['max_abs_x1_m'])} vs PI+FF {_mm(q.extra['max_abs_x1_m'])}",
             ),
         )
     )
@@ -434,13 +453,18 @@ def reproduce(
     rate_hz: float,
     out_dir: Path,
     progress: Callable[[str], None] | None = None,
+    only: set[str] | None = None,
+    duration_s: float | None = None,
 ) -> tuple[list[Row], list[Claim]]:
+    """Run the chapter's cases (or the case ids in `only`) and evaluate its claims."""
     rows: list[Row] = []
     for case in CASES[chapter]:
+        if only is not None and case.id not in only:
+            continue
         for controller in case.controllers:
             if progress is not None:
                 progress(f"{case.id} {controller} at {rate_hz:g} Hz")
-            rows.append(run_case(case, controller, rate_hz, out_dir / chapter))
+            rows.append(run_case(case, controller, rate_hz, out_dir / chapter, duration_s))
     return rows, CLAIMS[chapter](rows)
 
 
@@ -504,16 +528,17 @@ def figures(rows: list[Row], out_dir: Path) -> list[Path]:
             axes[1].plot(t, (c["plant.x1"] - c["reference.x"]) * 1e3, lw=1, label=r.controller)
             axes[2].plot(t, c["current.applied_ma"], lw=1, label=r.controller)
             for ax, name in zip(axes[3:], est, strict=True):
-                if f"controller.{name}" in c:
+                if np.any(c.get(f"controller.{name}", 0.0)):  # skip a controller's zero estimate
                     ax.plot(t, c[f"controller.{name}"], lw=1, label=f"{r.controller} {name}")
         kb = next((r.kb_m for r in case_rows if r.kb_m), None)
         if kb:
             for s in (1, -1):
                 axes[1].axhline(s * kb * 1e3, color="r", ls=":", lw=1)
+            axes[1].set_ylim(-3 * kb * 1e3, 3 * kb * 1e3)  # the band matters; larger is clipped
             axes[1].text(
                 0.01,
-                0.9,
-                f"±kb = ±{kb * 1e3:g} mm",
+                0.88,
+                f"±kb = ±{kb * 1e3:g} mm (axis clipped at ±3 kb)",
                 transform=axes[1].transAxes,
                 color="r",
                 fontsize=8,

@@ -5,9 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
+from ehs_bench.controllers.ch3 import BacksteppingHGO, PassivityHGO
+from ehs_bench.controllers.ch5 import BLF, BLFDOB, BLFHGDOB, CLF
 from ehs_bench.controllers.pi_ff import PIFF
 
-REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (PIFF,)}
+REGISTRY: dict[str, type[Controller]] = {
+    c.name: c for c in (PIFF, PassivityHGO, BacksteppingHGO, CLF, BLF, BLFHGDOB, BLFDOB)
+}
 
 __all__ = [
     "Check",
