@@ -114,7 +114,10 @@ def test_controllers_lists_the_registry(tmp_path: Path) -> None:
     else:
         proc = _cli("controllers", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split()[0] == "pi_ff"
+    from ehs_bench.controllers import REGISTRY
+
+    listed = [line.split()[0] for line in proc.stdout.splitlines() if line and line[0] != " "]
+    assert listed == sorted(REGISTRY) and "pi_ff" in listed
     assert "kp=" in proc.stdout
 
 
