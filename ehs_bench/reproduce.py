@@ -66,7 +66,7 @@ CASES: dict[str, list[Case]] = {
         ),
     ],
     "ch4": [
-        Case("C4-1", "ch4", "ch4/case1.yaml", ("flatness_dob",), "no disturbance"),
+        Case("C4-1", "ch4", "ch4/case1.yaml", ("flatness",), "no disturbance, (4.35)"),
         Case("C4-2", "ch4", "ch4/case2.yaml", ("flatness",), "rotational load, no DOB"),
         Case(
             "C4-3",
@@ -313,7 +313,7 @@ def claims_ch3(rows: list[Row]) -> list[Claim]:
 
 def claims_ch4(rows: list[Row]) -> list[Claim]:
     k1, k2, k3, k4 = (
-        ("C4-1", "flatness_dob"),
+        ("C4-1", "flatness"),
         ("C4-2", "flatness"),
         ("C4-3", "flatness_friedland"),
         ("C4-4", "flatness_dob"),

@@ -9,7 +9,7 @@ from pydantic import Field, model_validator
 
 from ehs_bench.model import PlantConfig, PlantParams
 from ehs_bench.schema import Strict
-from sim_target.plant import ConstantLoad, LoadForce, ScheduledLoad
+from sim_target.plant import ConstantLoad, LoadForce, RotationalLoad, ScheduledLoad
 
 
 class ConstantLoadConfig(Strict):
@@ -32,12 +32,36 @@ class ScheduledLoadConfig(Strict):
         return self
 
 
-LoadConfig = Annotated[ConstantLoadConfig | ScheduledLoadConfig, Field(discriminator="kind")]
+class RotationalLoadConfig(Strict):
+    """Chapter 4's rotational joint: FL = d = mL sin(r x1) + a tanh(x2/v_s) (4.4), (4.3).
+
+    Positive d opposes extension, as (4.3) subtracts it; the defaults are section 4.6.1's
+    values. The tanh is a viscous stiffness a/(v_s m) near zero velocity that the RK4 step
+    (simulation.max_step_s) must resolve: keep max_step_s * a/(v_s m) below about 2."""
+
+    kind: Literal["rotational"]
+    amplitude_N: float = Field(default=294.0, description="mL: amplitude of mL sin(r x1) [N]")
+    spatial_rad_per_m: float = Field(
+        default=62.83, description="r: joint angle per piston travel in sin(r x1) [rad/m]"
+    )
+    coulomb_N: float = Field(default=20.0, ge=0, description="a: Coulomb friction a sgn(x2) [N]")
+    smoothing_mps: float = Field(
+        default=1e-3, gt=0, description="v_s of sgn(x2) ~ tanh(x2/v_s) [m/s]"
+    )
 
 
-def build_load(cfg: ConstantLoadConfig | ScheduledLoadConfig) -> LoadForce:
+LoadConfig = Annotated[
+    ConstantLoadConfig | ScheduledLoadConfig | RotationalLoadConfig, Field(discriminator="kind")
+]
+
+
+def build_load(cfg: ConstantLoadConfig | ScheduledLoadConfig | RotationalLoadConfig) -> LoadForce:
     if isinstance(cfg, ScheduledLoadConfig):
         return ScheduledLoad(tuple(cfg.times_s), tuple(cfg.forces_N), cfg.interpolation)
+    if isinstance(cfg, RotationalLoadConfig):
+        return RotationalLoad(
+            cfg.amplitude_N, cfg.spatial_rad_per_m, cfg.coulomb_N, cfg.smoothing_mps
+        )
     return ConstantLoad(cfg.force_N)
 
 
@@ -75,7 +99,8 @@ class SimulationConfig(Strict):
         gt=0,
         allow_inf_nan=False,
         description="longest RK4 step [s]: each control period is split into "
-        "ceil(period / max_step_s) equal steps, so any control rate integrates stably",
+        "ceil(period / max_step_s) equal steps, so any control rate integrates stably; "
+        "keep (fastest mode x step) well below 1 where numerical damping would matter",
     )
     initial_position_m: float = Field(default=0.0, description="x1 at t = 0 [m]")
 
@@ -105,5 +130,8 @@ class SimulationConfig(Strict):
         p = self.true_params()
         oil = math.sqrt((p.h1 * p.Ap + p.k) / p.m)
         friction = (p.b + p.coulomb_N / p.friction_smoothing_mps) / p.m
+        if isinstance(self.load, RotationalLoadConfig):  # its tanh friction and its sine
+            friction += self.load.coulomb_N / (self.load.smoothing_mps * p.m)
+            oil = math.sqrt(oil**2 + self.load.amplitude_N * self.load.spatial_rad_per_m / p.m)
         valve = p.wn if p.valve_dynamics else 0.0
         return max(oil, friction, valve)

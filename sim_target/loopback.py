@@ -2,8 +2,9 @@
 
 Like python-can's `virtual` interface, every bus on a channel sees what the others send. Unlike
 it, frames are handed over as they are (no deepcopy) through a lock-free SimpleQueue, which makes
-a lockstep cycle several times cheaper (see benchmarks/bench_run.py: "virtual" against "no-log"). Senders must not mutate a
-Message after sending it; the bench and the twins build a new one for every frame.
+a lockstep cycle several times cheaper (benchmarks/bench_run.py: "virtual" against "no-log").
+Senders must not mutate a Message after sending it; the bench and the twins build a new one for
+every frame.
 """
 
 from __future__ import annotations

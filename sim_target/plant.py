@@ -24,7 +24,15 @@ from typing import Literal, Protocol, runtime_checkable
 
 from ehs_bench.model import PlantParams
 
-__all__ = ["PlantParams", "Plant", "State", "LoadForce", "ConstantLoad", "ScheduledLoad"]
+__all__ = [
+    "PlantParams",
+    "Plant",
+    "State",
+    "LoadForce",
+    "ConstantLoad",
+    "ScheduledLoad",
+    "RotationalLoad",
+]
 
 State = tuple[float, float, float, float, float]
 """(x1 [m], x2 [m/s], x3 = PL [Pa], x4 spool [m], x5 spool velocity [m/s])."""
@@ -103,6 +111,40 @@ class ScheduledLoad:
         t0 = times[i - 1]
         f0 = forces[i - 1]
         return f0 + (forces[i] - f0) * (t - t0) / (times[i] - t0)
+
+
+@dataclass(frozen=True)
+class RotationalLoad:
+    """Chapter 4's load on the piston: d = mL sin(r x1) + a sgn(x2) (4.4), as FL.
+
+    (4.3) writes m x1'' = -k x1 - b x2 + Ap x3 - d and (2.39) writes ... - FF - FL, so d
+    enters exactly as FL: positive d opposes extension, the Coulomb part a sgn(x2) opposes
+    the motion, and mL sin(r x1) is the pendulum's gravity torque seen at the rod (Figure
+    4.1). sgn is smoothed as tanh(x2/v_s) (as Remark 3.1 / 4.6 do), so RK4 sees a smooth
+    right-hand side; near x2 = 0 the term is a viscous stiffness a/(v_s m) [1/s], which the
+    RK4 step must resolve (step * a/(v_s m) well below 2.8).
+    """
+
+    amplitude_N: float  # mL [N]: chapter 4 prints 294
+    spatial_rad_per_m: float  # r [rad/m]: 62.83
+    coulomb_N: float = 0.0  # a [N]: 20
+    smoothing_mps: float = 1e-3  # v_s [m/s] of tanh(x2/v_s)
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude_N", "spatial_rad_per_m", "coulomb_N", "smoothing_mps"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise ValueError(f"RotationalLoad {name} must be finite, got {value}")
+            object.__setattr__(self, name, value)
+        if self.coulomb_N < 0.0:
+            raise ValueError(f"RotationalLoad coulomb_N must be >= 0, got {self.coulomb_N}")
+        if not self.smoothing_mps > 0.0:
+            raise ValueError(f"RotationalLoad smoothing_mps must be > 0, got {self.smoothing_mps}")
+
+    def force(self, t: float, x1: float, x2: float) -> float:
+        """FL = d = mL sin(r x1) + a tanh(x2/v_s) [N] (4.4)."""
+        torque = self.amplitude_N * math.sin(self.spatial_rad_per_m * x1)  # (4.4) mL sin(r x1)
+        return torque + self.coulomb_N * math.tanh(x2 / self.smoothing_mps)  # (4.4) + a sgn(x2)
 
 
 # --------------------------------------------------------------------------- plant

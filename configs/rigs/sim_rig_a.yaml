@@ -48,5 +48,10 @@ simulation:
     pressure_b: 1.0e4
     pressure_supply: 1.0e4
     load_cell: 1.0
-  max_step_s: 2.5e-4   # RK4 step: 4 per period at 1 kHz, checked against solve_ivp in tests
+  # RK4 step. Rig A's oil column is fast (sqrt((h1 Ap + k)/m) = 5836 rad/s) and barely damped;
+  # RK4 damps an oscillation numerically by a rate that grows as (omega h)^6: at 2.5e-4 s
+  # (omega h = 1.46) it would add ~200 1/s of damping that the plant does not have, enough to
+  # make an unstable sampled loop look stable. At 1.0e-4 s (omega h = 0.58) it adds ~2.6 1/s,
+  # about the model's own leakage damping h2 = 2.1 1/s. Ten steps per 1 kHz period.
+  max_step_s: 1.0e-4
   initial_position_m: 0.0

@@ -6,11 +6,24 @@ from typing import Any
 
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
 from ehs_bench.controllers.ch3 import BacksteppingHGO, PassivityHGO
+from ehs_bench.controllers.ch4 import Flatness, FlatnessDOB, FlatnessFriedland
 from ehs_bench.controllers.ch5 import BLF, BLFDOB, BLFHGDOB, CLF
 from ehs_bench.controllers.pi_ff import PIFF
 
 REGISTRY: dict[str, type[Controller]] = {
-    c.name: c for c in (PIFF, PassivityHGO, BacksteppingHGO, CLF, BLF, BLFHGDOB, BLFDOB)
+    c.name: c
+    for c in (
+        PIFF,
+        PassivityHGO,
+        BacksteppingHGO,
+        Flatness,
+        FlatnessDOB,
+        FlatnessFriedland,
+        CLF,
+        BLF,
+        BLFHGDOB,
+        BLFDOB,
+    )
 }
 
 __all__ = [
