@@ -108,7 +108,10 @@ def cmd_controllers(_: argparse.Namespace) -> int:
     from ehs_bench.controllers import REGISTRY
 
     for name, cls in sorted(REGISTRY.items()):
-        gains = ", ".join(f"{k}={f.default}" for k, f in cls.Gains.model_fields.items())
+        gains = ", ".join(
+            f"{k}={f.get_default(call_default_factory=True)}"
+            for k, f in cls.Gains.model_fields.items()
+        )
         print(f"{name:18s} {cls.summary}")
         print(f"{'':18s}   {cls.equations}; needs: {', '.join(cls.needs)}")
         print(f"{'':18s}   gains: {gains}")
