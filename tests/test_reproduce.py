@@ -1,0 +1,88 @@
+"""`ehs-bench reproduce`: the claims' logic on known rows, and one short case end to end."""
+
+from __future__ import annotations
+
+import json
+
+from ehs_bench import cli
+from ehs_bench.reproduce import CASES, CASES_DIR, Row, claims_ch5, reproduce
+
+
+def row(
+    case: str, controller: str, max_e: float, rms: float, kb: float | None = 1e-3, **extra: float
+) -> Row:
+    m = {
+        "max_abs_error_m": max_e,
+        "rms_error_m": rms,
+        "mean_abs_error_m": rms,
+        "max_abs_current_ma": 5.0,
+        "saturated_fraction": 0.0,
+    }
+    held = None if kb is None else max_e < kb
+    return Row(case, controller, 1000.0, "completed", m, m, kb, held, dict(extra))
+
+
+def test_every_case_file_exists_and_names_its_compared_controllers():
+    from ehs_bench.controllers import REGISTRY
+
+    for cases in CASES.values():
+        for case in cases:
+            assert (CASES_DIR / case.file).is_file(), case.file
+            assert set(case.controllers) <= set(REGISTRY), case.controllers
+
+
+def test_chapter5_claims_decide_on_the_numbers():
+    rows = [
+        row("C5-1", "clf", 18e-3, 10e-3, kb=None),
+        row("C5-1", "blf", 0.5e-3, 0.25e-3),
+        row("C5-1", "blf_hgdob", 0.1e-3, 0.01e-3),
+        # case 3: the HGDOB variant breaks the constraint and is not the best
+        row("C5-3", "clf", 0.5e-3, 0.3e-3, kb=None),
+        row("C5-3", "blf", 0.4e-3, 0.1e-3),
+        row("C5-3", "blf_hgdob", 1.2e-3, 0.2e-3),
+    ]
+    verdict = {(c.case, c.text): c.holds for c in claims_ch5(rows)}
+    assert verdict[("C5-1", "BLF w/ HGDOB keeps |z1| < kb")] is True
+    assert verdict[("C5-1", "CLF violates |z1| < kb")] is True
+    assert verdict[("C5-3", "BLF w/ HGDOB keeps |z1| < kb")] is False
+    assert (
+        verdict[("C5-3", "BLF w/ HGDOB has the lowest RMS error of CLF, BLF, BLF w/ HGDOB")]
+        is False
+    )
+    assert verdict[("C5-3", "CLF violates |z1| < kb")] is False  # 0.5 mm < kb
+    # cases with no runs are undecided, not passed
+    assert verdict[("C5-2", "BLF w/ HGDOB keeps |z1| < kb")] is None
+
+
+def test_one_case_through_the_whole_bench(tmp_path):
+    rows, claims = reproduce("ch5", 1000.0, tmp_path, only={"C5-3"}, duration_s=1.0)
+    assert [r.controller for r in rows] == ["clf", "blf", "blf_hgdob"]
+    assert all(r.status == "completed" and r.log for r in rows)
+    by = {r.controller: r for r in rows}
+    # the barrier keeps the error inside kb where the plain CLF does not (-30 % uncertainty)
+    assert by["blf_hgdob"].constraint_held and by["blf"].constraint_held
+    assert by["clf"].metrics_true["max_abs_error_m"] > 1e-3
+    c53 = {c.text: c.holds for c in claims if c.case == "C5-3"}
+    assert c53["CLF violates |z1| < kb"] is True
+    assert c53["BLF w/ HGDOB keeps |z1| < kb"] is True
+
+
+def test_cli_json_and_bad_rate(tmp_path, capsys):
+    assert cli.main(["reproduce", "ch5", "--rate", "fast", "--out", str(tmp_path)]) == 2
+    assert "--rate" in capsys.readouterr().err
+    assert cli.main(["reproduce", "ch9"]) == 2
+
+
+def test_json_report_shape(tmp_path, monkeypatch, capsys):
+    import ehs_bench.reproduce as rp
+
+    monkeypatch.setitem(rp.CASES, "ch5", [c for c in rp.CASES["ch5"] if c.id == "C5-2"])
+    real = rp.run_case
+    monkeypatch.setattr(rp, "run_case", lambda *a, **k: real(*a[:4], duration_s=0.5))
+    assert cli.main(["reproduce", "ch5", "--out", str(tmp_path), "--json", "--no-figures"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["rates_hz"] == [1000.0]
+    (res,) = report["results"]
+    assert res["chapter"] == "ch5" and len(res["rows"]) == 3 and res["claims"]
+    assert all(set(c) == {"case", "text", "holds", "detail"} for c in res["claims"])
+    assert report["claims_by_rate"][0]["holds"].keys() == {"1000"}
