@@ -293,7 +293,14 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ehs_bench.config import ConfigError
-    from ehs_bench.reproduce import CHAPTERS, claims_text, figures, reproduce, table
+    from ehs_bench.reproduce import (
+        CHAPTERS,
+        claims_text,
+        estimates_text,
+        figures,
+        reproduce,
+        table,
+    )
 
     try:
         rates = [float(r) for r in args.rate.split(",")]
@@ -328,6 +335,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             if not args.json:
                 print(f"\n{ch} at {rate:g} Hz (true position; logs and figures in {out / ch})")
                 print(table(rows))
+                if estimates_text(rows):
+                    print("observers (against the plant's truth):")
+                    print(estimates_text(rows))
                 for r in rows:
                     for f in r.failed_checks:
                         print(f"  note: {r.case} {r.controller}: gain condition fails: {f}")

@@ -34,6 +34,15 @@ class Case:
     title: str
 
 
+# Our proposals, run as extra rows next to the printed ones (the claims use only the printed
+# controllers): a label -> (controller, gain overrides).
+OURS: dict[str, tuple[str, dict[str, Any]]] = {
+    # Remark 5.3's one-period difference of alpha2 amplifies sensor noise by 1/T; a filtered
+    # derivative with the velocity estimate's own cut-off keeps 5 kHz with noise inside kb.
+    "blf_hgdob (ours: filtered alpha dot)": ("blf_hgdob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
+    "blf_dob (ours: filtered alpha dot)": ("blf_dob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
+}
+
 CASES: dict[str, list[Case]] = {
     "ch3": [
         Case(
@@ -96,8 +105,30 @@ CASES: dict[str, list[Case]] = {
             ("clf", "blf", "blf_hgdob"),
             "case 3, near-rectangular reference",
         ),
-        Case("C5-5", "ch5", "ch5/case5.yaml", ("blf_dob", "blf_hgdob"), "case 4, no noise"),
-        Case("C5-6", "ch5", "ch5/case6.yaml", ("blf_dob", "blf_hgdob"), "case 4 with noise"),
+        Case(
+            "C5-5",
+            "ch5",
+            "ch5/case5.yaml",
+            (
+                "blf_dob",
+                "blf_hgdob",
+                "blf_dob (ours: filtered alpha dot)",
+                "blf_hgdob (ours: filtered alpha dot)",
+            ),
+            "case 4, no noise",
+        ),
+        Case(
+            "C5-6",
+            "ch5",
+            "ch5/case6.yaml",
+            (
+                "blf_dob",
+                "blf_hgdob",
+                "blf_dob (ours: filtered alpha dot)",
+                "blf_hgdob (ours: filtered alpha dot)",
+            ),
+            "case 4 with noise",
+        ),
     ],
 }
 CHAPTERS = tuple(CASES)
@@ -184,8 +215,14 @@ def run_case(
     if abs(n - round(n)) > 1e-6:
         raise ConfigError(f"--rate: {rate_hz:g} Hz gives no whole number of cycles in {path}")
     exp = exp.model_copy(update={"rate_hz": float(rate_hz), "mode": "lockstep"})
+    name = controller
+    if controller in OURS:  # one of our variants: the printed gains with our overrides
+        name, overrides = OURS[controller]
+        base = exp.controller.gains if exp.controller.name == name else {}
+        choice = exp.controller.model_copy(update={"name": name, "gains": base | overrides})
+        exp = exp.model_copy(update={"controller": choice})
     plan = plan_run(
-        exp, path, load_rig(rig_path), controller=controller, out_dir=out_dir, force_gains=True
+        exp, path, load_rig(rig_path), controller=name, out_dir=out_dir, force_gains=True
     )
     failed = [f"{c.name}: {c.detail}" for c in plan.failed_checks()]
     result, log_path = execute(plan, seed=exp.seed, duration_s=exp.duration_s)
@@ -471,7 +508,7 @@ def reproduce(
 # -- presentation --------------------------------------------------------------------------
 def table(rows: list[Row]) -> str:
     head = (
-        f"{'case':6s} {'controller':18s} {'max|e| mm':>10s} {'rms e mm':>9s} "
+        f"{'case':6s} {'controller':37s} {'max|e| mm':>10s} {'rms e mm':>9s} "
         f"{'mean|e| mm':>10s} {'max|u| mA':>9s} {'sat %':>6s} {'|z1|<kb':>7s}"
     )
     lines = [head, "-" * len(head)]
@@ -479,12 +516,34 @@ def table(rows: list[Row]) -> str:
         m = r.metrics_true
         held = "" if r.constraint_held is None else ("yes" if r.constraint_held else "NO")
         lines.append(
-            f"{r.case:6s} {r.controller:18s} {_fmt(m['max_abs_error_m'] * 1e3, 10)} "
+            f"{r.case:6s} {r.controller:37s} {_fmt(m['max_abs_error_m'] * 1e3, 10)} "
             f"{_fmt(m['rms_error_m'] * 1e3, 9)} {_fmt(m['mean_abs_error_m'] * 1e3, 10)} "
             f"{_fmt(r.metrics['max_abs_current_ma'], 9, '.2f')} "
             f"{_fmt(r.metrics['saturated_fraction'] * 100, 6, '.1f')} {held:>7s}"
             + ("" if r.status == "completed" else f"  ({r.status})")
         )
+    return "\n".join(lines)
+
+
+def estimates_text(rows: list[Row]) -> str:
+    """The observers' figures per run: RMS estimation errors, estimate ripple."""
+    units = {1: "m", 2: "m/s", 3: "Pa", 4: "m", 5: "m/s"}
+    lines = []
+    for r in rows:
+        parts = [
+            f"x{i} {r.extra[f'rms_x{i}_est_error']:.3g} {units[i]}"
+            for i in range(1, 6)
+            if f"rms_x{i}_est_error" in r.extra
+        ]
+        if "rms_d_est_error" in r.extra:
+            parts.append(f"d {r.extra['rms_d_est_error']:.3g} N (RMS d {r.extra['rms_d']:.3g} N)")
+        parts += [
+            f"{k.removeprefix('ripple_')} ripple {v:.3g}"
+            for k, v in r.extra.items()
+            if k.startswith("ripple_") and math.isfinite(v) and v > 0
+        ]
+        if parts:
+            lines.append(f"  {r.case} {r.controller}: RMS estimation error " + ", ".join(parts))
     return "\n".join(lines)
 
 

@@ -24,11 +24,13 @@ def row(
 
 def test_every_case_file_exists_and_names_its_compared_controllers():
     from ehs_bench.controllers import REGISTRY
+    from ehs_bench.reproduce import OURS
 
     for cases in CASES.values():
         for case in cases:
             assert (CASES_DIR / case.file).is_file(), case.file
-            assert set(case.controllers) <= set(REGISTRY), case.controllers
+            names = {OURS[c][0] if c in OURS else c for c in case.controllers}
+            assert names <= set(REGISTRY), case.controllers
 
 
 def test_chapter5_claims_decide_on_the_numbers():
