@@ -23,6 +23,7 @@ from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
 from ehs_bench.references import build_reference
+from ehs_bench.safety import Supervisor, needed_sensors
 
 
 @dataclass(frozen=True)
@@ -255,6 +256,12 @@ def execute(
         try:
             drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
             pacer = RealtimePacer(period) if realtime else LockstepPacer()
+            supervisor = Supervisor(
+                rig.config.safety,
+                period,
+                limit,
+                needed_sensors(plan.controller_cls.needs, sensor_names),
+            )
             runner = Runner(
                 drivers,
                 controller,
@@ -266,6 +273,7 @@ def execute(
                 target=target,
                 recorder=recorder,
                 progress=progress,
+                supervisor=supervisor,
             )
             for c in plan.checks():
                 kind = "check" if c.holds or not c.necessary else "warning"

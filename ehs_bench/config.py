@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from drivers.config import BusConfig, DevicesConfig
 from ehs_bench.model import PlantConfig, PlantParams
 from ehs_bench.references import ReferenceConfig
+from ehs_bench.safety import SafetyConfig
 from ehs_bench.schema import Strict
 
 
@@ -292,6 +293,9 @@ class RigConfig(Strict):
     bus: BusConfig = Field(default_factory=BusConfig, description="the CAN bus the bench opens")
     devices: DevicesConfig = Field(description="valve amplifier, transducers, SYNC")
     max_rate_hz: float = Field(default=10000.0, gt=0, description="fastest control rate allowed")
+    safety: SafetyConfig = Field(
+        default_factory=SafetyConfig, description="limits and their actions (warn/hold/stop)"
+    )
     model: PlantConfig | None = Field(
         default=None,
         description="the nominal actuator model the model-based controllers use; on a "

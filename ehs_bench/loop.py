@@ -7,6 +7,7 @@ the controller, saturates its request, sends the setpoint, and hands the cycle t
 from __future__ import annotations
 
 import gc
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -14,13 +15,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from drivers.protocol import CW_ACTIVE
+from drivers.protocol import CW_ACTIVE, CW_HOLD
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
 from ehs_bench.metrics import timing_summary, tracking_metrics
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import CycleLayout, Recorder
 from ehs_bench.references import Reference
+from ehs_bench.safety import SafetyConfig, Supervisor
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
 PREFLIGHT_TIMEOUT_S = 2.0  # realtime: how long every device gets to answer a first SYNC
@@ -82,6 +84,7 @@ class Runner:
         target: Target | None = None,
         recorder: Recorder | None = None,
         progress: Callable[[int, int], None] | None = None,
+        supervisor: Supervisor | None = None,
     ) -> None:
         if not pacer.realtime and target is None:
             raise ValueError("lockstep pacing needs the simulated target to step")
@@ -95,6 +98,11 @@ class Runner:
         self.target = target
         self.recorder = recorder
         self.progress = progress
+        self.supervisor = supervisor or Supervisor(
+            SafetyConfig(), period_s, current_limit_ma, tuple(drivers.sensors)
+        )
+        ramp_s = self.supervisor.cfg.stop_ramp_s
+        self.ramp_cycles = max(1, math.ceil(ramp_s / period_s)) if ramp_s > 0 else 0
         self.stop_reason = ""  # set (e.g. by a signal handler) to end the run early
 
     def request_stop(self, reason: str) -> None:
@@ -166,6 +174,13 @@ class Runner:
         slot = 0
         status = "completed"
         failure = ""
+        sup = self.supervisor
+        sup.reset()
+        overran = False
+        u_last = 0.0
+        ramp_left: int | None = None
+        ramp_from = 0.0
+        target_events = getattr(target, "take_events", None) if target is not None else None
         ctl.reset()
         if rec is not None:
             rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
@@ -182,9 +197,11 @@ class Runner:
                     self.stop_reason = self.stop_reason or failed
             pacer.start()
             while slot < self.n_slots:
-                if self.stop_reason:
-                    status = "aborted"
-                    break
+                if self.stop_reason and ramp_left is None:
+                    if not n or not self.ramp_cycles:  # nothing to ramp down from
+                        status = "aborted"
+                        break
+                    ramp_left, ramp_from = self.ramp_cycles, u_last  # ramp to hold, then stop
                 woke, late_ns = pacer.wait(slot)
                 skipped += min(woke, self.n_slots) - slot  # only slots of this run count
                 slot = woke
@@ -205,6 +222,10 @@ class Runner:
                     self.stop_reason = f"no answer to the first SYNC from {', '.join(drv.silent())}"
                     status = "aborted"
                     break
+                if target_events is not None:
+                    for ev in target_events():  # injected faults, logged beside the reaction
+                        if rec is not None:
+                            rec.event(self._log_time_ns(t), t, n, "fault", ev.get("what", ""), ev)
                 pa_v, pb_v = pa.value, pb.value
                 stale_flags = [not c.fresh for c in clients]
                 meas = Measurement(
@@ -221,15 +242,25 @@ class Runner:
                 r = ref_of(t)
                 cmd = ctl.step(t, meas, r)
                 u_req = float(cmd.current_ma)
-                if u_req != u_req:  # NaN: never pass it to the valve
-                    u = 0.0
-                else:
-                    u = limit if u_req > limit else -limit if u_req < -limit else u_req
                 sat = u_req > limit or u_req < -limit
+                # safety: saturation, slew, limits; the action applies in this very cycle
+                verdict = sup.step(n, t, meas, r.x, u_req, drv, overran, stamp)
+                u, cw = verdict.current_ma, verdict.control_word
+                for trip in verdict.new:
+                    if rec is not None:
+                        kind = "warning" if trip.action == "warn" else "trip"
+                        rec.event(self._log_time_ns(t), t, n, kind, trip.reason, trip.as_dict())
+                if ramp_left is not None:  # operator stop: ramp the current down, then HOLD
+                    ramp_left -= 1
+                    u = ramp_from * ramp_left / self.ramp_cycles if cw == cw_active else u
+                    if ramp_left == 0:
+                        u, cw = 0.0, int(CW_HOLD) if cw == cw_active else cw
                 # write
-                drv.write(u, cw_active, stamp)
+                drv.write(u, cw, stamp)
+                u_last = u
                 t1 = time.perf_counter_ns()
-                if pacer.realtime and t1 > pacer.deadline_ns(slot):
+                overran = pacer.realtime and t1 > pacer.deadline_ns(slot)
+                if overran:
                     overruns += 1
                 u_app = valve.quantise(u)
                 x_true = truth() if truth is not None else ()
@@ -273,6 +304,14 @@ class Runner:
                 slot += 1
                 if self.progress is not None and n % 250 == 0:
                     self.progress(slot, self.n_slots)
+                if verdict.end_run:
+                    status = "tripped"
+                    break
+                if ramp_left == 0:
+                    status = "aborted"
+                    break
+            if status == "completed" and sup.trips:  # a hold tier latched: the run went on
+                status = "tripped"
         except BaseException as exc:
             failure = f"{type(exc).__name__}: {exc}"
             raise
@@ -312,4 +351,5 @@ class Runner:
             metrics_true=metrics_true,
             timing=timing_summary(np.asarray(compute_us), overruns) | {"skipped_cycles": skipped},
             counters=drv.counters(),
+            trips=[t.as_dict() for t in sup.trips],
         )

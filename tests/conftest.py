@@ -17,6 +17,15 @@ RIG_A = CONFIGS / "rigs" / "sim_rig_a.yaml"
 RIG_B = CONFIGS / "rigs" / "sim_rig_b.yaml"
 QUICKSTART = CONFIGS / "experiments" / "quickstart.yaml"
 _channels = itertools.count()
+# realtime tests on a small, noisy machine: a starved twin thread may miss a few cycles'
+# answers; these tests check the realtime path, not the stale-frame trip (tests/test_safety.py)
+LENIENT_STALE = {
+    "safety": {
+        "stale": {"cycles": 1000, "action": "warn"},
+        "overruns": {"cycles": 1000, "action": "warn"},
+        "velocity_max_mps": None,  # a stall between two samples is not a speed
+    }
+}
 
 
 def deep_update(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:

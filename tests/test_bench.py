@@ -14,7 +14,7 @@ from ehs_bench.controllers.pi_ff import PIFFGains
 from ehs_bench.references import Sine
 from sim_target.plant import Plant
 
-from .conftest import QUICKSTART
+from .conftest import LENIENT_STALE, QUICKSTART
 from .logutil import decoded, messages, summary_and_metadata
 
 
@@ -135,7 +135,7 @@ def test_bench_over_virtual_bus_equals_the_ideal_sampled_loop(
 
 def test_realtime_run_over_virtual_bus_counts_every_cycle(tmp_path, write_rig, write_experiment):
     """Wall clock: only that the realtime path works and accounts for every slot."""
-    rig = write_rig({"bus": {"interface": "virtual"}})
+    rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})
     exp = write_experiment(rig, {"duration_s": 0.5, "mode": "realtime"})
     s, path = run(exp, out=tmp_path)
     assert s["status"] == "completed" and s["mode"] == "realtime"

@@ -13,13 +13,14 @@ from mcap.reader import make_reader
 from ehs_bench import cli
 from ehs_bench.controllers import pi_ff
 
+from .conftest import LENIENT_STALE
 from .logutil import decoded, summary_and_metadata
 
 
 def test_sigterm_in_realtime_finalises_the_log_and_disables_the_valve(
     tmp_path, write_rig, write_experiment
 ):
-    rig = write_rig({"bus": {"interface": "virtual"}})
+    rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})
     exp = write_experiment(rig, {"mode": "realtime", "duration_s": 60.0})
     proc = subprocess.Popen(
         [sys.executable, "-m", "ehs_bench.cli", "run", str(exp), "--json"],
@@ -32,7 +33,7 @@ def test_sigterm_in_realtime_finalises_the_log_and_disables_the_valve(
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == cli.EXIT_TRIPPED, err
     s = json.loads(out)
-    assert s["status"] == "aborted" and "SIGTERM" in s["stop_reason"]
+    assert s["status"] == "aborted" and "SIGTERM" in s["stop_reason"], s["trips"]
     assert 0 < s["n_cycles"] < 60000
     mcap_summary, meta = summary_and_metadata(s["log"])  # readable: summary section written
     counts = {
@@ -75,17 +76,27 @@ def test_controller_exception_mid_run_still_finalises_the_log(
     assert stop["message"] == "run ended: error" and "controller bug" in stop["data"]["error"]
 
 
-def test_nan_request_never_reaches_the_valve(tmp_path, monkeypatch, write_experiment):
+def test_nan_request_trips_in_the_same_cycle_and_never_reaches_the_valve(
+    tmp_path, monkeypatch, capsys, write_experiment
+):
     def step(self, t, meas, ref):
         from ehs_bench.controllers import Command
 
+        if t < 0.02:
+            return Command(0.5, (0.0,) * len(self.internal_names))
         return Command(float("nan"), (0.0,) * len(self.internal_names))
 
     monkeypatch.setattr(pi_ff.PIFF, "step", step)
-    exp = write_experiment(changes={"duration_s": 0.05})
-    code = cli.main(["run", str(exp), "--out", str(tmp_path / "logs")])
-    assert code == cli.EXIT_OK  # the supervisor that trips on NaN comes with the safety layer
-    (log,) = (tmp_path / "logs").glob("*.mcap")
-    for c in decoded(log, "/bench/cycle"):
-        assert c["current"]["requested_ma"] is None  # NaN is logged as null
-        assert c["current"]["applied_ma"] == 0.0
+    exp = write_experiment(changes={"duration_s": 0.1})
+    code = cli.main(["run", str(exp), "--out", str(tmp_path / "logs"), "--json"])
+    assert code == cli.EXIT_TRIPPED
+    s = json.loads(capsys.readouterr().out)
+    (trip,) = s["trips"]
+    assert trip["limit"] == "controller_output" and trip["cycle"] == 20 and trip["action"] == "stop"
+    cycles = decoded(s["log"], "/bench/cycle")
+    assert len(cycles) == 21  # the tripping cycle is logged, and the run ends with it
+    assert cycles[-1]["current"]["requested_ma"] is None  # NaN is logged as null
+    assert cycles[-1]["current"]["applied_ma"] == 0.0
+    frames = decoded(s["log"], "/can/frames")
+    setpoints = [f for f in frames if f["id"] == 0x201]
+    assert setpoints[20]["data"] == "01000000"  # cycle 20's own setpoint: DISABLED, 0 mA

@@ -126,7 +126,7 @@ def run_bench(tmp_path: Path, rig: Path, duration: float = 1.0):
 def test_a_rig_without_simulation_runs_realtime_with_drivers_only(tmp_path, sim_server):
     port = sim_server()
     proc, imported = run_bench(tmp_path, bench_rig(tmp_path, port))
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0, proc.stdout
     assert not imported
     s = json.loads(proc.stdout)
     assert s["status"] == "completed" and s["mode"] == "realtime" and s["rig"] == "remote"

@@ -8,6 +8,21 @@ bus:
   interface: ehs_loopback
   channel: ehs-sim-b
 max_rate_hz: 10000
+safety:                     # limits and actions: warn (event), hold (valve HOLD), stop (DISABLED)
+  slew_ma_per_s: 1.0e+5     # 100 mA per ms: no brake on the controllers at 1 kHz, a guard above
+  stroke: {min_m: -0.041, max_m: 0.041, braking_zone_m: 0.002, action: stop}
+  pressure_max_pa: {max: 1.4e+07, cycles: 2, action: stop}
+  supply_min_pa: {max: 8.0e+06, cycles: 5, action: stop}
+  velocity_max_mps: {max: 0.6, cycles: 3, action: stop}
+  jump_max_mps: {max: 2.0, action: warn}       # LVDT spikes: logged, kept out of the velocity
+  tracking_error_max_m: {max: 0.010, cycles: 5, action: warn}
+  stale: {cycles: 3, action: stop}             # a needed sensor or the valve silent 3 cycles
+  frozen: {cycles: 10, action: stop}
+  broken_wire: {cycles: 1, action: stop}
+  controller_output: {cycles: 1, action: stop}
+  overruns: {cycles: 10, action: stop}
+  valve_fault: {cycles: 1, action: stop}
+  stop_ramp_s: 0.05
 devices:
   sync_cob_id: 0x080
   valve:

@@ -1,0 +1,405 @@
+"""The safety supervisor: between the controller and the valve, every cycle.
+
+Each limit has a detection rule (a threshold, and for noisy signals a number of consecutive
+cycles) and an action tier: `warn` (an event only), `hold` (the valve to HOLD at its null
+current; the loop keeps reading until the run ends) or `stop` (the valve DISABLED, the run
+ends). The first trip's action is applied in the very cycle it is detected: the setpoint the
+runner sends after `Supervisor.step` already carries it. Everything here is a pure block with
+explicit state and no clock; the runner passes t and what the drivers saw.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from pydantic import Field
+
+from drivers.protocol import CW_ACTIVE, CW_DISABLED, CW_HOLD
+from ehs_bench.estimators import TustinDifferentiator
+from ehs_bench.schema import Strict
+
+Action = Literal["warn", "hold", "stop"]
+# which transducers a controller's measurement needs rest on (the LVDT always: stroke limits)
+FIELD_SENSORS = {
+    "position_m": ("lvdt",),
+    "pressure_a_pa": ("pressure_a",),
+    "pressure_b_pa": ("pressure_b",),
+    "load_pressure_pa": ("pressure_a", "pressure_b"),
+    "supply_pressure_pa": ("pressure_supply",),
+    "force_n": ("load_cell",),
+}
+
+
+def needed_sensors(needs: tuple[str, ...], present: list[str]) -> tuple[str, ...]:
+    """The rig's sensors whose loss must trip the run, for a controller's `needs`."""
+    names = {"lvdt"}
+    for f in needs:
+        names.update(FIELD_SENSORS.get(f, ()))
+    return tuple(n for n in present if n in names)
+
+
+_RANK = {"warn": 0, "hold": 1, "stop": 2}
+
+
+class Limit(Strict):
+    """A limit on a measured quantity, with its action."""
+
+    max: float = Field(gt=0, description="the threshold (SI units of the quantity)")
+    cycles: int = Field(default=1, ge=1, description="consecutive cycles beyond it to trip")
+    action: Action = Field(default="stop", description="warn, hold or stop")
+
+
+class StrokeLimit(Strict):
+    """Soft stroke limits inside the end stops, with a braking zone before each."""
+
+    min_m: float = Field(description="soft limit, retracted side [m]")
+    max_m: float = Field(description="soft limit, extended side [m]")
+    braking_zone_m: float = Field(
+        default=0.002,
+        ge=0,
+        description="within this distance of a soft limit, current "
+        "driving toward it is scaled down linearly to zero at the limit [m]",
+    )
+    action: Action = Field(default="stop", description="when a soft limit is passed")
+
+
+class CountLimit(Strict):
+    """A limit on a count of cycles (stale frames, frozen counter, overruns)."""
+
+    cycles: int = Field(ge=1, description="consecutive cycles that trip it")
+    action: Action = Field(default="stop", description="warn, hold or stop")
+
+
+class SafetyConfig(Strict):
+    """A rig's safety limits (`safety` in the rig file); each with its action tier."""
+
+    slew_ma_per_s: float = Field(
+        default=1.0e5, gt=0, description="current slew-rate limit after saturation [mA/s]"
+    )
+    stroke: StrokeLimit | None = Field(default=None, description="soft stroke limits")
+    pressure_max_pa: Limit | None = Field(
+        default=None, description="chamber pressure A or B above max [Pa]"
+    )
+    load_pressure_max_pa: Limit | None = Field(default=None, description="|PA - PB| [Pa]")
+    supply_min_pa: Limit | None = Field(
+        default=None, description="supply pressure BELOW max (the field is the minimum) [Pa]"
+    )
+    velocity_max_mps: Limit | None = Field(
+        default=None, description="|piston velocity| from the differentiated LVDT [m/s]"
+    )
+    velocity_cutoff_hz: float = Field(
+        default=50.0, gt=0, description="the velocity estimate's filter cut-off [Hz]"
+    )
+    tracking_error_max_m: Limit | None = Field(default=None, description="|x1 - xd| [m]")
+    jump_max_mps: Limit | None = Field(
+        default=None,
+        description="an LVDT step per cycle faster than this speed is implausible (a spike): "
+        "the sample is kept out of the velocity estimate [m/s]",
+    )
+    stale: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=3),
+        description="a needed sensor (or the valve) without a valid frame this many cycles",
+    )
+    frozen: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=10),
+        description="a sensor's rolling counter unchanged this many cycles",
+    )
+    broken_wire: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=1),
+        description="a needed sensor at its ADC rail (0 or full count, flagged out of range)",
+    )
+    controller_output: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=1),
+        description="NaN or infinity in the controller's request",
+    )
+    overruns: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=10),
+        description="consecutive realtime cycles that missed their deadline",
+    )
+    valve_fault: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=1),
+        description="the amplifier reports a fault (status word fault bit or EMCY)",
+    )
+    heartbeat_timeout_s: float | None = Field(
+        default=None, gt=0, description="a device's heartbeat older than this trips (stop)"
+    )
+    stop_ramp_s: float = Field(
+        default=0.05, ge=0, description="operator stop: ramp the current to zero over this"
+    )
+
+
+@dataclass
+class Trip:
+    limit: str
+    reason: str
+    action: str
+    cycle: int
+    t: float
+    values: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "limit": self.limit,
+            "reason": self.reason,
+            "action": self.action,
+            "cycle": self.cycle,
+            "t": self.t,
+            "values": self.values,
+        }
+
+
+@dataclass
+class Verdict:
+    """What to send this cycle and what happened."""
+
+    current_ma: float
+    control_word: int
+    new: list[Trip]  # limits that fired this cycle (warnings included)
+    end_run: bool  # a stop: the run ends after this cycle's write
+
+
+class Supervisor:
+    """Checks every cycle's measurements and request against the rig's limits.
+
+    Called by the runner after the controller, before the valve write; returns the setpoint
+    and control word to send. Once `hold` or `stop` has fired, the valve stays at HOLD or
+    DISABLED for the rest of the run (latched).
+    """
+
+    def __init__(
+        self, cfg: SafetyConfig, dt_s: float, current_limit_ma: float, needs: tuple[str, ...]
+    ) -> None:
+        self.cfg = cfg
+        self.dt_s = dt_s
+        self.limit = current_limit_ma
+        self.du_max = cfg.slew_ma_per_s * dt_s
+        self.needs = needs  # sensor names whose loss must stop the run
+        self._velocity = TustinDifferentiator(dt_s, cfg.velocity_cutoff_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mode = "active"  # active | hold | stopped
+        self.trips: list[Trip] = []
+        self._fired: set[str] = set()
+        self._counts: dict[str, int] = {}
+        self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
+        self._u_last = 0.0
+        self._x_last = math.nan
+        self._velocity.reset()
+        self.velocity = 0.0
+
+    # -- rules ---------------------------------------------------------------------------
+    def _persist(self, name: str, beyond: bool, cycles: int) -> bool:
+        """True once `beyond` has held `cycles` consecutive cycles."""
+        n = self._counts.get(name, 0) + 1 if beyond else 0
+        self._counts[name] = n
+        return n >= cycles
+
+    def step(
+        self,
+        k: int,
+        t: float,
+        meas: Any,
+        ref_x: float,
+        u_req: float,
+        drivers: Any,
+        overran: bool,
+        bus_now: float,
+    ) -> Verdict:
+        """Check cycle k; `overran`: the previous cycle missed its deadline; `bus_now`: the
+        bus clock (frame timestamps: simulated time in lockstep) for heartbeat ages."""
+        cfg = self.cfg
+        fired: list[tuple[str, str, Action, dict[str, Any]]] = []
+
+        def fire(name: str, reason: str, action: Action, **values: Any) -> None:
+            fired.append((name, reason, action, values))
+
+        # sensors: freshness, frozen counters, broken wires
+        for name in self.needs:
+            c = drivers.sensors.get(name)
+            if c is None:
+                continue
+            if self._persist(f"stale:{name}", not c.fresh, cfg.stale.cycles):
+                fire(
+                    f"stale:{name}",
+                    f"{name}: no valid frame for {c.stale_cycles} cycles "
+                    f"(limit {cfg.stale.cycles})",
+                    cfg.stale.action,
+                    stale_cycles=c.stale_cycles,
+                    faults=c.faults,
+                )
+            prev, same = self._frozen.get(name, (-1, 0))
+            same = same + 1 if c.fresh and c.counter == prev else 0
+            self._frozen[name] = (c.counter, same)
+            if same >= cfg.frozen.cycles:
+                fire(
+                    f"frozen:{name}",
+                    f"{name}: rolling counter frozen at {c.counter} for {same} cycles",
+                    cfg.frozen.action,
+                    counter=c.counter,
+                )
+            rail = c.fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
+            if self._persist(f"wire:{name}", bool(rail), cfg.broken_wire.cycles):
+                fire(
+                    f"broken_wire:{name}",
+                    f"{name}: reads its ADC rail (raw {c.raw}, "
+                    f"status 0x{c.status:02X}): broken wire or sensor out of range",
+                    cfg.broken_wire.action,
+                    raw=c.raw,
+                    status=c.status,
+                )
+        valve = drivers.valve
+        if self._persist("stale:valve", not valve.fresh, cfg.stale.cycles):
+            fire(
+                "stale:valve",
+                f"valve amplifier: no status frame for {valve.stale_cycles} cycles",
+                cfg.stale.action,
+                stale_cycles=valve.stale_cycles,
+            )
+        if self._persist("valve_fault", valve.faulted, cfg.valve_fault.cycles):
+            fire(
+                "valve_fault",
+                f"valve amplifier fault (status word 0x{valve.status_word:04X}"
+                f"{', EMCY' if getattr(valve, 'emcy_count', 0) else ''})",
+                cfg.valve_fault.action,
+                status_word=valve.status_word,
+            )
+        if cfg.heartbeat_timeout_s is not None and hasattr(drivers, "nodes_missing"):
+            missing = drivers.nodes_missing(bus_now, cfg.heartbeat_timeout_s)
+            if missing:
+                fire(
+                    "heartbeat",
+                    f"no heartbeat within {cfg.heartbeat_timeout_s:g} s from {', '.join(missing)}",
+                    "stop",
+                    missing=missing,
+                )
+        # the controller's request
+        if self._persist(
+            "controller_output", not math.isfinite(u_req), cfg.controller_output.cycles
+        ):
+            fire(
+                "controller_output",
+                f"controller requested {u_req} mA",
+                cfg.controller_output.action,
+                requested_ma=repr(u_req),
+            )
+        # the actuator's state
+        x = meas.position_m
+        jump = cfg.jump_max_mps
+        dx = abs(x - self._x_last) if math.isfinite(x) and math.isfinite(self._x_last) else 0.0
+        spike = jump is not None and dx > jump.max * self.dt_s
+        if self._persist("jump", spike, jump.cycles if jump else 1):
+            fire(
+                "jump",
+                f"LVDT jumped {dx * 1e3:.3f} mm in one cycle (faster than "
+                f"{jump.max:g} m/s): implausible",
+                jump.action,
+                jump_m=dx,
+            )
+        if spike:
+            self._x_last = x  # the next sample's jump is measured from here
+        elif math.isfinite(x):
+            self.velocity = self._velocity.step(x)
+            self._x_last = x
+        if cfg.stroke is not None and (x < cfg.stroke.min_m or x > cfg.stroke.max_m):
+            fire(
+                "stroke",
+                f"position {x * 1e3:.3f} mm outside the soft limits "
+                f"[{cfg.stroke.min_m * 1e3:g}, {cfg.stroke.max_m * 1e3:g}] mm",
+                cfg.stroke.action,
+                position_m=x,
+            )
+        self._limit(
+            fire,
+            "pressure",
+            cfg.pressure_max_pa,
+            max(meas.pressure_a_pa, meas.pressure_b_pa),
+            "chamber pressure",
+            "Pa",
+        )
+        self._limit(
+            fire,
+            "load_pressure",
+            cfg.load_pressure_max_pa,
+            abs(meas.load_pressure_pa),
+            "|load pressure|",
+            "Pa",
+        )
+        if cfg.supply_min_pa is not None:
+            low = meas.supply_pressure_pa < cfg.supply_min_pa.max
+            if self._persist("supply", low, cfg.supply_min_pa.cycles):
+                fire(
+                    "supply",
+                    f"supply pressure {meas.supply_pressure_pa:.4g} Pa below "
+                    f"{cfg.supply_min_pa.max:.4g} Pa",
+                    cfg.supply_min_pa.action,
+                    supply_pressure_pa=meas.supply_pressure_pa,
+                )
+        self._limit(fire, "velocity", cfg.velocity_max_mps, abs(self.velocity), "|velocity|", "m/s")
+        self._limit(
+            fire,
+            "tracking_error",
+            cfg.tracking_error_max_m,
+            abs(x - ref_x),
+            "|tracking error|",
+            "m",
+        )
+        if self._persist("overruns", overran, cfg.overruns.cycles):
+            fire("overruns", f"{cfg.overruns.cycles} consecutive overruns", cfg.overruns.action)
+
+        new = []
+        for name, reason, action, values in fired:
+            if name in self._fired:
+                continue  # each limit reports once per run
+            self._fired.add(name)
+            trip = Trip(name, reason, action, k, t, values)
+            new.append(trip)
+            if action != "warn":
+                self.trips.append(trip)
+            if _RANK[action] > _RANK.get(self.mode_action, -1):
+                self.mode = {"hold": "hold", "stop": "stopped"}.get(action, self.mode)
+        return self._command(u_req, x, new)
+
+    @property
+    def mode_action(self) -> str:
+        return {"active": "warn", "hold": "hold", "stopped": "stop"}[self.mode]
+
+    def _limit(
+        self, fire: Any, name: str, lim: Limit | None, value: float, what: str, unit: str
+    ) -> None:
+        if lim is None or not math.isfinite(value):
+            return
+        if self._persist(name, value > lim.max, lim.cycles):
+            fire(
+                name,
+                f"{what} {value:.4g} {unit} above {lim.max:.4g} {unit}",
+                lim.action,
+                value=value,
+            )
+
+    def _command(self, u_req: float, x: float, new: list[Trip]) -> Verdict:
+        if self.mode == "stopped":
+            self._u_last = 0.0
+            return Verdict(0.0, int(CW_DISABLED), new, True)
+        if self.mode == "hold":
+            self._u_last = 0.0
+            return Verdict(0.0, int(CW_HOLD), new, False)
+        u = u_req if math.isfinite(u_req) else 0.0
+        lim = self.limit
+        u = lim if u > lim else -lim if u < -lim else u
+        s = self.cfg.stroke
+        if s is not None and s.braking_zone_m > 0 and math.isfinite(x):
+            # inside a braking zone, current driving toward the limit fades to zero at it
+            if u > 0 and x > s.max_m - s.braking_zone_m:
+                u *= max(0.0, (s.max_m - x) / s.braking_zone_m)
+            elif u < 0 and x < s.min_m + s.braking_zone_m:
+                u *= max(0.0, (x - s.min_m) / s.braking_zone_m)
+        du = u - self._u_last
+        if du > self.du_max:
+            u = self._u_last + self.du_max
+        elif du < -self.du_max:
+            u = self._u_last - self.du_max
+        self._u_last = u
+        return Verdict(u, int(CW_ACTIVE), new, False)
