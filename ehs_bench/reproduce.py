@@ -462,20 +462,34 @@ def claims_ch5(rows: list[Row]) -> list[Claim]:
             ),
         )
     )
+    ours = " (ours: filtered alpha dot)"
     for case, what in (
         ("C5-5", "ripples at start and friction reversals"),
         ("C5-6", "amplifies the noise"),
     ):
+        for tag in ("", ours):  # the printed gains, then our variant (labelled as ours)
+            out.append(
+                _claim(
+                    case,
+                    f"the DOB (5.8) {what}: its d2_hat ripple exceeds the HGDOB's{tag}",
+                    rows,
+                    [(case, "blf_dob" + tag), (case, "blf_hgdob" + tag)],
+                    lambda d, h: (
+                        d.extra["ripple_d2_hat"] > h.extra["ripple_d2_hat"],
+                        f"ripple (RMS minus {RIPPLE_WINDOW_S * 1e3:g} ms mean) "
+                        f"{d.extra['ripple_d2_hat']:.4g} vs {h.extra['ripple_d2_hat']:.4g}",
+                    ),
+                )
+            )
         out.append(
             _claim(
                 case,
-                f"the DOB (5.8) {what}: its d2_hat ripple exceeds the HGDOB's",
+                f"BLF w/ HGDOB keeps |z1| < kb{ours}",
                 rows,
-                [(case, "blf_dob"), (case, "blf_hgdob")],
-                lambda d, h: (
-                    d.extra["ripple_d2_hat"] > h.extra["ripple_d2_hat"],
-                    f"ripple (RMS minus {RIPPLE_WINDOW_S * 1e3:g} ms mean) "
-                    f"{d.extra['ripple_d2_hat']:.4g} vs {h.extra['ripple_d2_hat']:.4g}",
+                [(case, "blf_hgdob" + ours)],
+                lambda h: (
+                    h.constraint_held,
+                    f"max |z1| {_mm(h.metrics_true['max_abs_error_m'])}, kb {_mm(h.kb_m)}",
                 ),
             )
         )
