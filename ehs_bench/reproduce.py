@@ -179,6 +179,8 @@ def _extra(log: RunLog, dt: float) -> dict[str, float]:
     """Figures beyond the summary: estimation errors, estimate ripple, steady offsets."""
     c = log.cycles
     out: dict[str, float] = {}
+    if len(c.get("t", ())) == 0 or "plant.x1" not in c:
+        return out  # the run ended before its first cycle
     e = c["plant.x1"] - c["reference.x"]
     tail = c["t"] >= c["t"][-1] - 1.0
     out["mean_error_last_1s_m"] = float(np.mean(e[tail]))
