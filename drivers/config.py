@@ -4,11 +4,28 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from drivers.protocol import RPDO1_BASE, SYNC_COB_ID, TPDO1_BASE
+from drivers.protocol import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    NMT_COB_ID,
+    RPDO1_BASE,
+    SYNC_COB_ID,
+    TPDO1_BASE,
+)
 from ehs_bench.schema import Strict
 
 NodeId = Field(ge=1, le=127, description="CANopen node id (1..127)")
 CobId = Field(default=None, ge=1, le=0x7FF, description="11-bit COB-id; default from the node id")
+
+
+def _heartbeat_ms():
+    return Field(
+        default=100,
+        ge=0,
+        le=65535,
+        description="heartbeat producer period [ms] (NMT state on 0x700 + node); 0 = none",
+    )
+
 
 BusOption = str | int | float | bool
 
@@ -36,6 +53,7 @@ class SensorConfig(Strict):
     range_min: float = Field(description="SI value at count 0 (m, Pa or N)")
     range_max: float = Field(description="SI value at the top count")
     bits: int = Field(ge=1, le=32, description="ADC resolution in bits")
+    heartbeat_ms: int = _heartbeat_ms()
 
     @model_validator(mode="after")
     def _range(self) -> SensorConfig:
@@ -77,6 +95,7 @@ class ValveConfig(Strict):
     current_limit_ma: float = Field(
         gt=0, description="saturation applied after the controller [mA]"
     )
+    heartbeat_ms: int = _heartbeat_ms()
 
     @model_validator(mode="after")
     def _limit(self) -> ValveConfig:
@@ -106,14 +125,27 @@ class DevicesConfig(Strict):
 
     @model_validator(mode="after")
     def _unique_ids(self) -> DevicesConfig:
-        ids: dict[int, str] = {self.sync_cob_id: "sync_cob_id"}
+        present = self.sensors.present()
+        nodes: dict[int, str] = {self.valve.node_id: "valve.node_id"}
+        for n, s in present.items():
+            key = f"sensors.{n}.node_id"
+            if s.node_id in nodes:
+                raise ValueError(
+                    f"{key}: node id {s.node_id} is already used by {nodes[s.node_id]}"
+                )
+            nodes[s.node_id] = key
+        ids: dict[int, str] = {NMT_COB_ID: "NMT", self.sync_cob_id: "sync_cob_id"}
         pairs = [
-            ("valve.setpoint_cob_id", self.valve.rpdo_cob_id),
-            ("valve.status_cob_id", self.valve.tpdo_cob_id),
+            ("valve.setpoint_cob_id", "", self.valve.rpdo_cob_id),
+            ("valve.status_cob_id", "", self.valve.tpdo_cob_id),
         ]
-        pairs += [(f"sensors.{n}.cob_id", s.tpdo_cob_id) for n, s in self.sensors.present().items()]
-        for key, cob in pairs:
+        pairs += [(f"sensors.{n}.cob_id", "", s.tpdo_cob_id) for n, s in present.items()]
+        # every node's EMCY and heartbeat COB-ids follow from its node id
+        for node, key in nodes.items():
+            pairs.append((key, "its EMCY ", EMCY_BASE + node))
+            pairs.append((key, "its heartbeat ", HEARTBEAT_BASE + node))
+        for key, what, cob in pairs:
             if cob in ids:
-                raise ValueError(f"{key}: COB-id 0x{cob:03X} is already used by {ids[cob]}")
-            ids[cob] = key
+                raise ValueError(f"{key}: {what}COB-id 0x{cob:03X} is already used by {ids[cob]}")
+            ids[cob] = f"{key} ({what.strip()})" if what else key
         return self

@@ -1,10 +1,23 @@
-"""Bookkeeping shared by every client of a device's TPDO: freshness, counters, malformed frames."""
+"""Per-device bookkeeping: a TPDO's freshness, counters and malformed frames (`TpdoClient`),
+and a node's NMT supervision, heartbeats and EMCY (`NodeMonitor`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import can
 
-from drivers.protocol import next_counter
+from drivers.protocol import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    NmtState,
+    decode_emcy,
+    decode_heartbeat,
+    next_counter,
+)
+
+INF = float("inf")
 
 
 class TpdoClient:
@@ -66,4 +79,73 @@ class TpdoClient:
             "counter_gaps": self.counter_gaps,
             "duplicates": self.duplicates,
             "faults": self.faults,
+        }
+
+
+class Emcy(NamedTuple):
+    """One EMCY frame as received: error code, error register, reason (manufacturer byte 0),
+    and the frame's timestamp (simulated time in lockstep)."""
+
+    code: int
+    register: int
+    reason: int
+    time: float
+
+
+class NodeMonitor:
+    """What the bench knows of one node's NMT state: its heartbeats (0x700 + node) and EMCY
+    frames (0x080 + node). Never raises; a malformed frame is counted.
+
+    A boot-up (state 0x00) counts as a heartbeat for the age. `heartbeat_ms` is the period the
+    rig file says the node produces (0 = none: the node is not supervised).
+    `on_emcy`, if set, is called with each EMCY (the valve client listens to its node's).
+    """
+
+    def __init__(self, name: str, node_id: int, heartbeat_ms: int) -> None:
+        self.name = name
+        self.node_id = node_id
+        self.heartbeat_ms = heartbeat_ms
+        self.heartbeat_cob_id = HEARTBEAT_BASE + node_id
+        self.emcy_cob_id = EMCY_BASE + node_id
+        self.state: NmtState | None = None  # the last heartbeat's, None before the first
+        self.last_heartbeat = -INF  # timestamp of the last heartbeat or boot-up
+        self.heartbeats = 0  # heartbeats received, boot-ups included
+        self.boot_ups = 0
+        self.emcy_count = 0
+        self.last_emcy: Emcy | None = None
+        self.malformed = 0
+        self.on_emcy: Callable[[Emcy], None] | None = None
+
+    def handle_heartbeat(self, msg: can.Message) -> None:
+        state = None if msg.is_remote_frame else decode_heartbeat(msg.data)
+        if state is None:
+            self.malformed += 1
+            return
+        self.state = state
+        self.last_heartbeat = msg.timestamp
+        self.heartbeats += 1
+        if state is NmtState.BOOT_UP:
+            self.boot_ups += 1
+
+    def handle_emcy(self, msg: can.Message) -> None:
+        decoded = None if msg.is_remote_frame else decode_emcy(msg.data)
+        if decoded is None:
+            self.malformed += 1
+            return
+        emcy = Emcy(*decoded, msg.timestamp)
+        self.emcy_count += 1
+        self.last_emcy = emcy
+        if self.on_emcy is not None:
+            self.on_emcy(emcy)
+
+    def age(self, now: float) -> float:
+        """Seconds since the last heartbeat (inf before the first)."""
+        return now - self.last_heartbeat
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "heartbeats": self.heartbeats,
+            "boot_ups": self.boot_ups,
+            "emcy": self.emcy_count,
+            "nmt_malformed": self.malformed,
         }

@@ -1,17 +1,85 @@
-"""The bench's CANopen-shaped wire format: COB-ids, PDO layouts and the valve control word.
+"""The bench's CANopen-shaped wire format: COB-ids, frame layouts, NMT, EMCY, CiA 408 states.
 
 Shared by the drivers and the simulated device twins, so the two ends cannot drift apart.
-All multi-byte fields are little-endian, as in CANopen.
+All multi-byte fields are little-endian, as in CANopen. Node ids are 1..127.
+
+Frames (COB-id, direction, payload):
+
+- NMT command, `0x000`, bench -> nodes: 2 bytes, command specifier, node id (0 = all nodes).
+- SYNC, `0x080` (configurable), bench -> all: 1 byte, sync counter 1..240.
+- EMCY, `0x080 + node`, device -> bench: 8 bytes, UINT16 error code, UINT8 error register,
+  5 bytes manufacturer-specific (byte 0 a reason code, bytes 1..4 zero).
+- sensor TPDO, `0x180 + node`, device -> bench: UINT32 raw ADC counts, status byte (0x01 over
+  range, 0x02 under range, 0x80 fault), rolling counter.
+- valve status TPDO, `0x180 + node`, amplifier -> bench: UINT16 status word, INT16 actual
+  current (+-16384 = +-rated), rolling counter.
+- valve setpoint RPDO, `0x200 + node`, bench -> amplifier: UINT16 control word, INT16 setpoint
+  (+-16384 = +-rated).
+- heartbeat, `0x700 + node`, device -> bench: 1 byte, NMT state (0x00 boot-up, 0x04 stopped,
+  0x05 operational, 0x7F pre-operational).
+
+SYNC is 0x080 itself and node ids start at 1, so an EMCY (0x081..0x0FF) never collides with it.
+
+NMT commands (`NmtCommand`): 0x01 start (-> operational), 0x02 stop, 0x80 enter
+pre-operational, 0x81 reset node, 0x82 reset communication. A node sends its boot-up heartbeat
+(state 0x00) at power-up and after either reset, is then PRE-OPERATIONAL (it answers no SYNC
+and ignores RPDOs) until an NMT start, and sends a heartbeat with its state every
+`heartbeat_ms` (0 = none) in every state. EMCY frames go out in pre-operational and operational.
+
+EMCY error codes used here: 0x0000 error reset / no error (sent when a fault is cleared),
+0x2310 continuous over-current (output side), 0x5000 device hardware. The error register
+(CANopen 0x1001) has bit 0 (generic) set with any error, plus bit 1 for a current error (0x2xxx),
+bit 2 voltage (0x3xxx), bit 3 temperature (0x4xxx), bit 4 communication (0x81xx), bit 7
+manufacturer-specific (0xFFxx). Reason codes (`FaultReason`, manufacturer byte 0): 0x00 none,
+0x01 injected by a test, 0x02 internal over-current trip; 0x10..0xFF are free for fault injectors.
+
+Valve amplifier device control (CiA 408 style). Control word bits (`ControlWord`): D 0x1, H 0x2,
+A 0x4, R 0x8 (fault reset on a rising edge). Status word: bits 0..3 echo D/H/A/R as the device
+has accepted them (D/H/A those of its state: DISABLED D, HOLD D|H, ACTIVE D|H|A, FAULT_DISABLED
+D, FAULT_HOLD D|H, otherwise none; R while the last control word holds it), bit 7
+(`STATUS_FAULT`, 0x80) in every fault state, bits 8..11 the state code (`ValveState`):
+
+| code | state | output |
+|---|---|---|
+| 0 | NOT_READY | 0 mA (power-up only) |
+| 1 | INIT | 0 mA (power-up only) |
+| 2 | DISABLED | 0 mA |
+| 3 | HOLD | the hold setpoint (0 mA null current) |
+| 4 | ACTIVE | the setpoint |
+| 5 | FAULT_DISABLED | 0 mA |
+| 6 | FAULT_HOLD | the hold setpoint (0 mA null current) |
+| 7 | FAULT_REACTION | 0 mA |
+
+Transitions:
+
+- power-up and NMT reset node: NOT_READY -> INIT -> DISABLED at once.
+- out of the fault states, each RPDO's D/H/A bits set the state: D|H|A -> ACTIVE (from
+  DISABLED through HOLD in the one step), D|H -> HOLD, anything else -> DISABLED; so dropping A
+  goes ACTIVE -> HOLD, dropping H (or D) goes to DISABLED. The setpoint is honoured only in
+  ACTIVE.
+- a fault (injected, or the amplifier's own over-current trip) in any other state ->
+  FAULT_REACTION, output 0 mA at once, one EMCY sent; after the next SYNC's status frame (which
+  reports FAULT_REACTION) -> FAULT_HOLD if the fault came in HOLD or ACTIVE (the spool is held
+  at null rather than left to its fail-safe offset), else FAULT_DISABLED. In the fault states
+  D/H/A are ignored; a further fault sends its EMCY and keeps the state.
+- a rising edge of R (bit 3 clear in the previous RPDO, set in this one) in FAULT_DISABLED or
+  FAULT_HOLD -> DISABLED, EMCY 0x0000 sent; that frame's D/H/A bits are not acted on, the bench
+  re-arms with the next RPDOs (D|H -> HOLD, D|H|A -> ACTIVE). R held high resets once; a rising
+  edge in FAULT_REACTION or outside a fault does nothing.
+- leaving NMT OPERATIONAL (stop, pre-operational): a non-fault state -> DISABLED.
 """
 
 from __future__ import annotations
 
 import struct
-from enum import IntFlag
+from enum import IntEnum, IntFlag
 
+NMT_COB_ID = 0x000  # bench -> nodes: network management
 SYNC_COB_ID = 0x080
+EMCY_BASE = 0x080  # device -> bench: emergency, 0x080 + node (node >= 1: never SYNC itself)
 TPDO1_BASE = 0x180  # device -> bench process data (pre-defined connection set)
 RPDO1_BASE = 0x200  # bench -> device process data
+HEARTBEAT_BASE = 0x700  # device -> bench: NMT error control (boot-up and heartbeat)
 
 # SYNC: one byte, the CANopen sync counter 1..240.
 SYNC_COUNTER_MAX = 240
@@ -22,6 +90,10 @@ SENSOR_PDO = struct.Struct("<IBB")
 VALVE_SETPOINT_PDO = struct.Struct("<Hh")
 # Valve amplifier TPDO: status word (UINT16), actual current (INT16, same scale), rolling counter.
 VALVE_STATUS_PDO = struct.Struct("<HhB")
+# NMT command: command specifier, node id (0 = all).
+NMT_FRAME = struct.Struct("<BB")
+# EMCY: error code (UINT16), error register (UINT8), reason (manufacturer byte 0), 4 bytes zero.
+EMCY_FRAME = struct.Struct("<HBB4x")
 
 
 class SensorStatus(IntFlag):
@@ -45,6 +117,100 @@ CW_DISABLED = ControlWord.DISABLED
 CW_HOLD = ControlWord.DISABLED | ControlWord.HOLD
 CW_ACTIVE = ControlWord.DISABLED | ControlWord.HOLD | ControlWord.ACTIVE
 STATUS_FAULT = 0x0080  # status word bit: amplifier in a fault state
+STATUS_ECHO_MASK = 0x000F  # status word bits echoing the accepted D/H/A/R
+STATUS_STATE_SHIFT = 8  # the state code sits in status word bits 8..11
+STATUS_STATE_MASK = 0x0F00
+
+
+class NmtCommand(IntEnum):
+    """NMT command specifiers (byte 0 of an NMT frame)."""
+
+    START = 0x01  # -> OPERATIONAL
+    STOP = 0x02  # -> STOPPED
+    ENTER_PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81  # application and communication reset, then boot-up
+    RESET_COMMUNICATION = 0x82  # communication reset, then boot-up
+
+
+class NmtState(IntEnum):
+    """NMT states as a heartbeat reports them."""
+
+    BOOT_UP = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+class ErrorRegister(IntFlag):
+    """CANopen error register (object 0x1001) bits, byte 2 of an EMCY frame."""
+
+    GENERIC = 0x01
+    CURRENT = 0x02
+    VOLTAGE = 0x04
+    TEMPERATURE = 0x08
+    COMMUNICATION = 0x10
+    DEVICE_PROFILE = 0x20
+    MANUFACTURER = 0x80
+
+
+EMCY_NO_ERROR = 0x0000  # error reset: the device left its fault state
+EMCY_OVER_CURRENT = 0x2310  # continuous over-current, device output side
+EMCY_DEVICE_HARDWARE = 0x5000  # device hardware
+
+
+class FaultReason(IntEnum):
+    """Reason codes in byte 0 of an EMCY frame's manufacturer-specific field.
+
+    0x10..0xFF are free for fault injectors to name their own causes.
+    """
+
+    NONE = 0x00
+    INJECTED = 0x01  # a test or fault injector raised the fault
+    OVER_CURRENT = 0x02  # the amplifier's own over-current trip
+
+
+class ValveState(IntEnum):
+    """CiA 408-style device control states of the valve amplifier (status word bits 8..11)."""
+
+    NOT_READY = 0
+    INIT = 1
+    DISABLED = 2
+    HOLD = 3
+    ACTIVE = 4
+    FAULT_DISABLED = 5
+    FAULT_HOLD = 6
+    FAULT_REACTION = 7
+
+
+FAULT_STATES = frozenset(
+    (ValveState.FAULT_DISABLED, ValveState.FAULT_HOLD, ValveState.FAULT_REACTION)
+)
+# the D/H/A bits a device in each state reports as accepted
+STATE_ECHO_BITS = {
+    ValveState.NOT_READY: 0,
+    ValveState.INIT: 0,
+    ValveState.DISABLED: int(ControlWord.DISABLED),
+    ValveState.HOLD: int(CW_HOLD),
+    ValveState.ACTIVE: int(CW_ACTIVE),
+    ValveState.FAULT_DISABLED: int(ControlWord.DISABLED),
+    ValveState.FAULT_HOLD: int(CW_HOLD),
+    ValveState.FAULT_REACTION: 0,
+}
+# status word state code (0..15) -> state; None for a code no state has (hot-path lookup)
+VALVE_STATE_BY_CODE: tuple[ValveState | None, ...] = tuple(
+    ValveState(c) if c in ValveState._value2member_map_ else None for c in range(16)
+)
+# the state a device out of fault goes to for control word bits D/H/A (index cw & 0x7):
+# H needs D, A needs D and H; anything short of D|H is DISABLED, D|H is HOLD, D|H|A ACTIVE
+# (from DISABLED through HOLD in one step)
+CONTROL_TARGET: tuple[ValveState, ...] = tuple(
+    ValveState.ACTIVE
+    if cw & 0x7 == int(CW_ACTIVE)
+    else ValveState.HOLD
+    if cw & 0x3 == int(CW_HOLD)
+    else ValveState.DISABLED
+    for cw in range(8)
+)
 
 
 def next_counter(counter: int) -> int:
@@ -102,3 +268,95 @@ def decode_valve_status(data: bytes | bytearray) -> tuple[int, int, int] | None:
     if len(data) != VALVE_STATUS_PDO.size:
         return None
     return VALVE_STATUS_PDO.unpack(data)
+
+
+def encode_nmt(command: int, node: int = 0) -> bytes:
+    return NMT_FRAME.pack(command, node)
+
+
+def decode_nmt(data: bytes | bytearray) -> tuple[int, int] | None:
+    """(command, node id), or None for a malformed frame (wrong length, node beyond 127).
+
+    The command is returned as received; the receiver ignores specifiers it does not know.
+    """
+    if len(data) != NMT_FRAME.size or data[1] > 127:
+        return None
+    return data[0], data[1]
+
+
+def heartbeat_cob_id(node: int) -> int:
+    return HEARTBEAT_BASE + node
+
+
+def emcy_cob_id(node: int) -> int:
+    return EMCY_BASE + node
+
+
+def encode_heartbeat(state: int) -> bytes:
+    return bytes((state,))
+
+
+_NMT_STATES = {int(s): s for s in NmtState}
+
+
+def decode_heartbeat(data: bytes | bytearray) -> NmtState | None:
+    """The NMT state a heartbeat reports, or None for a malformed frame or an unknown state."""
+    if len(data) != 1:
+        return None
+    return _NMT_STATES.get(data[0])
+
+
+def error_register(code: int) -> int:
+    """The error register that goes with an EMCY error code (0 for 0x0000, error reset)."""
+    if code == EMCY_NO_ERROR:
+        return 0
+    reg = ErrorRegister.GENERIC
+    top = code >> 12
+    if top == 0x2:
+        reg |= ErrorRegister.CURRENT
+    elif top == 0x3:
+        reg |= ErrorRegister.VOLTAGE
+    elif top == 0x4:
+        reg |= ErrorRegister.TEMPERATURE
+    elif code >> 8 == 0x81:
+        reg |= ErrorRegister.COMMUNICATION
+    elif code >> 8 == 0xFF:
+        reg |= ErrorRegister.MANUFACTURER
+    return int(reg)
+
+
+def encode_emcy(code: int, register: int | None = None, reason: int = 0) -> bytes:
+    """An EMCY payload; the error register defaults to `error_register(code)`."""
+    return EMCY_FRAME.pack(code, error_register(code) if register is None else register, reason)
+
+
+def decode_emcy(data: bytes | bytearray) -> tuple[int, int, int] | None:
+    """(error code, error register, reason), or None if the frame has the wrong length."""
+    if len(data) != EMCY_FRAME.size:
+        return None
+    return EMCY_FRAME.unpack(data)
+
+
+def encode_status_word(state: ValveState, echo: int = -1) -> int:
+    """The status word of a device in `state`; `echo` (bits 0..3) defaults to the state's
+    D/H/A bits."""
+    bits = STATE_ECHO_BITS[state] if echo < 0 else echo & STATUS_ECHO_MASK
+    fault = STATUS_FAULT if state in FAULT_STATES else 0
+    return bits | fault | (int(state) << STATUS_STATE_SHIFT)
+
+
+def decode_status_word(status_word: int) -> tuple[ValveState | None, int, bool]:
+    """(state or None for an unknown code, echoed D/H/A/R bits, fault bit)."""
+    return (
+        VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT],
+        status_word & STATUS_ECHO_MASK,
+        bool(status_word & STATUS_FAULT),
+    )
+
+
+def valve_state(status_word: int) -> ValveState:
+    """The state a status word reports; ValueError for a code no state has."""
+    state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
+    if state is None:
+        raise ValueError(f"status word 0x{status_word:04X}: unknown state code")
+    return state

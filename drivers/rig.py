@@ -8,8 +8,17 @@ from collections.abc import Callable
 import can
 
 from drivers.config import DevicesConfig
-from drivers.pdo import TpdoClient
-from drivers.protocol import CW_DISABLED, encode_sync, next_sync
+from drivers.pdo import NodeMonitor, TpdoClient
+from drivers.protocol import (
+    CW_DISABLED,
+    NMT_COB_ID,
+    ControlWord,
+    NmtCommand,
+    NmtState,
+    encode_nmt,
+    encode_sync,
+    next_sync,
+)
 from drivers.sensor import SensorClient
 from drivers.valve import ValveAmplifierClient
 
@@ -21,10 +30,23 @@ class RigDrivers:
 
     `tap` sees every frame sent and received, for the log. Bus errors on the hot path are
     counted, not raised.
+
+    It is the NMT master: `nmt()` sends NMT commands. With `auto_start` (the default) it
+    starts the nodes it hears booting: a device whose heartbeat reports BOOT_UP or
+    PRE_OPERATIONAL gets an NMT start from the next `begin_cycle`, before its SYNC (one frame
+    for all nodes when every device asks, else one per device), until the first call of
+    `nmt()`, after which NMT is the caller's alone. Each device's heartbeats (0x700 + node) and
+    EMCY frames (0x080 + node) go to its `NodeMonitor` in `nodes` (the valve's EMCY also to the
+    valve client), not to `unexpected_frames`, and never count as late frames.
     """
 
     def __init__(
-        self, bus: can.BusABC, devices: DevicesConfig, tap: FrameTap | None = None
+        self,
+        bus: can.BusABC,
+        devices: DevicesConfig,
+        tap: FrameTap | None = None,
+        *,
+        auto_start: bool = True,
     ) -> None:
         self.bus = bus
         self.tap = tap
@@ -35,6 +57,19 @@ class RigDrivers:
         self.valve = ValveAmplifierClient(devices.valve)
         self.clients: list[TpdoClient] = [*self.sensors.values(), self.valve]
         self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
+        node_cfgs = [*devices.sensors.present().items(), ("valve", devices.valve)]
+        self.nodes: dict[str, NodeMonitor] = {
+            name: NodeMonitor(name, cfg.node_id, cfg.heartbeat_ms) for name, cfg in node_cfgs
+        }
+        self.nodes["valve"].on_emcy = self.valve.on_emcy
+        self._node_by_id = {n.node_id: n for n in self.nodes.values()}
+        self._node_frames: dict[int, Callable[[can.Message], None]] = {}
+        self._auto_start = auto_start
+        self._to_start: list[NodeMonitor] = []  # auto_start: heard booting, not started yet
+        for n in self.nodes.values():
+            self._node_frames[n.heartbeat_cob_id] = self._heartbeat_handler(n)
+            self._node_frames[n.emcy_cob_id] = n.handle_emcy
+        self._stamp = 0.0  # the last cycle's stamp
         self._sync_counter = 0
         self.unexpected_frames = 0  # ids no client listens to, error frames
         self.late_frames = 0  # arrived after their cycle's read had ended
@@ -58,11 +93,14 @@ class RigDrivers:
         recv = self._recv
         msg = recv(0.0)
         while msg is not None:
-            self.late_frames += 1
-            self.dispatch(msg)
+            if self.dispatch(msg):
+                self.late_frames += 1
             msg = recv(0.0)
         for c in self.clients:
             c.begin_cycle()
+        self._stamp = stamp
+        if self._to_start:
+            self._start_booted(stamp)
         self._sync_counter = next_sync(self._sync_counter)
         self.send(
             can.Message(
@@ -73,18 +111,24 @@ class RigDrivers:
             )
         )
 
-    def dispatch(self, msg: can.Message) -> None:
+    def dispatch(self, msg: can.Message) -> bool:
+        """Hand a received frame to its client; False for a node's heartbeat or EMCY (which
+        is not an answer to a SYNC), True for anything else."""
         if self.tap is not None:
             self.tap(msg, False)
-        client = (
-            None
-            if msg.is_error_frame or msg.is_extended_id
-            else self._by_id.get(msg.arbitration_id)
-        )
-        if client is None:
+        if msg.is_error_frame or msg.is_extended_id:
             self.unexpected_frames += 1
-        else:
+            return True
+        client = self._by_id.get(msg.arbitration_id)
+        if client is not None:
             client.handle(msg)
+            return True
+        node = self._node_frames.get(msg.arbitration_id)
+        if node is not None:
+            node(msg)
+            return False
+        self.unexpected_frames += 1
+        return True
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
@@ -123,6 +167,77 @@ class RigDrivers:
         names = [*self.sensors, "valve"]
         return [n for n, c in zip(names, self.clients, strict=True) if c.frames == 0]
 
+    # -- NMT master and heartbeat consumer -------------------------------------------------
+    def _heartbeat_handler(self, node: NodeMonitor) -> Callable[[can.Message], None]:
+        handle = node.handle_heartbeat
+        booting = (NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL)
+
+        def on_heartbeat(msg: can.Message) -> None:
+            handle(msg)
+            if self._auto_start and node.state in booting and node not in self._to_start:
+                self._to_start.append(node)
+
+        return on_heartbeat
+
+    def _start_booted(self, stamp: float) -> None:
+        pending, self._to_start = self._to_start, []
+        if len(pending) == len(self.nodes):
+            self._send_nmt(NmtCommand.START, 0, stamp)
+        else:
+            for n in pending:
+                self._send_nmt(NmtCommand.START, n.node_id, stamp)
+
+    def nmt(self, command: int, node: int = 0, *, stamp: float | None = None) -> bool:
+        """Send an NMT command (NmtCommand) to `node` (0 = all) through `send`, so it is
+        logged; `stamp` defaults to the last cycle's (0.0 before the first). The first call
+        ends the automatic start. False if the send failed (counted in tx_errors)."""
+        self._auto_start = False
+        self._to_start = []
+        return self._send_nmt(command, node, self._stamp if stamp is None else stamp)
+
+    def _send_nmt(self, command: int, node: int, stamp: float) -> bool:
+        return self.send(
+            can.Message(
+                timestamp=stamp,
+                arbitration_id=NMT_COB_ID,
+                data=encode_nmt(int(command), node),
+                is_extended_id=False,
+            )
+        )
+
+    def node(self, node_or_name: int | str) -> NodeMonitor:
+        """A device's NodeMonitor by node id or device name; KeyError if none."""
+        if isinstance(node_or_name, str):
+            return self.nodes[node_or_name]
+        return self._node_by_id[node_or_name]
+
+    def heartbeat_age(self, node_or_name: int | str, now: float) -> float:
+        """Seconds from the device's last heartbeat (or boot-up) to `now`, on the frames' clock
+        (their timestamps: simulated time in lockstep); inf if none came yet."""
+        return self.node(node_or_name).age(now)
+
+    def nodes_missing(self, now: float, timeout_s: float) -> list[str]:
+        """Devices whose last heartbeat is older than `timeout_s` at `now` (or that never sent
+        one), in config order; devices configured with heartbeat_ms 0 are not supervised."""
+        return [
+            n.name
+            for n in self.nodes.values()
+            if n.heartbeat_ms > 0 and now - n.last_heartbeat > timeout_s
+        ]
+
+    def nodes_not_in(self, state: NmtState = NmtState.OPERATIONAL) -> list[str]:
+        """Devices whose last heartbeat did not report `state` (or that sent none)."""
+        return [n.name for n in self.nodes.values() if n.state is not state]
+
+    def reset_fault(self, stamp: float) -> None:
+        """Send a rising edge of R with the valve DISABLED at 0 mA (two frames if the last
+        control word sent already held R). The amplifier then reports DISABLED; re-arm with
+        write(0, CW_HOLD) and write(u, CW_ACTIVE)."""
+        r = int(ControlWord.RESET)
+        if self.valve.control_word & r:
+            self.write(0.0, int(CW_DISABLED), stamp)
+        self.write(0.0, int(CW_DISABLED) | r, stamp)
+
     def end_cycle(self) -> None:
         for c in self.clients:
             c.end_cycle()
@@ -135,10 +250,11 @@ class RigDrivers:
         self.write(0.0, int(CW_DISABLED), stamp)
 
     def counters(self) -> dict[str, dict[str, int] | int]:
+        nodes = self.nodes
         out: dict[str, dict[str, int] | int] = {
-            name: c.counters() for name, c in self.sensors.items()
+            name: c.counters() | nodes[name].counters() for name, c in self.sensors.items()
         }
-        out["valve"] = self.valve.counters()
+        out["valve"] = self.valve.counters() | nodes["valve"].counters()
         out["unexpected_frames"] = self.unexpected_frames
         out["late_frames"] = self.late_frames
         out["tx_errors"] = self.tx_errors

@@ -5,13 +5,34 @@ from __future__ import annotations
 import can
 
 from drivers.config import ValveConfig
-from drivers.pdo import TpdoClient
-from drivers.protocol import STATUS_FAULT, VALVE_STATUS_PDO, encode_setpoint
+from drivers.pdo import Emcy, TpdoClient
+from drivers.protocol import (
+    EMCY_NO_ERROR,
+    FAULT_STATES,
+    STATUS_FAULT,
+    STATUS_STATE_MASK,
+    STATUS_STATE_SHIFT,
+    VALVE_STATE_BY_CODE,
+    VALVE_STATUS_PDO,
+    ControlWord,
+    ValveState,
+    encode_setpoint,
+)
 from drivers.scaling import CurrentScale
+
+_R = int(ControlWord.RESET)
 
 
 class ValveAmplifierClient(TpdoClient):
-    """Encodes the CiA 408-style setpoint RPDO and decodes the amplifier's status TPDO."""
+    """Encodes the CiA 408-style setpoint RPDO and decodes the amplifier's status TPDO.
+
+    `state` is the device-control state the last status word reported (None before the first);
+    a status word with a state code no state has is counted as malformed. EMCY frames of the
+    amplifier's node reach `on_emcy` (RigDrivers routes them): counted in `emcy_count`, the last
+    in `last_emcy`. `faulted` is true while the status word reports a fault state, and from an
+    EMCY with an error code until a reset: an EMCY 0x0000 (error reset), or a control word sent
+    with a rising edge of R.
+    """
 
     length = VALVE_STATUS_PDO.size
 
@@ -20,10 +41,18 @@ class ValveAmplifierClient(TpdoClient):
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.scale = CurrentScale(cfg.rated_current_ma)
         self.status_word = 0
+        self.state: ValveState | None = None
         self.actual_ma = float("nan")
+        self.control_word = 0  # the last one sent
+        self.emcy_count = 0
+        self.last_emcy: Emcy | None = None
+        self.emcy_latched = False  # an EMCY with an error code, not reset since
 
     def setpoint_frame(self, current_ma: float, control_word: int, stamp: float) -> can.Message:
         """The RPDO carrying `current_ma` with `control_word`; the caller sends it."""
+        if control_word & _R and not self.control_word & _R:
+            self.emcy_latched = False  # a fault reset is requested: the device will confirm
+        self.control_word = control_word
         data = encode_setpoint(control_word, self.scale.to_raw(current_ma))
         return can.Message(
             timestamp=stamp, arbitration_id=self.rpdo_cob_id, data=data, is_extended_id=False
@@ -35,10 +64,21 @@ class ValveAmplifierClient(TpdoClient):
 
     @property
     def faulted(self) -> bool:
-        return bool(self.status_word & STATUS_FAULT)
+        return (
+            bool(self.status_word & STATUS_FAULT) or self.state in FAULT_STATES or self.emcy_latched
+        )
+
+    def on_emcy(self, emcy: Emcy) -> None:
+        self.emcy_count += 1
+        self.last_emcy = emcy
+        self.emcy_latched = emcy.code != EMCY_NO_ERROR
 
     def _accept(self, data: bytes | bytearray) -> bool | None:
         status_word, actual, _ = VALVE_STATUS_PDO.unpack(data)
+        state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
+        if state is None:
+            return False
         self.status_word = status_word
+        self.state = state
         self.actual_ma = self.scale.to_ma(actual)
         return True

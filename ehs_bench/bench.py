@@ -17,7 +17,7 @@ import can
 
 from drivers.rig import RigDrivers
 from ehs_bench import __version__
-from ehs_bench.config import ConfigError, ExperimentConfig, Rig, validate
+from ehs_bench.config import ConfigError, ExperimentConfig, Rig, describe, validate
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
@@ -39,6 +39,7 @@ class Plan:
     out_dir: Path
     name: str
     force_gains: bool = False  # run although a necessary gain condition fails (logged)
+    faults: tuple[Any, ...] = ()  # sim_target.faults specs: the experiment's and --inject's
 
     @property
     def period_s(self) -> float:
@@ -68,6 +69,7 @@ def plan_run(
     out_dir: Path | None = None,
     mode_flag: bool = False,
     force_gains: bool = False,
+    inject: tuple[str, ...] = (),
 ) -> Plan:
     """Check that the pieces fit together; ConfigError names the file and key if not."""
     ctl_name = controller or experiment.controller.name
@@ -97,6 +99,7 @@ def plan_run(
             f"{experiment_path}: rate_hz: {experiment.rate_hz} exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
+    faults = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
         experiment,
@@ -108,6 +111,7 @@ def plan_run(
         out_dir or Path(experiment.log.dir),
         name,
         force_gains,
+        faults,
     )
     failed = plan.failed_checks()
     if failed and not force_gains:
@@ -118,6 +122,37 @@ def plan_run(
             "see `ehs-bench check`, or run with --force-gains"
         )
     return plan
+
+
+def _faults(
+    experiment: ExperimentConfig, path: Path, rig: Rig, inject: tuple[str, ...]
+) -> tuple[Any, ...]:
+    """The faults to inject, validated against the rig; only a simulated rig takes any."""
+    if not experiment.faults and not inject:
+        return ()
+    if not rig.simulated:
+        where = "--inject" if inject else f"{path}: faults"
+        raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
+    from pydantic import ValidationError
+
+    from sim_target.faults import check_faults, parse_faults, parse_inject
+
+    try:
+        specs = parse_faults(experiment.faults)
+    except ValidationError as exc:
+        raise ConfigError(f"{path}: {describe(exc, 'faults')}") from None
+    labels = [f"{path}: faults.{i}" for i in range(len(specs))]
+    for text in inject:
+        try:
+            specs.append(parse_inject(text))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        labels.append(f"--inject {text}")
+    try:
+        check_faults(specs, rig.config.devices, rig.simulation.true_params(), labels)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return tuple(specs)
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:
@@ -172,6 +207,7 @@ def _git_revision() -> str:
 def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str, str]]:
     """The MCAP metadata records: resolved config, versions, run parameters."""
     exp = plan.experiment.model_dump(mode="json")
+    exp["faults"] = [f.model_dump(mode="json") for f in plan.faults]  # --inject's too
     exp["controller"] = {
         "name": plan.controller_cls.name,
         "gains": plan.gains.model_dump(mode="json"),
@@ -237,7 +273,13 @@ def execute(
 
             target_bus = open_bus(rig, plan.mode)
             target = SimTarget(
-                target_bus, rig.config.devices, rig.simulation, period, seed, realtime=realtime
+                target_bus,
+                rig.config.devices,
+                rig.simulation,
+                period,
+                seed,
+                realtime=realtime,
+                faults=plan.faults,
             )
             truth_keys = TRUTH_KEYS
         sensor_names = list(rig.config.devices.sensors.present())

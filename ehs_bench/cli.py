@@ -33,6 +33,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, metavar="DIR", help="log folder (default: logs/)")
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     r.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="KIND@T_S[:key=value,...]",
+        help="inject a fault into the simulated rig (repeatable), e.g. lvdt_dropout@2.0",
+    )
+    r.add_argument(
         "--force-gains",
         action="store_true",
         help="run although a necessary gain condition fails (logged as a warning)",
@@ -142,6 +149,7 @@ def _load_plan(args: argparse.Namespace) -> Any:
         out_dir=getattr(args, "out", None),
         mode_flag=bool(mode),
         force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
+        inject=tuple(getattr(args, "inject", ())),
     )
     return plan
 

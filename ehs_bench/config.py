@@ -464,6 +464,11 @@ class ExperimentConfig(Strict):
     )
     seed: int = Field(default=0, ge=0, description="seeds the simulated sensor noise")
     log: LogConfig = Field(default_factory=LogConfig, description="MCAP log options")
+    faults: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="faults to inject into the simulated rig, each {kind, at_s, ...} "
+        "(see `Fault injection`); needs a simulated rig",
+    )
 
     @model_validator(mode="after")
     def _whole_cycles(self) -> ExperimentConfig:

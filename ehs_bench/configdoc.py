@@ -91,6 +91,12 @@ def reference() -> str:
     parts += model_tables(RigConfig, "")
     parts += ["### Simulated rig (`simulation` in a rig file)", ""]
     parts += model_tables(SimulationConfig, "simulation")
+    from sim_target.faults import FAULT_MODELS
+
+    parts += ["### Fault injection (`faults` in an experiment file, or `--inject`)", ""]
+    for model in FAULT_MODELS:
+        kind = typing.get_args(model.model_fields["kind"].annotation)[0]
+        parts += model_tables(model, f"faults` with `kind: {kind}")
     return "\n".join(parts).rstrip() + "\n"
 
 

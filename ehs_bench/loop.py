@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from drivers.protocol import CW_ACTIVE, CW_HOLD
+from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
 from ehs_bench.metrics import timing_summary, tracking_metrics
@@ -25,7 +25,7 @@ from ehs_bench.references import Reference
 from ehs_bench.safety import SafetyConfig, Supervisor
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
-PREFLIGHT_TIMEOUT_S = 2.0  # realtime: how long every device gets to answer a first SYNC
+PREFLIGHT_LOCKSTEP_SYNCS = 3  # lockstep: the twins answer at once; a few SYNCs decide
 
 
 class Target(Protocol):
@@ -108,35 +108,45 @@ class Runner:
     def request_stop(self, reason: str) -> None:
         self.stop_reason = reason
 
-    def _preflight(self) -> str:
-        """Realtime: SYNC each period with the valve commanded DISABLED, until every device
-        has answered once.
+    def _preflight(self, poll: Callable[[], None] | None) -> str:
+        """Boot and arm: NMT start to every node, then SYNC each period with the valve
+        DISABLED until every device answers and the pre-flight checks pass; then HOLD, so
+        the first control cycle can go ACTIVE (CiA 408: DISABLED -> HOLD -> ACTIVE).
 
-        Returns '' when all answered, else the reason the run cannot start. (Lockstep needs no
-        pre-flight: the twins answer within the cycle, and cycle 0 checks it.)
+        Returns '' when armed, else why the run cannot start. In lockstep the twins answer
+        within the call, so a few SYNCs decide; in realtime they get safety.preflight_timeout_s.
         """
         drv = self.drivers
+        lockstep = poll is not None
         period_ns = round(self.period_s * 1e9)
-        deadline = time.perf_counter_ns() + round(PREFLIGHT_TIMEOUT_S * 1e9)
-        while True:
+        timeout_s = self.supervisor.cfg.preflight_timeout_s
+        deadline = time.perf_counter_ns() + round(timeout_s * 1e9)
+        drv.nmt(int(NmtCommand.START), 0, stamp=0.0 if lockstep else time.time())
+        for attempt in range(10**9):
             start = time.perf_counter_ns()
-            drv.begin_cycle(time.time())
-            drv.collect(start + period_ns)
+            stamp = 0.0 if lockstep else time.time()
+            drv.begin_cycle(stamp)
+            if poll is not None:
+                poll()
+                drv.drain()
+            else:
+                drv.collect(start + period_ns)
             drv.end_cycle()
-            drv.disable(time.time())
-            silent = drv.silent()
-            if not silent:
+            problems = self.supervisor.preflight(drv)
+            if not problems:
+                drv.write(0.0, int(CW_HOLD), stamp)  # armed; cycle 0 sends ACTIVE
                 return ""
-            if time.perf_counter_ns() > deadline:
-                return (
-                    f"pre-flight: no answer to SYNC from {', '.join(silent)} within "
-                    f"{PREFLIGHT_TIMEOUT_S:g} s"
-                )
+            drv.disable(stamp)
+            late = time.perf_counter_ns() > deadline
+            if (lockstep and attempt >= PREFLIGHT_LOCKSTEP_SYNCS) or late:
+                waited = f"{attempt + 1} SYNCs" if lockstep else f"{timeout_s:g} s"
+                return f"pre-flight (after {waited}): {'; '.join(problems)}"
             if self.stop_reason:
                 return self.stop_reason
             rest = start + period_ns - time.perf_counter_ns()
-            if rest > 0:
+            if rest > 0 and not lockstep:
                 time.sleep(rest * 1e-9)
+        return "pre-flight: unreachable"
 
     def _log_time_ns(self, t: float) -> int:
         return time.time_ns() if self.pacer.realtime else round(t * 1e9)
@@ -191,10 +201,9 @@ class Runner:
         gc.disable()
         wall0 = time.perf_counter()
         try:
-            if pacer.realtime:
-                failed = self._preflight()
-                if failed:
-                    self.stop_reason = self.stop_reason or failed
+            failed = self._preflight(poll)
+            if failed:
+                self.stop_reason = self.stop_reason or failed
             pacer.start()
             while slot < self.n_slots:
                 if self.stop_reason and ramp_left is None:
@@ -218,10 +227,6 @@ class Runner:
                 else:
                     drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
                 drv.end_cycle()
-                if n == 0 and lockstep and drv.silent():
-                    self.stop_reason = f"no answer to the first SYNC from {', '.join(drv.silent())}"
-                    status = "aborted"
-                    break
                 if target_events is not None:
                     for ev in target_events():  # injected faults, logged beside the reaction
                         if rec is not None:

@@ -2,19 +2,40 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
 
 import can
 import numpy as np
 
 from drivers.config import DevicesConfig
+from drivers.protocol import (
+    EMCY_DEVICE_HARDWARE,
+    NMT_COB_ID,
+    FaultReason,
+    NmtCommand,
+    ValveState,
+    decode_nmt,
+    encode_heartbeat,
+)
 from sim_target.config import SimulationConfig, build_load
+from sim_target.faults import FaultInjector, FaultSpec
 from sim_target.plant import Plant, State
 from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
-MAX_CATCH_UP_PERIODS = 50  # realtime: a longer gap between SYNCs is not simulated in full
+MAX_CATCH_UP_PERIODS = 50
+_ARMED = (
+    ValveState.HOLD,
+    ValveState.ACTIVE,
+)  # realtime: a longer gap between SYNCs is not simulated in full
+_NEVER = sys.maxsize  # no heartbeat due
+_SERVE_POLL_S = 0.05  # realtime: longest wait for a frame before the clock is looked at
+_NMT_COMMANDS = frozenset(int(c) for c in NmtCommand)
 
 
 class SimTarget:
@@ -23,6 +44,15 @@ class SimTarget:
     Each SYNC after the first advances the plant by one control period (lockstep) or by the
     whole periods elapsed on the wall clock since the previous SYNC (realtime), with the valve
     current held from the last setpoint (zero-order hold), and then samples the sensors.
+
+    Every twin is an NMT slave. The twins power up when the target is built (lockstep) or
+    started (realtime): each sends its boot-up heartbeat and is PRE-OPERATIONAL, answering no
+    SYNC and ignoring RPDOs, until an NMT start for its node or for all; the plant advances on
+    every SYNC regardless. Heartbeats (every `heartbeat_ms` of the device's config, in every NMT
+    state) follow simulated time in lockstep (sent after a SYNC's process data, once the SYNC's
+    time t = k x period has reached the next heartbeat instant; the instants are boot time +
+    n x heartbeat_ms, so a run is reproducible) and the wall clock in realtime (from the serving
+    thread). Frame timestamps: simulated time in lockstep, time.time() in realtime.
     """
 
     def __init__(
@@ -34,13 +64,19 @@ class SimTarget:
         seed: int,
         realtime: bool = False,
         reset_after_s: float | None = None,
+        faults: Sequence[FaultSpec] = (),
     ) -> None:
         self.bus = bus
         self.period_s = period_s
         self.realtime = realtime
         self.substeps = sim.substeps(period_s)
-        self.params = sim.true_params()
-        self.plant = Plant(self.params, build_load(sim.load))
+        self.params = self._params0 = sim.true_params()
+        self.faults = FaultInjector(faults, seed, devices, self.params) if faults else None
+        self._load = build_load(sim.load)
+        if self.faults is not None:
+            self._load = self.faults.load(self._load)
+        self.fault_events: deque[dict[str, Any]] = deque()  # begin()'s, for the runner to log
+        self.plant = Plant(self.params, self._load)
         self.x: State = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
         self._k = 0  # periods simulated
@@ -60,13 +96,24 @@ class SimTarget:
             for (name, cfg), ss in zip(present.items(), streams[:-1], strict=True)
         }
         self.valve = ValveAmplifierTwin(devices.valve, source(noise.valve_current, streams[-1]))
+        self.twins: list[SensorTwin | ValveAmplifierTwin] = [*self.sensors.values(), self.valve]
+        self._pdo_sensors: list[tuple[str, SensorTwin]] = []  # the operational sensors
+        self._valve_pdo = False  # the valve is operational
+        self._hb_due_ns = _NEVER  # the earliest heartbeat instant of any twin
+        self._sync_stamp = 0.0
+        self._pending_faults: deque[tuple[int, int]] = deque()  # realtime: injected, not applied
         self._synced = False
         self._last_sync_ns = 0
         self.syncs = 0
         self.ignored_frames = 0
+        self.ignored_rpdos = 0  # setpoints that came while the valve was not operational
+        self.nmt_commands = 0
         self.error = ""  # realtime: why the serving thread stopped, if it did
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._t0_ns = 0  # realtime: perf_counter_ns at power-up (the heartbeat clock's zero)
+        if not realtime:
+            self.power_up()
 
     # -- what the sensors see -------------------------------------------------------------
     def sensor_values(self) -> dict[str, float]:
@@ -102,12 +149,23 @@ class SimTarget:
     # -- the wire -------------------------------------------------------------------------
     def handle(self, msg: can.Message) -> None:
         cob = msg.arbitration_id
-        if cob == self.sync_cob_id and not msg.is_extended_id:
+        valve = self.valve
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self.ignored_frames += 1
+        elif cob == self.sync_cob_id:
+            self._sync_stamp = msg.timestamp  # lockstep: the bench's clock for this cycle
             self._on_sync()
-        elif cob == self.valve.rpdo_cob_id and not msg.is_extended_id:
-            self.valve.on_setpoint(msg.data)
+        elif cob == valve.rpdo_cob_id:
+            if self._valve_pdo:
+                valve.on_setpoint(msg.data)
+            else:
+                self.ignored_rpdos += 1
+        elif cob == NMT_COB_ID:
+            self._on_nmt(msg.data)
         else:
             self.ignored_frames += 1
+        if valve.outbox:
+            self._flush()
 
     def _on_sync(self) -> None:
         periods = 1
@@ -119,25 +177,185 @@ class SimTarget:
             if self._synced:
                 periods = min(max(round(gap_s / self.period_s), 1), MAX_CATCH_UP_PERIODS)
             self._last_sync_ns = now
+        faults = self.faults
         if self._synced:
             dt, u = self.period_s, self.valve.current_ma
             for _ in range(periods):
+                if faults is not None:
+                    self._fault_plant()
+                    u, self.x = faults.plant_input(
+                        self.t, self.valve.current_ma, self.x, self.params
+                    )
                 self.x = self.plant.advance(self.x, u, self.t, dt, self.substeps)
                 self._k += 1
                 self.t = self._k * dt  # k x period: no drift from summing dt
-        self._synced = True
+        # The plant's clock starts at the first SYNC that finds the valve armed (HOLD/ACTIVE):
+        # the bench's pre-flight SYNCs are answered from the initial state, so the run's
+        # cycle 0 sees the plant at t = 0 whatever the pre-flight took.
+        if not self._synced and self.valve.state in _ARMED:
+            self._synced = True
         self.syncs += 1
-        stamp = time.time() if self.realtime else self.t
-        values = self.sensor_values()
-        send = self.bus.send
-        for name, twin in self.sensors.items():
-            send(twin.frame(values[name], stamp))
-        send(self.valve.status_frame(stamp))
+        stamp = self._stamp()
+        valve = self.valve
+        if faults is not None:
+            self._faulty_answer(faults, stamp)
+        else:
+            send = self.bus.send
+            if self._pdo_sensors:
+                values = self.sensor_values()
+                for name, twin in self._pdo_sensors:
+                    send(twin.frame(values[name], stamp))
+            if self._valve_pdo:
+                send(valve.status_frame(stamp))
+        valve.tick()
+        if not self.realtime:
+            now_ns = self._now_ns()
+            if now_ns >= self._hb_due_ns:
+                self._heartbeats(now_ns, stamp)
+
+    def take_events(self) -> list[dict[str, Any]]:
+        """Injected faults that started or ended since the last call, for the run's log."""
+        out = []
+        while self.fault_events:
+            out.append(self.fault_events.popleft())
+        return out
+
+    def _fault_plant(self) -> None:
+        """The plant's parameters under the faults at self.t (supply loss, obstacle)."""
+        p = self.faults.plant_params(self.t, self._params0, self.x)
+        if p is not self.params:
+            self.params, self.plant = p, Plant(p, self._load)
+
+    def _faulty_answer(self, faults: FaultInjector, stamp: float) -> None:
+        """The answer to a SYNC with faults: events, plant, valve, sensors, then the bus."""
+        t = self.t
+        self.fault_events.extend(faults.begin(t))
+        self._fault_plant()  # the supply transducer sees the faulted Ps
+        frames = faults.valve(t, self.valve)  # its EMCY goes out through valve.outbox
+        if self._pdo_sensors:
+            values = self.sensor_values()
+            for name, twin in self._pdo_sensors:
+                frame = twin.frame(faults.sensor_value(name, t, values[name]), stamp)
+                frame = faults.sensor_frame(name, t, frame)
+                if frame is not None:
+                    frames.append(frame)
+        if self._valve_pdo:
+            frames.append(self.valve.status_frame(stamp))
+        for frame in faults.outgoing(t, frames, stamp):
+            self.bus.send(frame)
+
+    # -- NMT, heartbeats, EMCY -----------------------------------------------------------
+    def _now_ns(self) -> int:
+        """The nodes' clock: simulated time in lockstep, the wall clock since power-up in
+        realtime."""
+        if self.realtime:
+            return time.perf_counter_ns() - self._t0_ns
+        return round(self._sync_stamp * 1e9)
+
+    def _stamp(self) -> float:
+        """Frame timestamps: the wall clock in realtime; in lockstep the last SYNC's own
+        timestamp, i.e. the bench's time for the cycle (also during pre-flight, before the
+        plant's clock starts)."""
+        return time.time() if self.realtime else self._sync_stamp
+
+    def _send(self, cob: int, data: bytes, stamp: float) -> None:
+        msg = can.Message(timestamp=stamp, arbitration_id=cob, data=data, is_extended_id=False)
+        if self.faults is not None:
+            msg = self.faults.transmit(self.t, msg)
+            if msg is None:
+                return
+        self.bus.send(msg)
+
+    def power_up(self) -> None:
+        """Power the devices up: each boots (boot-up heartbeat) into PRE-OPERATIONAL.
+
+        Called by the constructor in lockstep and by start() in realtime."""
+        if self.realtime:
+            self._t0_ns = time.perf_counter_ns()
+        now_ns, stamp = self._now_ns(), self._stamp()
+        for twin in self.twins:
+            self._boot(twin, now_ns, stamp)
+        self._nmt_changed()
+
+    def _boot(self, twin: SensorTwin | ValveAmplifierTwin, now_ns: int, stamp: float) -> None:
+        twin.nmt.boot(now_ns)
+        self._send(twin.nmt.heartbeat_cob_id, encode_heartbeat(0x00), stamp)
+
+    def _on_nmt(self, data: bytes | bytearray) -> None:
+        decoded = decode_nmt(data)
+        if decoded is None:
+            self.ignored_frames += 1
+            return
+        command, node = decoded
+        if command not in _NMT_COMMANDS:
+            self.ignored_frames += 1  # a command specifier no node knows
+            return
+        self.nmt_commands += 1
+        reset = command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION)
+        now_ns, stamp = (self._now_ns(), self._stamp()) if reset else (0, 0.0)
+        for twin in self.twins:
+            if node and node != twin.nmt.node_id:
+                continue
+            if reset:
+                if command == NmtCommand.RESET_NODE and twin is self.valve:
+                    self.valve.power_on()  # the application restarts too
+                twin.reset_communication()
+                self._boot(twin, now_ns, stamp)
+            else:
+                twin.nmt.command(command)
+        if not self.valve.nmt.operational:
+            self.valve.leave_operational()
+        self._nmt_changed()
+
+    def _nmt_changed(self) -> None:
+        self._pdo_sensors = [(n, t) for n, t in self.sensors.items() if t.nmt.operational]
+        self._valve_pdo = self.valve.nmt.operational
+        self._hb_due_ns = min(
+            (t.nmt.next_heartbeat_ns for t in self.twins if t.nmt.next_heartbeat_ns >= 0),
+            default=_NEVER,
+        )
+
+    def _heartbeats(self, now_ns: int, stamp: float) -> None:
+        due = _NEVER
+        for twin in self.twins:
+            nmt = twin.nmt
+            if nmt.heartbeat_due(now_ns):
+                self._send(nmt.heartbeat_cob_id, encode_heartbeat(nmt.state), stamp)
+            if 0 <= nmt.next_heartbeat_ns < due:
+                due = nmt.next_heartbeat_ns
+        self._hb_due_ns = due
+
+    def _flush(self) -> None:
+        """Send the frames the valve twin raised itself (EMCY)."""
+        stamp = self._stamp()
+        out = self.valve.outbox
+        for cob, data in out:
+            self._send(cob, data, stamp)
+        out.clear()
+
+    def inject_fault(
+        self, code: int = EMCY_DEVICE_HARDWARE, reason: int = FaultReason.INJECTED
+    ) -> None:
+        """A valve amplifier fault (ValveAmplifierTwin.inject_fault), its EMCY on the bus.
+
+        Lockstep: at once (call it between cycles; the EMCY's timestamp is the last SYNC's
+        time). Realtime: safe from any thread; the serving thread applies it within
+        `_SERVE_POLL_S` (at the next frame it takes, i.e. within a control period)."""
+        if self.realtime and self._thread is not None:
+            self._pending_faults.append((code, int(reason)))
+            return
+        self.valve.inject_fault(code, reason)
+        self._flush()
 
     def reset(self) -> None:
-        """Back to the initial state (plant at rest, valve output off), as a fresh rig."""
+        """Back to the initial state (plant at rest, valve powered up afresh: DISABLED, output
+        off, no fault), as a fresh rig. The NMT states are kept: the bench that caused the
+        reset by a SYNC after a silence has sent its NMT start already."""
         self.x, self.t, self._k, self._synced = self._x0, 0.0, 0, False
-        self.valve.control_word, self.valve.setpoint_raw, self.valve.current_ma = 0, 0, 0.0
+        self.valve.power_on()
+        if self.faults is not None:
+            self.faults.reset()
+            self.params, self.plant = self._params0, Plant(self._params0, self._load)
 
     def poll(self) -> None:
         """Process every frame waiting on the bus (lockstep: called by the runner each cycle)."""
@@ -149,22 +367,31 @@ class SimTarget:
 
     # -- realtime: serve from a thread ----------------------------------------------------
     def start(self) -> None:
-        """Serve the bus from a daemon thread until stop()."""
+        """Power the devices up and serve the bus from a daemon thread until stop()."""
+        self.power_up()
         self._thread = threading.Thread(target=self._serve, name="sim-target", daemon=True)
         self._thread.start()
 
     def _serve(self) -> None:
+        recv, handle, faults = self.bus.recv, self.handle, self._pending_faults
         while not self._stop.is_set():
             try:
-                msg = self.bus.recv(0.05)
-            except can.CanError:
-                continue
-            if msg is not None:
+                now_ns = time.perf_counter_ns() - self._t0_ns
+                if now_ns >= self._hb_due_ns:
+                    self._heartbeats(now_ns, time.time())
+                while faults:
+                    self.valve.inject_fault(*faults.popleft())
+                    self._flush()
+                wait = min(_SERVE_POLL_S, max(0.0, (self._hb_due_ns - now_ns) * 1e-9))
                 try:
-                    self.handle(msg)
-                except Exception as exc:  # noqa: BLE001 - a broken simulation goes silent
-                    self.error = f"{type(exc).__name__}: {exc}"
-                    return
+                    msg = recv(wait)
+                except can.CanError:
+                    continue
+                if msg is not None:
+                    handle(msg)
+            except Exception as exc:  # noqa: BLE001 - a broken simulation goes silent
+                self.error = f"{type(exc).__name__}: {exc}"
+                return
 
     def stop(self) -> None:
         self._stop.set()

@@ -1,4 +1,10 @@
-"""Device twins: the simulated ends of the drivers, built from the same device config."""
+"""Device twins: the simulated ends of the drivers, built from the same device config.
+
+Every twin is an NMT slave (`NmtSlave`): the simulated target (sim_target.target.SimTarget)
+powers it up (boot-up heartbeat, then PRE-OPERATIONAL), applies NMT commands to it, sends its
+process data only while it is OPERATIONAL and its heartbeats in every state. The twins here
+only build payloads and keep state; the target puts the frames on the bus.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +13,23 @@ import numpy as np
 
 from drivers.config import SensorConfig, ValveConfig
 from drivers.protocol import (
-    CW_ACTIVE,
+    CONTROL_TARGET,
+    EMCY_BASE,
+    EMCY_DEVICE_HARDWARE,
+    EMCY_NO_ERROR,
+    EMCY_OVER_CURRENT,
+    FAULT_STATES,
+    HEARTBEAT_BASE,
     SENSOR_PDO,
+    ControlWord,
+    FaultReason,
+    NmtCommand,
+    NmtState,
     SensorStatus,
+    ValveState,
     decode_setpoint,
+    encode_emcy,
+    encode_status_word,
     encode_valve_status,
     next_counter,
 )
@@ -45,6 +64,56 @@ class NoiseSource:
         return n
 
 
+class NmtSlave:
+    """One node's NMT state and heartbeat producer (times in integer nanoseconds).
+
+    The clock is the caller's: simulated time in lockstep, the wall clock in realtime.
+    """
+
+    def __init__(self, node_id: int, heartbeat_ms: int) -> None:
+        self.node_id = node_id
+        self.heartbeat_cob_id = HEARTBEAT_BASE + node_id
+        self.period_ns = heartbeat_ms * 1_000_000
+        self.state = NmtState.BOOT_UP  # not powered yet: boot() starts it
+        self.next_heartbeat_ns = -1  # -1: none scheduled
+        self.boot_ups = 0
+        self.heartbeats = 0  # periodic heartbeats sent (boot-ups not included)
+
+    @property
+    def operational(self) -> bool:
+        return self.state is NmtState.OPERATIONAL
+
+    def boot(self, now_ns: int) -> None:
+        """Power-up or reset done: PRE-OPERATIONAL, the heartbeat period starts now.
+        The caller sends the boot-up heartbeat (state 0x00)."""
+        self.state = NmtState.PRE_OPERATIONAL
+        self.boot_ups += 1
+        self.next_heartbeat_ns = now_ns + self.period_ns if self.period_ns else -1
+
+    def command(self, command: int) -> bool:
+        """Apply a start/stop/pre-operational command; False for one it does not know.
+        Resets are the caller's (they reset the device, then boot())."""
+        if command == NmtCommand.START:
+            self.state = NmtState.OPERATIONAL
+        elif command == NmtCommand.STOP:
+            self.state = NmtState.STOPPED
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
+            self.state = NmtState.PRE_OPERATIONAL
+        else:
+            return False
+        return True
+
+    def heartbeat_due(self, now_ns: int) -> bool:
+        """True (once) when a heartbeat instant has passed; the next one is the first instant
+        after `now_ns` on the period grid (missed ones are skipped, not sent in a burst)."""
+        nxt = self.next_heartbeat_ns
+        if nxt < 0 or now_ns < nxt:
+            return False
+        self.next_heartbeat_ns = nxt + ((now_ns - nxt) // self.period_ns + 1) * self.period_ns
+        self.heartbeats += 1
+        return True
+
+
 class SensorTwin:
     """A transducer: samples a true SI value, adds Gaussian noise, quantises to ADC counts."""
 
@@ -54,6 +123,11 @@ class SensorTwin:
         self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
         self._next_noise = noise
         self.counter = 0xFF  # the first frame carries counter 0
+        self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
+
+    def reset_communication(self) -> None:
+        """NMT reset (node or communication): the rolling counter starts again at 0."""
+        self.counter = 0xFF
 
     def measure(self, value: float) -> tuple[int, int]:
         """(raw counts, status byte) for a true value."""
@@ -77,38 +151,145 @@ class SensorTwin:
         )
 
 
+_R = int(ControlWord.RESET)
+_ACTIVE, _HOLD = ValveState.ACTIVE, ValveState.HOLD
+_FAULT_REACTION = ValveState.FAULT_REACTION
+_STATUS_WORD = {s: encode_status_word(s) for s in ValveState}  # without the R echo
+
+
 class ValveAmplifierTwin:
-    """The amplifier: honours the current setpoint only when commanded ACTIVE (CiA 408 style)."""
+    """The amplifier and its CiA 408-style device control state machine.
+
+    States, status word and transitions are those of drivers.protocol (its module docstring).
+    Control words act when their RPDO arrives (`on_setpoint`). The fault reaction ends right
+    after the first status frame that reports it (`tick`, called by the target once per SYNC
+    after the status frame), so the bench sees FAULT_REACTION in exactly one status frame.
+    Output: the setpoint (plus the configured input noise) in ACTIVE, `hold_setpoint_ma` (the
+    null current, 0 mA) in HOLD and FAULT_HOLD, 0 mA otherwise.
+
+    Frames the twin raises itself (EMCY) wait in `outbox` as (COB-id, payload) until the target
+    sends them; a twin in NMT STOPPED sends no EMCY (CANopen), so they are dropped then.
+
+    For fault injection: `inject_fault(code, reason)`; `trip_current_ma` (None = off) arms an
+    internal over-current trip on the commanded current (EMCY 0x2310, reason OVER_CURRENT).
+    """
 
     def __init__(self, cfg: ValveConfig, noise: NoiseSource | None = None) -> None:
         self._noise = noise
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
+        self.emcy_cob_id = EMCY_BASE + cfg.node_id
         self.scale = CurrentScale(cfg.rated_current_ma)
+        self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
+        self.hold_setpoint_ma = 0.0  # HOLD's null current
+        self.trip_current_ma: float | None = None  # internal over-current trip, off by default
+        self.outbox: list[tuple[int, bytes]] = []
+        self.counter = 0xFF
+        self.malformed = 0
+        self.faults = 0  # faults entered (EMCY with an error code sent or dropped)
+        self.resets = 0  # fault resets done
+        self.power_on()
+
+    # -- state --------------------------------------------------------------------------
+    def power_on(self) -> None:
+        """Power-up (and NMT reset node): NOT_READY -> INIT -> DISABLED, no fault, output off."""
+        self.state = ValveState.NOT_READY
         self.control_word = 0
         self.setpoint_raw = 0
         self.current_ma = 0.0  # what drives the torque motor
-        self.counter = 0xFF
-        self.malformed = 0
+        self.error_code = EMCY_NO_ERROR
+        self.fault_reason = 0
+        self._r_prev = False
+        self._fault_target = ValveState.FAULT_DISABLED
+        self.state = ValveState.INIT  # self-test: nothing to test in a twin
+        self.state = ValveState.DISABLED
 
+    def reset_communication(self) -> None:
+        """NMT reset (node or communication): the rolling counter starts again at 0."""
+        self.counter = 0xFF
+
+    @property
+    def faulted(self) -> bool:
+        return self.state in FAULT_STATES
+
+    def leave_operational(self) -> None:
+        """NMT stop or pre-operational: a device not in a fault goes to DISABLED, 0 mA."""
+        if self.state not in FAULT_STATES:
+            self.state = ValveState.DISABLED
+            self.current_ma = 0.0
+
+    # -- the wire -------------------------------------------------------------------------
     def on_setpoint(self, data: bytes | bytearray) -> None:
         decoded = decode_setpoint(data)
         if decoded is None:
             self.malformed += 1
             return
-        self.control_word, self.setpoint_raw = decoded
-        # HOLD holds the null current and DISABLED switches the output off: both give 0 mA here.
-        active = self.control_word & int(CW_ACTIVE) == CW_ACTIVE
-        self.current_ma = self.scale.to_ma(self.setpoint_raw) if active else 0.0
-        if active and self._noise is not None:
-            self.current_ma += self._noise()  # input noise on the torque-motor current
+        cw, sp = decoded
+        self.control_word, self.setpoint_raw = cw, sp
+        r = bool(cw & _R)
+        rising = r and not self._r_prev
+        self._r_prev = r
+        state = self.state
+        if state in FAULT_STATES:
+            if rising and state is not _FAULT_REACTION:
+                self._reset_fault()
+            return
+        state = self.state = CONTROL_TARGET[cw & 0x7]
+        if state is _ACTIVE:
+            current = self.scale.to_ma(sp)
+            if self._noise is not None:
+                current += self._noise()  # input noise on the torque-motor current
+            trip = self.trip_current_ma
+            if trip is not None and (current > trip or current < -trip):
+                self.inject_fault(EMCY_OVER_CURRENT, FaultReason.OVER_CURRENT)
+                return
+            self.current_ma = current
+        elif state is _HOLD:
+            self.current_ma = self.hold_setpoint_ma
+        else:
+            self.current_ma = 0.0
 
     def status_frame(self, stamp: float) -> can.Message:
         self.counter = next_counter(self.counter)
-        status_word = self.control_word & 0x0F
+        status_word = _STATUS_WORD[self.state] | (self.control_word & _R)
         return can.Message(
             timestamp=stamp,
             arbitration_id=self.cob_id,
             data=encode_valve_status(status_word, self.scale.to_raw(self.current_ma), self.counter),
             is_extended_id=False,
         )
+
+    def tick(self) -> None:
+        """Once per SYNC, after the status frame: a fault reaction reported once is done."""
+        if self.state is _FAULT_REACTION:
+            self.state = self._fault_target
+            self.current_ma = self.hold_setpoint_ma if self.state is ValveState.FAULT_HOLD else 0.0
+
+    # -- faults ---------------------------------------------------------------------------
+    def inject_fault(
+        self, code: int = EMCY_DEVICE_HARDWARE, reason: int = FaultReason.INJECTED
+    ) -> None:
+        """Raise a fault now: FAULT_REACTION, 0 mA, an EMCY (`code`, its error register,
+        `reason` in manufacturer byte 0) queued in `outbox`. In a fault state already: only
+        the EMCY, the state is kept."""
+        self.faults += 1
+        self.error_code, self.fault_reason = code, reason
+        state = self.state
+        if state not in FAULT_STATES:
+            self._fault_target = (
+                ValveState.FAULT_HOLD if state in (_HOLD, _ACTIVE) else ValveState.FAULT_DISABLED
+            )
+            self.state = _FAULT_REACTION
+            self.current_ma = 0.0
+        self._emcy(code, reason)
+
+    def _reset_fault(self) -> None:
+        self.state = ValveState.DISABLED
+        self.current_ma = 0.0
+        self.error_code, self.fault_reason = EMCY_NO_ERROR, 0
+        self.resets += 1
+        self._emcy(EMCY_NO_ERROR, FaultReason.NONE)
+
+    def _emcy(self, code: int, reason: int) -> None:
+        if self.nmt.state is not NmtState.STOPPED:
+            self.outbox.append((self.emcy_cob_id, encode_emcy(code, None, int(reason))))

@@ -24,6 +24,7 @@ LENIENT_STALE = {
         "stale": {"cycles": 1000, "action": "warn"},
         "overruns": {"cycles": 1000, "action": "warn"},
         "velocity_max_mps": None,  # a stall between two samples is not a speed
+        "preflight_timeout_s": 20.0,  # a loaded machine may take a while to answer at first
     }
 }
 

@@ -99,4 +99,5 @@ def test_nan_request_trips_in_the_same_cycle_and_never_reaches_the_valve(
     assert cycles[-1]["current"]["applied_ma"] == 0.0
     frames = decoded(s["log"], "/can/frames")
     setpoints = [f for f in frames if f["id"] == 0x201]
-    assert setpoints[20]["data"] == "01000000"  # cycle 20's own setpoint: DISABLED, 0 mA
+    assert setpoints[0]["data"] == "03000000"  # pre-flight arms the valve: HOLD, 0 mA
+    assert setpoints[21]["data"] == "01000000"  # cycle 20's own setpoint: DISABLED, 0 mA

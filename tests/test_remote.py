@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from .conftest import QUICKSTART, RIG_A
+from .conftest import LENIENT_STALE, QUICKSTART, RIG_A
 
 RATE = 250.0  # Hz: slow enough for three processes on a small, noisy machine
 BENCH = (
@@ -93,6 +93,7 @@ def bench_rig(tmp_path: Path, port: int) -> Path:
             "name": "remote",
             "bus": {"interface": "remote", "channel": f"ws://127.0.0.1:{port}/"},
             "simulation": None,
+            **LENIENT_STALE,
         },
     )
 
