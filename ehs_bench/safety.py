@@ -83,6 +83,7 @@ class SafetyConfig(Strict):
         default=None, description="chamber pressure A or B above max [Pa]"
     )
     load_pressure_max_pa: Limit | None = Field(default=None, description="|PA - PB| [Pa]")
+    force_max_n: Limit | None = Field(default=None, description="|load cell force| above max [N]")
     supply_min_pa: Limit | None = Field(
         default=None, description="supply pressure BELOW max (the field is the minimum) [Pa]"
     )
@@ -373,6 +374,7 @@ class Supervisor:
                     cfg.supply_min_pa.action,
                     supply_pressure_pa=meas.supply_pressure_pa,
                 )
+        self._limit(fire, "force", cfg.force_max_n, abs(meas.force_n), "|rod force|", "N")
         self._limit(fire, "velocity", cfg.velocity_max_mps, abs(self.velocity), "|velocity|", "m/s")
         self._limit(
             fire,

@@ -12,6 +12,7 @@ safety:                     # limits and actions: warn (event), hold (valve HOLD
   slew_ma_per_s: 1.0e+5     # 100 mA per ms: no brake on the controllers at 1 kHz, a guard above
   stroke: {min_m: -0.041, max_m: 0.041, braking_zone_m: 0.002, action: stop}
   pressure_max_pa: {max: 1.4e+07, cycles: 2, action: stop}
+  force_max_n: {max: 4.0e+3, cycles: 2, action: stop}   # the rod's load cell
   supply_min_pa: {max: 8.0e+06, cycles: 5, action: stop}
   velocity_max_mps: {max: 0.6, cycles: 3, action: stop}
   jump_max_mps: {max: 2.0, action: warn}       # LVDT spikes: logged, kept out of the velocity
