@@ -253,6 +253,7 @@ def execute(
     duration_s: float,
     progress: Callable[[int, int], None] | None = None,
     on_runner: Callable[[Runner], None] | None = None,
+    stop_file: Path | None = None,
 ) -> tuple[RunResult, Path]:
     """Open the bus, build drivers (and the simulated target), run, finalise the log."""
     exp, rig = plan.experiment, plan.rig
@@ -316,6 +317,7 @@ def execute(
                 recorder=recorder,
                 progress=progress,
                 supervisor=supervisor,
+                stop_file=stop_file,
             )
             for c in plan.checks():
                 kind = "check" if c.holds or not c.necessary else "warning"

@@ -40,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
         help="inject a fault into the simulated rig (repeatable), e.g. lvdt_dropout@2.0",
     )
     r.add_argument(
+        "--stop-file",
+        type=Path,
+        metavar="PATH",
+        help="an operator stop: the run ramps down and ends when this file appears",
+    )
+    r.add_argument(
         "--force-gains",
         action="store_true",
         help="run although a necessary gain condition fails (logged as a warning)",
@@ -251,7 +257,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress_ctx.start()
     try:
         result, path = execute(
-            plan, seed=seed, duration_s=duration, progress=progress, on_runner=on_runner
+            plan,
+            seed=seed,
+            duration_s=duration,
+            progress=progress,
+            on_runner=on_runner,
+            stop_file=args.stop_file,
         )
     finally:
         if progress_ctx is not None:

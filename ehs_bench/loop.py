@@ -11,6 +11,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -26,6 +27,7 @@ from ehs_bench.safety import SafetyConfig, Supervisor
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
 PREFLIGHT_LOCKSTEP_SYNCS = 3  # lockstep: the twins answer at once; a few SYNCs decide
+STOP_FILE_EVERY = 50  # cycles between looks for the stop file
 
 
 class Target(Protocol):
@@ -85,6 +87,7 @@ class Runner:
         recorder: Recorder | None = None,
         progress: Callable[[int, int], None] | None = None,
         supervisor: Supervisor | None = None,
+        stop_file: Path | None = None,
     ) -> None:
         if not pacer.realtime and target is None:
             raise ValueError("lockstep pacing needs the simulated target to step")
@@ -104,6 +107,7 @@ class Runner:
         ramp_s = self.supervisor.cfg.stop_ramp_s
         self.ramp_cycles = max(1, math.ceil(ramp_s / period_s)) if ramp_s > 0 else 0
         self.stop_reason = ""  # set (e.g. by a signal handler) to end the run early
+        self.stop_file = stop_file  # an operator stop: this file appearing ends the run
 
     def request_stop(self, reason: str) -> None:
         self.stop_reason = reason
@@ -312,6 +316,9 @@ class Runner:
                 if verdict.end_run:
                     status = "tripped"
                     break
+                if self.stop_file is not None and n % STOP_FILE_EVERY == 0 and not self.stop_reason:
+                    if self.stop_file.exists():
+                        self.stop_reason = f"operator stop (stop file {self.stop_file})"
                 if ramp_left == 0:
                     status = "aborted"
                     break

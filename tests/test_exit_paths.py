@@ -101,3 +101,26 @@ def test_nan_request_trips_in_the_same_cycle_and_never_reaches_the_valve(
     setpoints = [f for f in frames if f["id"] == 0x201]
     assert setpoints[0]["data"] == "03000000"  # pre-flight arms the valve: HOLD, 0 mA
     assert setpoints[21]["data"] == "01000000"  # cycle 20's own setpoint: DISABLED, 0 mA
+
+
+def test_a_stop_file_ramps_down_and_aborts(tmp_path, capsys, write_experiment):
+    """Lockstep: the file exists from the start; the runner looks every 50 cycles, so the
+    first look (after cycle 49) stops the run and the 50 ms ramp follows."""
+    stop = tmp_path / "STOP"
+    stop.write_text("")
+    exp = write_experiment(changes={"duration_s": 1.0})
+    code = cli.main(
+        ["run", str(exp), "--stop-file", str(stop), "--json", "--out", str(tmp_path / "logs")]
+    )
+    assert code == cli.EXIT_TRIPPED
+    s = json.loads(capsys.readouterr().out)
+    assert s["status"] == "aborted" and str(stop) in s["stop_reason"]
+    setpoints = [f for f in decoded(s["log"], "/can/frames") if f["id"] == 0x201]
+    # the ramp: 50 ms at 1 kHz, then HOLD, then DISABLED
+    assert s["n_cycles"] == 50 + 50
+    assert setpoints[-2]["data"] == "03000000" and setpoints[-1]["data"] == "01000000"
+    currents = [
+        int.from_bytes(bytes.fromhex(f["data"])[2:4], "little", signed=True)
+        for f in setpoints[2:-2]
+    ]
+    assert all(abs(b) <= abs(a) for a, b in zip(currents, currents[1:]))  # ramping down

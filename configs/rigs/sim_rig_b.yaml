@@ -23,6 +23,7 @@ safety:                     # limits and actions: warn (event), hold (valve HOLD
   controller_output: {cycles: 1, action: stop}
   overruns: {cycles: 10, action: stop}
   valve_fault: {cycles: 1, action: stop}
+  heartbeat_timeout_s: 0.35                   # devices beat every 100 ms
   stop_ramp_s: 0.05
 devices:
   sync_cob_id: 0x080
