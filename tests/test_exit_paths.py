@@ -123,4 +123,5 @@ def test_a_stop_file_ramps_down_and_aborts(tmp_path, capsys, write_experiment):
         int.from_bytes(bytes.fromhex(f["data"])[2:4], "little", signed=True)
         for f in setpoints[2:-2]
     ]
-    assert all(abs(b) <= abs(a) for a, b in zip(currents, currents[1:]))  # ramping down
+    assert all(abs(b) <= abs(a) for a, b in zip(currents, currents[1:], strict=False))
+    assert currents[0] != 0 and currents[-1] == 0
