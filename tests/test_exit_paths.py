@@ -121,7 +121,7 @@ def test_a_stop_file_ramps_down_and_aborts(tmp_path, capsys, write_experiment):
     assert setpoints[-2]["data"] == "03000000" and setpoints[-1]["data"] == "01000000"
     currents = [
         int.from_bytes(bytes.fromhex(f["data"])[2:4], "little", signed=True)
-        for f in setpoints[2:-2]
+        for f in setpoints[-51:-1]  # cycles 50..99: the ramp, ending in HOLD
     ]
     assert all(abs(b) <= abs(a) for a, b in zip(currents, currents[1:], strict=False))
     assert currents[0] != 0 and currents[-1] == 0
