@@ -13,3 +13,10 @@ simulation:
   plant: {coulomb_N: 1.0}
   load: {kind: constant, force_N: -600.0}
   noise: {distribution: uniform, lvdt: 5.0e-5, pressure_a: 2.5e4, pressure_b: 2.5e4}
+# The bench's safety layer stays on, with one change for this simulation study: a pressure
+# transducer at its rail is logged as a warning instead of stopping the run. The three-state
+# model splits PL symmetrically (PB = (Ps - PL)/2), so a transient PL > Ps shows as PB < 0, a
+# reading a real chamber cannot produce (it would cavitate at ~0 Pa); the dissertation's
+# simulations have no transducer ranges at all. On hardware keep `broken_wire: stop`.
+safety:
+  broken_wire: {cycles: 1, action: warn}
