@@ -73,6 +73,50 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     sub.add_parser("controllers", help="list the controllers a run can name")
+    rl = sub.add_parser("replay", help="recompute a run's summary and figures from its log")
+    rl.add_argument("log", type=Path, help="the run's MCAP log")
+    rl.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    rl.add_argument("--plot", type=Path, metavar="OUT.png", help="write one figure of the run")
+    rl.add_argument("--report", type=Path, metavar="DIR", help="write one PNG per figure")
+    rl.add_argument(
+        "--salvage",
+        action="store_true",
+        help="read what precedes the damage in a truncated or corrupted log",
+    )
+    rl.add_argument(
+        "--rerun",
+        action="store_true",
+        help="feed the logged measurements through a controller offline and compare commands",
+    )
+    rl.add_argument("--controller", help="with --rerun: another controller (its default gains)")
+    rl.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --rerun: override a gain (repeatable), e.g. --set kp=2000",
+    )
+    rl.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="with --rerun, on a simulated-rig log: re-run the closed loop on the logged rig",
+    )
+    rl.add_argument(
+        "--to-bus",
+        metavar="INTERFACE:CHANNEL",
+        help="play the recorded frames onto a python-can bus with their original spacing",
+    )
+    rl.add_argument(
+        "--speed", type=float, default=1.0, metavar="X", help="with --to-bus: playback speed"
+    )
+    ex = sub.add_parser("export", help="write a log's CAN frames for other CAN tools")
+    ex.add_argument("log", type=Path, help="the run's MCAP log")
+    ex.add_argument("--format", required=True, choices=["asc", "blf", "csv"], help="file format")
+    ex.add_argument("out", type=Path, help="the file to write")
+    cp = sub.add_parser("compare", help="several runs' metrics side by side, errors overlaid")
+    cp.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="two or more MCAP logs")
+    cp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    cp.add_argument("--plot", type=Path, metavar="OUT.png", help="write the runs' errors overlaid")
     s = sub.add_parser(
         "sim-serve", help="serve a simulated rig to benches in other processes (python-can-remote)"
     )
@@ -427,6 +471,134 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _figure_path(out: Path, where: str) -> Path:
+    """A figure's file: its folder made if need be; refused (one line) if it cannot be."""
+    from ehs_bench.config import ConfigError
+
+    if out.is_dir():
+        raise ConfigError(f"{where}: {out} is a folder; expected a file name such as run.png")
+    parent = out.parent
+    _check_out_dir(parent, where)
+    parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _save(write: Any, where: str) -> Any:
+    from ehs_bench.config import ConfigError
+
+    try:
+        return write()
+    except (ValueError, OSError) as exc:  # an unknown image format, a full disk
+        raise ConfigError(f"{where}: cannot write the figure: {exc}") from None
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from ehs_bench import replay
+    from ehs_bench.logread import LogError
+
+    if args.rerun or args.to_bus:
+        return _replay_action(args)
+    if args.controller or args.set or args.closed_loop:
+        return _fail(EXIT_CONFIG, "--controller, --set and --closed-loop need --rerun")
+
+    if args.plot:
+        _figure_path(args.plot, "--plot")
+    if args.report:
+        _check_out_dir(args.report, "--report")
+    try:
+        log = replay.load(args.log, figures=bool(args.plot or args.report), salvage=args.salvage)
+        s = replay.summarize(log)
+        figures: list[str] = []
+        if args.plot:
+            _save(lambda: replay.plot(log, args.plot), "--plot")
+            figures.append(str(args.plot))
+        if args.report:
+            args.report.mkdir(parents=True, exist_ok=True)
+            figures += map(str, _save(lambda: replay.report(log, args.report), "--report"))
+    except LogError as exc:
+        return _fail(EXIT_CONFIG, str(exc))
+    if figures:
+        s["figures"] = figures
+    if args.json:
+        print(json.dumps(s, allow_nan=False))
+    else:
+        print(replay.human(s))
+        for f in figures:
+            print(f"  figure: {f}")
+    return EXIT_OK
+
+
+def _replay_action(args: argparse.Namespace) -> int:
+    """`replay --rerun` (offline or closed loop) and `replay --to-bus`."""
+    from ehs_bench.config import ConfigError
+    from ehs_bench.logread import LogError
+
+    try:
+        if args.to_bus:
+            from ehs_bench.export import parse_bus, to_bus
+
+            if not (args.speed > 0):
+                raise ConfigError(f"--speed: expected a positive factor, got {args.speed}")
+            interface, channel = parse_bus(args.to_bus)
+            result = to_bus(args.log, interface, channel, speed=args.speed)
+        else:
+            from ehs_bench.rerun import parse_sets, rerun, rerun_closed_loop
+
+            overrides = parse_sets(args.set)
+            if args.closed_loop:
+                result = rerun_closed_loop(args.log, args.controller, overrides)
+            else:
+                result = rerun(args.log, args.controller, overrides)
+    except LogError as exc:
+        return _fail(EXIT_CONFIG, str(exc))
+    if args.json:
+        print(json.dumps(result.as_dict(), allow_nan=False))
+    else:
+        report = result.report()
+        print(report if isinstance(report, str) else "\n".join(report))
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ehs_bench.export import export
+    from ehs_bench.logread import LogError
+
+    try:
+        result = export(args.log, args.format, args.out)
+    except LogError as exc:
+        return _fail(EXIT_CONFIG, str(exc))
+    except OSError as exc:
+        return _fail(EXIT_CONFIG, f"{args.out}: cannot write: {exc.strerror or exc}")
+    print(f"wrote {result.frames} frames ({result.rx} rx, {result.tx} tx) to {args.out}")
+    return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from ehs_bench import replay
+    from ehs_bench.config import ConfigError
+    from ehs_bench.logread import LogError
+
+    if len(args.logs) < 2:
+        raise ConfigError("compare: expected two or more logs")
+    if args.plot:
+        _figure_path(args.plot, "--plot")
+    try:
+        logs = [replay.load(p) for p in args.logs]
+        report = replay.compare(logs)
+        if args.plot:
+            _save(lambda: replay.compare_plot(logs, args.plot), "--plot")
+            report["figures"] = [str(args.plot)]
+    except LogError as exc:
+        return _fail(EXIT_CONFIG, str(exc))
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+    else:
+        print(replay.compare_text(report))
+        for f in report.get("figures", []):
+            print(f"  figure: {f}")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     # heavy imports stay inside the commands: the log writer process re-imports this module
     from ehs_bench.config import ConfigError
@@ -441,6 +613,9 @@ def main(argv: list[str] | None = None) -> int:
         "reproduce": cmd_reproduce,
         "controllers": cmd_controllers,
         "sim-serve": cmd_sim_serve,
+        "replay": cmd_replay,
+        "compare": cmd_compare,
+        "export": cmd_export,
     }
     try:
         return handlers[args.command](args)

@@ -1,0 +1,438 @@
+"""A run's raw CAN traffic (/can/frames) out of its MCAP log: to Vector ASC or BLF or python-can
+CSV files with python-can's own writers, or played back onto a python-can bus.
+
+Each logged frame becomes a `can.Message` with its bus timestamp, id, extended/remote/error
+flags, dlc, data, and `is_rx` from the logged direction (`rx`: the bench received it, i.e. the
+rig sent it; `tx`: the bench sent it). Frames are streamed in the order they were logged, so a
+long log is never held in memory.
+
+What each format keeps (python-can 4.6):
+
+- ASC: timestamps relative to the first frame, rounded to 1 us (the header's date gives the
+  absolute start to the millisecond; ASCReader(relative_timestamp=False) adds it back), id,
+  extended and remote flags, dlc, data, direction (Rx/Tx). An error frame is written as an
+  `ErrorFrame` event: only its time is kept (id, dlc, data, direction are not).
+- BLF: absolute timestamps to 1 ns (the start truncated to the millisecond in the header
+  plus a nanosecond offset), id, flags, dlc, data, direction; an error frame keeps its id,
+  extended flag, dlc and data, but not its direction.
+- CSV: exact timestamps (repr), id, flags, dlc, data; no direction (the format has no column).
+
+A remote frame carries its dlc and no data in every format (python-can's Message drops data
+on remote frames).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import time
+from array import array
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import can
+import numpy as np
+from mcap.reader import make_reader
+
+from ehs_bench.config import ConfigError
+from ehs_bench.logread import LogError
+from ehs_bench.recorder import TOPIC_FRAMES
+
+__all__ = [
+    "FORMATS",
+    "ExportResult",
+    "PlaybackResult",
+    "count_frames",
+    "export",
+    "iter_frames",
+    "parse_bus",
+    "to_bus",
+]
+
+Format = Literal["asc", "blf", "csv"]
+FORMATS: dict[str, type[can.io.generic.MessageWriter]] = {
+    "asc": can.ASCWriter,
+    "blf": can.BLFWriter,
+    "csv": can.CSVWriter,
+}
+SPIN_S = 300e-6  # to_bus: sleep until this long before a frame's time, then spin (as pacing)
+
+
+# -- reading /can/frames -------------------------------------------------------------------
+def _open(path: Path) -> Any:
+    try:
+        return open(path, "rb")  # noqa: SIM115 - the callers close it
+    except OSError as exc:
+        raise LogError(f"{path}: cannot open: {exc.strerror}") from None
+
+
+def count_frames(log_path: Path | str) -> int:
+    """How many frames the log recorded (from its summary); LogError if none, or if it is not
+    a finished MCAP log."""
+    path = Path(log_path)
+    with _open(path) as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception as exc:  # noqa: BLE001 - the mcap reader raises many kinds
+            raise LogError(
+                f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc})"
+            ) from None
+    if summary is None or summary.statistics is None:
+        raise LogError(f"{path}: the log has no summary section (was the run killed?)")
+    ids = [c for c, ch in summary.channels.items() if ch.topic == TOPIC_FRAMES]
+    n = sum(summary.statistics.channel_message_counts.get(c, 0) for c in ids)
+    if n == 0:
+        raise LogError(f"{path}: no frames on {TOPIC_FRAMES} (was the run's log.frames false?)")
+    return n
+
+
+def _message(d: dict[str, Any]) -> can.Message:
+    return can.Message(
+        timestamp=d["timestamp"],
+        arbitration_id=d["id"],
+        is_extended_id=bool(d.get("extended", False)),
+        is_remote_frame=bool(d.get("remote", False)),
+        is_error_frame=bool(d.get("error", False)),
+        dlc=d["dlc"],
+        data=bytes.fromhex(d["data"]),
+        is_rx=d["direction"] == "rx",
+    )
+
+
+def iter_frames(log_path: Path | str, *, only_rx: bool = False) -> Iterator[can.Message]:
+    """The logged frames as `can.Message`s, in the order they were logged (`is_rx`: the bench
+    received the frame, i.e. the rig sent it). `only_rx`: only those."""
+    path = Path(log_path)
+    count_frames(path)  # the channel exists, and the file is a finished log
+    with _open(path) as f:
+        reader = make_reader(f)
+        for _, _, message in reader.iter_messages(topics=[TOPIC_FRAMES], log_time_order=False):
+            try:
+                d = json.loads(message.data)
+                if only_rx and d["direction"] != "rx":
+                    continue
+                yield _message(d)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise LogError(
+                    f"{path}: a {TOPIC_FRAMES} message is not a frame ({type(exc).__name__}: {exc})"
+                ) from None
+
+
+class _Frames:
+    """Frames held compactly (about 30 bytes each, against some 500 as can.Message objects):
+    the export needs the earliest time before it writes the first frame, and a playback that
+    has decoded everything beforehand times its sends on the bus's send cost alone."""
+
+    def __init__(self) -> None:
+        self.t = array("d")
+        self.id = array("L")
+        self.flags = array("B")  # 1 extended, 2 remote, 4 error, 8 received by the bench
+        self.dlc = array("H")
+        self.size = array("B")
+        self.data = bytearray()
+
+    def add(self, m: can.Message) -> None:
+        self.t.append(m.timestamp)
+        self.id.append(m.arbitration_id)
+        self.flags.append(
+            m.is_extended_id | m.is_remote_frame << 1 | m.is_error_frame << 2 | m.is_rx << 3
+        )
+        self.dlc.append(m.dlc)
+        data = bytes(m.data)[:8]
+        self.size.append(len(data))
+        self.data += data.ljust(8, b"\0")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def message(self, i: int) -> can.Message:
+        f = self.flags[i]
+        return can.Message(
+            timestamp=self.t[i],
+            arbitration_id=self.id[i],
+            is_extended_id=bool(f & 1),
+            is_remote_frame=bool(f & 2),
+            is_error_frame=bool(f & 4),
+            dlc=self.dlc[i],
+            data=self.data[8 * i : 8 * i + self.size[i]],
+            is_rx=bool(f & 8),
+        )
+
+
+def _load(log_path: Path | str, only_rx: bool) -> _Frames:
+    frames = _Frames()
+    for msg in iter_frames(log_path, only_rx=only_rx):
+        frames.add(msg)
+    return frames
+
+
+# -- files ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ExportResult:
+    path: Path
+    format: str
+    frames: int  # frames written
+    rx: int  # of which the bench received (the rig sent)
+    tx: int  # of which the bench sent
+    error_frames: int
+    start_timestamp: float | None  # the earliest frame's (where an ASC/BLF measurement starts)
+    end_timestamp: float | None  # the latest frame's
+    out_of_order: int  # frames stamped earlier than the one logged before them (realtime: the
+    # bench stamps its own frames at the cycle's start, the devices' when they are received)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path),
+            "format": self.format,
+            "frames": self.frames,
+            "rx": self.rx,
+            "tx": self.tx,
+            "error_frames": self.error_frames,
+            "start_timestamp": self.start_timestamp,
+            "end_timestamp": self.end_timestamp,
+            "out_of_order": self.out_of_order,
+        }
+
+
+def _start_measurement(writer: Any, fmt: str, t0: float) -> None:
+    """Start an ASC or BLF measurement at `t0`, the earliest frame, rather than at the first
+    frame written: the writers take the first frame's time as the start and cannot write a
+    frame before it (BLF clamps it to the start, ASC writes it as an absolute time)."""
+    if fmt == "blf":
+        writer.start_timestamp = int(t0 * 1000) / 1000  # as BLFWriter truncates it
+    elif fmt == "asc":
+        if hasattr(writer, "_format_header_datetime") and writer.header_written is False:
+            # what ASCWriter.log_event does for its first event, at t0
+            writer.started = writer.last_timestamp = t0
+            start = writer._format_header_datetime(datetime.fromtimestamp(t0))
+            writer.file.write(f"Begin Triggerblock {start}\n")
+            writer.header_written = True
+            writer.log_event("Start of measurement")
+        else:  # the public way, which repeats the "Start of measurement" line
+            writer.log_event("Start of measurement", t0)
+
+
+def export(
+    log_path: Path | str,
+    fmt: Format | str,
+    out_path: Path | str,
+    *,
+    only_rx: bool = False,
+) -> ExportResult:
+    """Write the log's /can/frames to `out_path` as ASC, BLF or CSV with python-can's writers,
+    in the order they were logged, every timestamp as logged (within the format's resolution).
+
+    `only_rx`: only the frames the rig sent. ConfigError for an unknown format or an output
+    that cannot be written; LogError for a log without frames (nothing is written then).
+    """
+    key = str(fmt).lower().lstrip(".")
+    writer_cls = FORMATS.get(key)
+    if writer_cls is None:
+        raise ConfigError(f"--format: unknown format {fmt!r}; expected one of: asc, blf, csv")
+    out = Path(out_path)
+    frames = _load(log_path, only_rx)
+    n = len(frames)
+    t = np.frombuffer(frames.t, dtype=np.float64) if n else np.zeros(0)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        writer = writer_cls(out)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    rx = errors = 0
+    try:
+        if n:
+            _start_measurement(writer, key, float(t.min()))
+        for i in range(n):
+            msg = frames.message(i)
+            writer.on_message_received(msg)
+            rx += msg.is_rx
+            errors += msg.is_error_frame
+    finally:
+        writer.stop()
+    return ExportResult(
+        path=out,
+        format=key,
+        frames=n,
+        rx=rx,
+        tx=n - rx,
+        error_frames=errors,
+        start_timestamp=float(t.min()) if n else None,
+        end_timestamp=float(t.max()) if n else None,
+        out_of_order=int(np.count_nonzero(np.diff(t) < 0)),
+    )
+
+
+# -- playback onto a bus -------------------------------------------------------------------
+def parse_bus(spec: str) -> tuple[str, str]:
+    """`INTERFACE:CHANNEL` (e.g. `virtual:replay`, `socketcan:vcan0`, `remote:ws://host:1/`)
+    into its interface and channel; ConfigError for an unknown interface."""
+    from can.interfaces import VALID_INTERFACES
+
+    interface, sep, channel = spec.partition(":")
+    if not sep or not interface or not channel:
+        raise ConfigError(
+            f"--to-bus {spec}: expected INTERFACE:CHANNEL, e.g. virtual:replay or socketcan:vcan0"
+        )
+    if interface not in VALID_INTERFACES:
+        raise ConfigError(
+            f"--to-bus {spec}: unknown python-can interface {interface!r}; known: "
+            f"{', '.join(sorted(VALID_INTERFACES))}"
+        )
+    return interface, channel
+
+
+@dataclass
+class PlaybackResult:
+    """What `to_bus` sent and how well it kept the log's timing."""
+
+    interface: str
+    channel: str
+    speed: float
+    frames: int  # frames in the log that were selected (only_rx or all)
+    sent: int
+    skipped_error_frames: int  # error frames are not sent (a controller cannot send one)
+    send_errors: int
+    span_s: float  # the selected frames' time span in the log [s]
+    wall_s: float  # from the first send to the last [s]
+    # per sent frame: actual send time - scheduled time [us] (sleep, then spin)
+    lateness_us: dict[str, float] = field(default_factory=dict)
+    first_error: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        def num(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {
+            "interface": self.interface,
+            "channel": self.channel,
+            "speed": num(self.speed),
+            "frames": self.frames,
+            "sent": self.sent,
+            "skipped_error_frames": self.skipped_error_frames,
+            "send_errors": self.send_errors,
+            "span_s": self.span_s,
+            "wall_s": self.wall_s,
+            "lateness_us": {k: num(v) for k, v in self.lateness_us.items()},
+            "first_error": self.first_error,
+        }
+
+    def report(self) -> str:
+        late = self.lateness_us
+        lines = [
+            f"played {self.sent} of {self.frames} frames onto {self.interface}:{self.channel} at "
+            f"{self.speed:g}x: {self.span_s:.6g} s of log in {self.wall_s:.6g} s wall",
+        ]
+        if late:
+            lines.append(
+                f"  timing error (sent - scheduled): p50 {late['p50']:.1f} us, p99 "
+                f"{late['p99']:.1f} us, max {late['max']:.1f} us"
+            )
+        if self.skipped_error_frames:
+            lines.append(f"  skipped {self.skipped_error_frames} error frames")
+        if self.send_errors:
+            lines.append(f"  send errors: {self.send_errors} (first: {self.first_error})")
+        return "\n".join(lines)
+
+
+def to_bus(
+    log_path: Path | str,
+    interface: str,
+    channel: str,
+    speed: float = 1.0,
+    *,
+    only_rx: bool = False,
+    bus: can.BusABC | None = None,
+    bus_kwargs: dict[str, Any] | None = None,
+    send_timeout_s: float = 0.1,
+) -> PlaybackResult:
+    """Send the logged frames onto a python-can bus with their logged spacing divided by
+    `speed` (math.inf: as fast as possible): sleep until shortly before each frame's time,
+    then spin on perf_counter_ns. A frame due in the past is sent at once (late frames are
+    not skipped). `only_rx`: only the frames the rig sent. Error frames are counted, not sent.
+    `bus`: an open bus to use (left open); otherwise `can.Bus(interface=, channel=,
+    **bus_kwargs)` is opened and shut down. The frames are read (and decoded) before the
+    first is sent. ConfigError for a bad speed or a bus that cannot be opened.
+    """
+    if not (speed > 0):  # also NaN
+        raise ConfigError(f"--speed: expected a positive factor, got {speed}")
+    frames = _load(log_path, only_rx)
+    own = bus is None
+    if own:
+        try:
+            bus = can.Bus(interface=interface, channel=channel, **(bus_kwargs or {}))
+        except (can.CanError, ImportError, OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"--to-bus: cannot open {interface}:{channel}: {exc}") from None
+    assert bus is not None
+    n = len(frames)
+    late_ns: list[int] = []
+    sent = skipped = send_errors = 0
+    first_error = ""
+    first_send = last_send = 0
+    scale = 0.0 if math.isinf(speed) else 1e9 / speed
+    spin_ns = round(SPIN_S * 1e9)
+    perf, sleep = time.perf_counter_ns, time.sleep
+    t = frames.t
+    t_first = t[0] if n else 0.0
+    # as the bench's loop: a send allocates only acyclic objects, which reference counting
+    # frees; the cyclic collector would only add pauses (milliseconds) to the timing
+    gc.collect()
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        start_ns = perf()
+        for i in range(n):
+            msg = frames.message(i)
+            if msg.is_error_frame:
+                skipped += 1
+                continue
+            msg.is_rx = False  # it is sent now
+            due = start_ns + round((t[i] - t_first) * scale)
+            rest = due - perf()
+            if rest > spin_ns:
+                sleep((rest - spin_ns) * 1e-9)
+            while perf() < due:
+                pass
+            try:
+                bus.send(msg, timeout=send_timeout_s)
+            except can.CanError as exc:
+                send_errors += 1
+                first_error = first_error or f"{type(exc).__name__}: {exc}"
+                continue
+            done = perf()
+            late_ns.append(done - due)
+            if sent == 0:
+                first_send = done
+            last_send = done
+            sent += 1
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+        if own:
+            bus.shutdown()
+    lateness: dict[str, float] = {}
+    if late_ns:
+        us = np.asarray(late_ns, dtype=np.float64) * 1e-3
+        p50, p99 = np.percentile(us, [50, 99])
+        lateness = {
+            "p50": float(p50),
+            "p99": float(p99),
+            "max": float(us.max()),
+            "mean": float(us.mean()),
+        }
+    return PlaybackResult(
+        interface=interface,
+        channel=channel,
+        speed=speed,
+        frames=n,
+        sent=sent,
+        skipped_error_frames=skipped,
+        send_errors=send_errors,
+        span_s=(t[-1] - t_first) if n else 0.0,
+        wall_s=(last_send - first_send) * 1e-9,
+        lateness_us=lateness,
+        first_error=first_error,
+    )

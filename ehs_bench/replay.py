@@ -1,0 +1,442 @@
+"""Replay and analysis: a run's summary, figures and comparisons, from its log alone.
+
+`summarize` recomputes what `ehs-bench run --json` printed — metrics, metrics_true, timing,
+trips — from /bench/cycle, /bench/timing and /bench/events, with the same functions the
+runner used (ehs_bench.metrics), so the figures agree to the last bit. The rest of the run
+(controller, rig, mode, rate, seed) comes from the log's `run` metadata, its status and
+duration from the stop event. What the log cannot give back: the wall time and the drivers'
+`counters` (those are only in the summary the run logged, `RunLog.summary`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ehs_bench.bench import finite
+from ehs_bench.logread import LogError, RunLog, read_log
+from ehs_bench.metrics import timing_summary, tracking_metrics
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+# the /bench/cycle fields the summary needs (a replay without figures reads only these)
+SUMMARY_SIGNALS = (
+    "reference.x",
+    "measurement.position_m",
+    "plant.x1",
+    "current.applied_ma",
+    "current.saturated",
+)
+_COMPARED = ("metrics", "metrics_true", "timing", "trips")  # checked against the logged summary
+
+
+def load(path: Path | str, *, figures: bool = False, salvage: bool = False) -> RunLog:
+    """The log, with every signal for figures or only what the summary needs."""
+    return read_log(path, signals=None if figures else SUMMARY_SIGNALS, salvage=salvage)
+
+
+def _empty() -> np.ndarray:
+    return np.zeros(0)
+
+
+def summarize(log: RunLog) -> dict[str, Any]:
+    """The run's summary recomputed from its log: the keys of `run --json` that the log holds
+    (NaN as None), what the log says about the run, and how complete the log was."""
+    run = log.run
+    c, tm = log.cycles, log.timing
+    rate = float(run["rate_hz"])
+    n = len(c.get("t", ()))
+    x = c.get("measurement.position_m", _empty())
+    xd = c.get("reference.x", _empty())
+    applied = c.get("current.applied_ma", _empty())
+    saturated = c.get("current.saturated", np.zeros(0, bool))
+    if n and not all(k in c for k in SUMMARY_SIGNALS[:2] + SUMMARY_SIGNALS[3:]):
+        raise LogError(f"{log.path}: /bench/cycle lacks the fields of an ehs-bench log")
+    simulated = "plant.x1" in c or (not n and log.rig.get("simulation") is not None)
+    stop = log.stop
+    stop_data = (stop or {}).get("data", {})
+    status = stop_data.get("status", "unfinished") if stop else "unfinished"
+    overruns = int(tm["overruns"][-1]) if len(tm.get("overruns", ())) else 0
+    if stop is not None:  # every slot up to the stop was run or skipped
+        skipped = round(stop["t"] * rate) - int(stop_data.get("cycles", n))
+    else:
+        skipped = int(tm["skipped_cycles"][-1]) if len(tm.get("skipped_cycles", ())) else 0
+    out: dict[str, Any] = {
+        "status": status,
+        "controller": run.get("controller"),
+        "rig": run.get("rig"),
+        "mode": run.get("mode"),
+        "rate_hz": rate,
+        "seed": int(run["seed"]) if "seed" in run else None,
+        "n_cycles": n,
+        "duration_s": stop["t"] if stop else (float(c["t"][-1]) + 1.0 / rate if n else 0.0),
+        "metrics": tracking_metrics(x - xd, applied, saturated),
+    }
+    if simulated:
+        truth = c.get("plant.x1", _empty())
+        out["metrics_true"] = tracking_metrics(truth - xd, applied, saturated)
+    out["timing"] = timing_summary(tm.get("compute_us", _empty()), overruns) | {
+        "skipped_cycles": skipped
+    }
+    out["trips"] = log.trips
+    message = (stop or {}).get("message", "")
+    reason = message.removeprefix("run ended: ")
+    if stop_data.get("error"):
+        out["error"] = stop_data["error"]
+    elif stop and reason != status:
+        out["stop_reason"] = reason
+    if log.faults:
+        out["faults"] = log.faults
+    out["log"] = str(log.path)
+    integrity = log.integrity
+    out["log_complete"] = bool(integrity and integrity.complete)
+    if integrity is not None and not integrity.complete:
+        out["recovered"] = {
+            "cycles": n,
+            "t_end_s": float(c["t"][-1]) if n else None,
+            "chunks": integrity.chunks,
+            "summary_section": integrity.summary_section,
+            "skipped_bytes": integrity.skipped_bytes,
+            "note": integrity.note,
+        }
+    if stop is None:
+        out["note"] = "no stop event: the bench process ended without closing the run"
+    out = finite(out)
+    logged = log.summary
+    out["logged_summary_agrees"] = (
+        None if logged is None else all(_same(out.get(k), logged.get(k)) for k in _COMPARED)
+    )
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+# -- text --------------------------------------------------------------------------------
+def _num(value: float | None, scale: float = 1.0, fmt: str = ".4f") -> str:
+    return "n/a" if value is None else format(value * scale, fmt)
+
+
+def human(s: dict[str, Any]) -> str:
+    """The replayed summary as a short table."""
+    m, tm = s["metrics"], s["timing"]
+    mt = s.get("metrics_true")
+    seed = f", seed {s['seed']}" if s.get("seed") is not None else ""
+    lines = [
+        f"{s['controller']} on {s['rig']} ({s['mode']}, {s['rate_hz']:g} Hz{seed}): "
+        f"{s['status']}, {s['n_cycles']} cycles, {s['duration_s']:g} s",
+    ]
+    agrees = s.get("logged_summary_agrees")
+    check = {True: "; its logged summary agrees", False: "; its logged summary DIFFERS"}.get(
+        agrees, "; no logged summary"
+    )
+    lines.append(f"log: {s['log']} ({'complete' if s['log_complete'] else 'INCOMPLETE'}{check})")
+    if "recovered" in s:
+        lines.append(f"  recovered: {s['recovered']['note']}")
+    if "note" in s:
+        lines.append(f"  note: {s['note']}")
+    head = f"  {'':26s} {'measured':>10s}" + (f" {'true':>10s}" if mt else "")
+    lines.append(head)
+    for key, label in (
+        ("rms_error_m", "rms error [mm]"),
+        ("max_abs_error_m", "max |error| [mm]"),
+        ("mean_abs_error_m", "mean |error| [mm]"),
+    ):
+        row = f"  {label:26s} {_num(m[key], 1e3):>10s}"
+        if mt:
+            row += f" {_num(mt[key], 1e3):>10s}"
+        lines.append(row)
+    lines.append(
+        f"  {'max |applied current| [mA]':26s} {_num(m['max_abs_current_ma'], 1, '.3f'):>10s}"
+    )
+    lines.append(
+        f"  {'saturated [% of cycles]':26s} {_num(m['saturated_fraction'], 100, '.2f'):>10s}"
+    )
+    cu = tm["compute_us"]
+    lines.append(
+        f"  {'compute p50/p99/max [us]':26s} {_num(cu['p50'], 1, '.1f')} / "
+        f"{_num(cu['p99'], 1, '.1f')} / {_num(cu['max'], 1, '.1f')}"
+    )
+    lines.append(
+        f"  {'overruns, skipped cycles':26s} {tm['overruns']}, {tm.get('skipped_cycles', 0)}"
+    )
+    for f in s.get("faults", []):
+        lines.append(f"  fault: t = {f.get('t', float('nan')):g} s: {f.get('message', f)}")
+    for trip in s["trips"]:
+        lines.append(
+            f"  trip: t = {trip.get('t', float('nan')):g} s: {trip.get('limit')} "
+            f"({trip.get('action')}): {trip.get('reason')}"
+        )
+    if s.get("stop_reason"):
+        lines.append(f"  stopped: {s['stop_reason']}")
+    if s.get("error"):
+        lines.append(f"  error: {s['error']}")
+    return "\n".join(lines)
+
+
+# -- figures -----------------------------------------------------------------------------
+MAX_POINTS = 4000  # per line: longer signals are drawn as their min/max envelope
+
+
+def _envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """At most 2*MAX_POINTS points that keep every peak: min and max per bin."""
+    n = len(t)
+    if n <= 2 * MAX_POINTS:
+        return t, y
+    k = math.ceil(n / MAX_POINTS)
+    m = n // k
+    tb = t[: m * k : k]
+    yb = y[: m * k].reshape(m, k)
+    lo, hi = yb.min(axis=1), yb.max(axis=1)
+    return np.repeat(tb, 2), np.column_stack((lo, hi)).ravel()
+
+
+def _line(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
+    ax.plot(*_envelope(t, np.asarray(y, dtype=float)), lw=kw.pop("lw", 0.9), **kw)
+
+
+# the plant's states: label, unit, scale from SI
+STATES = {
+    "x1": ("position x1", "mm", 1e3),
+    "x2": ("velocity x2", "m/s", 1.0),
+    "x3": ("load pressure x3", "MPa", 1e-6),
+    "x4": ("spool position x4", "µm", 1e6),
+    "x5": ("spool velocity x5", "mm/s", 1e3),
+}
+
+
+def panels(log: RunLog) -> list[str]:
+    """The figures this log gives, in order: position, error, current, pressure, and one per
+    observer estimate that the log holds (x1_hat..x5_hat, d_hat)."""
+    c = log.cycles
+    out = ["position", "error", "current", "pressure"]
+    out += [f"{s}_hat" for s in STATES if f"controller.{s}_hat" in c]
+    if "controller.d_hat" in c:
+        out.append("d_hat")
+    return out
+
+
+def _limit(log: RunLog, *keys: str) -> float | None:
+    try:
+        node: Any = log.rig
+        for k in keys:
+            node = node[k]
+    except (KeyError, TypeError, LogError):
+        return None
+    return float(node) if isinstance(node, (int, float)) else None
+
+
+def _draw(ax: Axes, log: RunLog, panel: str) -> None:
+    c = log.cycles
+    t = c["t"]
+    if panel == "position":
+        _line(ax, t, c["reference.x"] * 1e3, color="k", ls="--", label="reference xd")
+        _line(ax, t, c["measurement.position_m"] * 1e3, label="measured x (LVDT)")
+        if "plant.x1" in c:
+            _line(ax, t, c["plant.x1"] * 1e3, alpha=0.8, label="true x1 (plant)")
+        ax.set_ylabel("position [mm]")
+    elif panel == "error":
+        _line(ax, t, (c["measurement.position_m"] - c["reference.x"]) * 1e3, label="measured - xd")
+        if "plant.x1" in c:
+            _line(ax, t, (c["plant.x1"] - c["reference.x"]) * 1e3, alpha=0.8, label="true x1 - xd")
+        lim = _limit(log, "safety", "tracking_error_max_m", "max")
+        if lim:
+            for sign in (1, -1):
+                ax.axhline(
+                    sign * lim * 1e3,
+                    color="r",
+                    ls=":",
+                    lw=1,
+                    label=f"±tracking_error_max_m ({lim * 1e3:g} mm)" if sign > 0 else None,
+                )
+        ax.set_ylabel("error [mm]")
+    elif panel == "current":
+        limit = _limit(log, "devices", "valve", "current_limit_ma")
+        req = c["current.requested_ma"]
+        _line(ax, t, req, color="0.6", label="requested (controller)")
+        _line(ax, t, c["current.applied_ma"], label="applied (saturated, quantised)")
+        if limit:
+            for sign in (1, -1):
+                ax.axhline(
+                    sign * limit, color="k", ls=":", lw=0.8, label="± limit" if sign > 0 else None
+                )
+            finite_req = req[np.isfinite(req)]
+            if len(finite_req) and np.abs(finite_req).max() > 3 * limit:
+                ax.set_ylim(-3 * limit, 3 * limit)  # a runaway request would hide the rest
+        ax.set_ylabel("current [mA]")
+    elif panel == "pressure":
+        _line(ax, t, c["measurement.load_pressure_pa"] * 1e-6, label="measured PA - PB")
+        if "plant.x3" in c:
+            _line(ax, t, c["plant.x3"] * 1e-6, alpha=0.8, label="true x3 (plant)")
+        ax.set_ylabel("load pressure [MPa]")
+    elif panel == "d_hat":
+        if "plant.FL" in c:
+            _line(
+                ax, t, c["plant.FL"], color="k", lw=1.6, alpha=0.45, label="load force FL (plant)"
+            )
+        _line(ax, t, c["controller.d_hat"], label="d_hat (controller)")
+        ax.set_ylabel("load force [N]")
+    else:
+        s = panel.removesuffix("_hat")
+        label, unit, scale = STATES[s]
+        if f"plant.{s}" in c:
+            _line(
+                ax, t, c[f"plant.{s}"] * scale, color="k", lw=1.6, alpha=0.45, label=f"{s} (plant)"
+            )
+        _line(ax, t, c[f"controller.{s}_hat"] * scale, label=f"{s}_hat (controller)")
+        ax.set_ylabel(f"{label} [{unit}]")
+    _marks(ax, log)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+
+
+def _marks(ax: Axes, log: RunLog) -> None:
+    """Trips (red) and injected faults (orange: start dashed, end dotted) on the time axis."""
+    seen: set[str] = set()
+    for f in log.faults:
+        what = f.get("what", "start")
+        label = f"fault {what}" if what not in seen else None
+        seen.add(what)
+        ax.axvline(
+            f.get("t", np.nan),
+            color="tab:orange",
+            ls="--" if what == "start" else ":",
+            lw=1.2,
+            label=label,
+        )
+    for i, trip in enumerate(log.trips):
+        ax.axvline(trip.get("t", np.nan), color="r", lw=1.2, label="trip" if i == 0 else None)
+
+
+def _title(log: RunLog) -> str:
+    run = log.metadata.get("run", {})
+    stop = log.stop
+    status = stop.get("data", {}).get("status", "?") if stop else "unfinished"
+    trips = ", ".join(str(t.get("limit")) for t in log.trips)
+    return (
+        f"{log.path.name}: {run.get('controller')} on {run.get('rig')} "
+        f"({run.get('mode')}, {float(run.get('rate_hz', 'nan')):g} Hz), {status}"
+        + (f" ({trips})" if trips else "")
+    )
+
+
+def _figure(n_axes: int, height: float = 2.3) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 0.8 + height * n_axes), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot(log: RunLog, out: Path) -> Figure:
+    """One figure, a panel per quantity, sharing the time axis; saved to `out`."""
+    if not len(log.cycles.get("t", ())):
+        raise LogError(f"{log.path}: no cycles to plot")
+    names = panels(log)
+    fig = _figure(len(names))
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name in zip(axes, names, strict=True):
+        _draw(ax, log, name)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(_title(log), fontsize=9)
+    fig.savefig(out, dpi=100)
+    return fig
+
+
+def report(log: RunLog, out_dir: Path) -> list[Path]:
+    """One PNG per panel in `out_dir`: position.png, error.png, ..., x2_hat.png."""
+    if not len(log.cycles.get("t", ())):
+        raise LogError(f"{log.path}: no cycles to plot")
+    written = []
+    for name in panels(log):
+        fig = _figure(1, 3.2)
+        ax = fig.subplots()
+        _draw(ax, log, name)
+        ax.set_xlabel("t [s]")
+        ax.set_title(_title(log), fontsize=9)
+        path = out_dir / f"{name}.png"
+        fig.savefig(path, dpi=100)
+        written.append(path)
+    return written
+
+
+# -- comparing runs ----------------------------------------------------------------------
+def compare(logs: Sequence[RunLog]) -> dict[str, Any]:
+    """Each run's replayed summary, in the order given."""
+    return {"runs": [summarize(lg) for lg in logs]}
+
+
+def _label(i: int, s: dict[str, Any]) -> str:
+    return f"{i + 1}: {s['controller']}"
+
+
+def compare_text(report_: dict[str, Any]) -> str:
+    """The runs side by side: a column per run, a row per figure."""
+    runs = report_["runs"]
+
+    def metric(group: str, key: str, scale: float, fmt: str) -> list[str]:
+        return [_num(s[group][key], scale, fmt) if s.get(group) else "-" for s in runs]
+
+    rows: list[tuple[str, list[str]]] = [
+        ("", [_label(i, s) for i, s in enumerate(runs)]),
+        ("rig", [str(s["rig"]) for s in runs]),
+        ("mode, rate [Hz]", [f"{s['mode']} {s['rate_hz']:g}" for s in runs]),
+        ("status", [s["status"] for s in runs]),
+        ("cycles", [str(s["n_cycles"]) for s in runs]),
+        ("rms error [mm]", metric("metrics", "rms_error_m", 1e3, ".4f")),
+        ("max |error| [mm]", metric("metrics", "max_abs_error_m", 1e3, ".4f")),
+        ("mean |error| [mm]", metric("metrics", "mean_abs_error_m", 1e3, ".4f")),
+        ("true rms error [mm]", metric("metrics_true", "rms_error_m", 1e3, ".4f")),
+        ("true max |error| [mm]", metric("metrics_true", "max_abs_error_m", 1e3, ".4f")),
+        ("max |applied current| [mA]", metric("metrics", "max_abs_current_ma", 1, ".3f")),
+        ("saturated [%]", metric("metrics", "saturated_fraction", 100, ".2f")),
+        ("compute p99 [us]", [_num(s["timing"]["compute_us"]["p99"], 1, ".1f") for s in runs]),
+        ("overruns", [str(s["timing"]["overruns"]) for s in runs]),
+        ("trips", [str(len(s["trips"])) for s in runs]),
+    ]
+    w = 2 + max(len(cell) for _, cells in rows for cell in cells)
+    lines = [f"  {label:28s}" + "".join(f"{c:>{w}s}" for c in cells) for label, cells in rows]
+    for i, s in enumerate(runs):
+        done = "" if s["log_complete"] else " (incomplete log)"
+        lines.append(f"  {i + 1}: {s['log']}{done}")
+    return "\n".join(lines)
+
+
+def compare_plot(logs: Sequence[RunLog], out: Path) -> Figure:
+    """The runs' tracking errors overlaid: measured, and true where the logs have it."""
+    true = any("plant.x1" in lg.cycles for lg in logs)
+    fig = _figure(2 if true else 1)
+    axes = fig.subplots(2 if true else 1, 1, sharex=True, squeeze=False)[:, 0]
+    for i, lg in enumerate(logs):
+        c = lg.cycles
+        if not len(c.get("t", ())):
+            continue
+        run = lg.metadata.get("run", {})
+        label = f"{i + 1}: {run.get('controller')} ({lg.path.stem})"
+        _line(axes[0], c["t"], (c["measurement.position_m"] - c["reference.x"]) * 1e3, label=label)
+        if true and "plant.x1" in c:
+            _line(axes[1], c["t"], (c["plant.x1"] - c["reference.x"]) * 1e3, label=label)
+    axes[0].set_ylabel("error, measured - xd [mm]")
+    if true:
+        axes[1].set_ylabel("error, true x1 - xd [mm]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"tracking error of {len(logs)} runs", fontsize=9)
+    fig.savefig(out, dpi=100)
+    return fig

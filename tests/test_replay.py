@@ -1,0 +1,390 @@
+"""Replay and analysis: a run's summary recomputed from its log alone, figures, comparisons,
+damaged logs (a killed run's, a truncated or corrupted file)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.stream_reader import StreamReader
+
+from ehs_bench import cli, replay
+from ehs_bench.logread import MAGIC, LogError, read_log
+
+from .conftest import LENIENT_STALE, QUICKSTART, ROOT
+from .logutil import decoded
+
+PNG = b"\x89PNG\r\n\x1a\n"
+SAME = ("status", "controller", "rig", "mode", "rate_hz", "n_cycles", "duration_s")
+
+
+def _main(capsys, *args: str) -> tuple[int, str, str]:
+    code = cli.main([*map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, tuple[dict, Path]]:
+    """`run --json` and its log: the quickstart (1 s) and the quickstart with an LVDT dropout
+    at 0.5 s, which trips (stale LVDT, stop)."""
+    out = tmp_path_factory.mktemp("runs")
+    made = {}
+    for name, extra in (("quickstart", []), ("tripped", ["--inject", "lvdt_dropout@0.5"])):
+        args = ["run", str(QUICKSTART), "--duration", "1", "--json", "--out", str(out / name)]
+        proc = subprocess.run(
+            [sys.executable, "-m", "ehs_bench.cli", *args, *extra],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=120,
+        )
+        assert proc.returncode == (cli.EXIT_TRIPPED if extra else cli.EXIT_OK), proc.stderr
+        s = json.loads(proc.stdout)
+        made[name] = (s, Path(s["log"]))
+    return made
+
+
+@pytest.mark.parametrize("name", ["quickstart", "tripped"])
+def test_replay_json_equals_what_the_run_printed(runs, name, capsys):
+    run_s, log = runs[name]
+    code, out, err = _main(capsys, "replay", log, "--json")
+    assert code == cli.EXIT_OK, err
+    s = json.loads(out)
+    for group in ("metrics", "metrics_true"):
+        assert s[group] == pytest.approx(run_s[group], rel=1e-12), group
+    assert s["timing"]["overruns"] == run_s["timing"]["overruns"]
+    assert s["timing"]["skipped_cycles"] == run_s["timing"]["skipped_cycles"]
+    assert s["timing"]["compute_us"] == pytest.approx(run_s["timing"]["compute_us"], rel=1e-12)
+    assert s["trips"] == run_s["trips"]
+    assert {k: s[k] for k in SAME} == {k: run_s[k] for k in SAME}
+    assert s["log_complete"] and s["logged_summary_agrees"] is True
+    if name == "tripped":
+        assert s["status"] == "tripped" and [t["limit"] for t in s["trips"]] == ["stale:lvdt"]
+        assert s["faults"][0]["kind"] == "sensor_dropout" and s["faults"][0]["t"] == 0.5
+    else:
+        assert s["trips"] == [] and "faults" not in s
+
+
+def test_replay_table_says_what_the_log_says_about_the_run(runs, capsys):
+    run_s, log = runs["tripped"]
+    code, out, _ = _main(capsys, "replay", log)
+    assert code == cli.EXIT_OK
+    first = out.splitlines()[0]
+    assert first.startswith("pi_ff on sim_rig_a (lockstep, 1000 Hz, seed 0): tripped")
+    assert f"{run_s['n_cycles']} cycles" in first
+    assert f"{run_s['metrics']['rms_error_m'] * 1e3:.4f}" in out
+    assert "trip: t = 0.502 s: stale:lvdt (stop)" in out
+    assert "fault: t = 0.5 s" in out and "logged summary agrees" in out
+
+
+def test_read_log_arrays_match_the_mcap_reader_and_select_by_time(runs):
+    _, path = runs["quickstart"]
+    log = read_log(path)
+    cycles = decoded(path, "/bench/cycle")
+    assert len(log.cycles["t"]) == len(cycles) == 1000
+    for name, arr in log.cycles.items():
+        group, _, key = name.partition(".")
+        want = np.array([c[group][key] if key else c[group] for c in cycles], dtype=arr.dtype)
+        assert np.array_equal(arr, want, equal_nan=arr.dtype == np.float64), name
+    assert log.cycles["cycle"].dtype == np.int64 and log.cycles["stale.lvdt"].dtype == bool
+    assert log.timing["compute_us"].dtype == np.float64 and len(log.timing["t"]) == 1000
+    assert log.integrity.complete and log.integrity.note == ""
+    assert log.experiment["controller"]["name"] == "pi_ff" and "simulation" in log.rig
+    part = read_log(path, (0.25, 0.5), signals=["plant"])
+    t = log.cycles["t"]
+    inside = (t >= 0.25) & (t <= 0.5)
+    assert np.array_equal(part.cycles["t"], t[inside]) and 250 <= inside.sum() <= 251
+    assert np.array_equal(part.cycles["plant.x1"], log.cycles["plant.x1"][inside])
+    assert np.array_equal(part.timing["compute_us"], log.timing["compute_us"][inside])
+    assert set(part.cycles) == {"t"} | {k for k in log.cycles if k.startswith("plant.")}
+    assert len(part.events) == len(log.events)  # events: all of them, whatever the range
+
+
+def test_plot_and_report_write_pngs_with_a_panel_per_quantity(runs, tmp_path, capsys):
+    _, path = runs["tripped"]
+    out = tmp_path / "fig" / "run.png"
+    code, text, err = _main(
+        capsys, "replay", path, "--json", "--plot", out, "--report", tmp_path / "rep"
+    )
+    assert code == cli.EXIT_OK, err
+    s = json.loads(text)
+    assert s["figures"][0] == str(out) and out.read_bytes()[:8] == PNG
+    assert out.stat().st_size > 20_000
+    names = ["position", "error", "current", "pressure"]  # pi_ff estimates nothing
+    assert [Path(f).stem for f in s["figures"][1:]] == names
+    for f in s["figures"]:
+        assert Path(f).read_bytes()[:8] == PNG
+    fig = replay.plot(read_log(path), tmp_path / "again.png")
+    assert len(fig.axes) == 4
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert all("[" in lbl and "]" in lbl for lbl in labels), labels  # units on every axis
+    assert fig.axes[-1].get_xlabel() == "t [s]"
+    legend = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert "trip" in legend and "fault start" in legend
+    assert any("tracking_error_max_m" in t for t in legend)  # rig A's +-10 mm band
+
+
+def test_observer_estimates_are_drawn_against_the_plant(tmp_path, capsys):
+    exp = ROOT / "configs" / "cases" / "ch4" / "case2.yaml"
+    code, out, err = _main(
+        capsys,
+        "run",
+        exp,
+        "--controller",
+        "flatness_dob",
+        "--duration",
+        "0.2",
+        "--json",
+        "--out",
+        tmp_path,
+    )
+    assert code == cli.EXIT_OK, err
+    log = read_log(json.loads(out)["log"])
+    assert replay.panels(log)[4:] == ["x2_hat", "d_hat"]
+    fig = replay.plot(log, tmp_path / "obs.png")
+    assert len(fig.axes) == 6
+    assert fig.axes[5].get_ylabel() == "load force [N]"
+    assert {t.get_text() for t in fig.axes[5].get_legend().get_texts()} >= {
+        "d_hat (controller)",
+        "load force FL (plant)",
+    }
+
+
+def test_compare_gives_one_entry_per_log_and_overlays_the_errors(runs, tmp_path, capsys):
+    logs = [runs["quickstart"][1], runs["tripped"][1], runs["quickstart"][1]]
+    out = tmp_path / "cmp.png"
+    code, text, err = _main(capsys, "compare", *logs, "--json", "--plot", out)
+    assert code == cli.EXIT_OK, err
+    c = json.loads(text)
+    assert len(c["runs"]) == 3 and [r["log"] for r in c["runs"]] == list(map(str, logs))
+    assert c["runs"][1]["metrics"] == pytest.approx(runs["tripped"][0]["metrics"], rel=1e-12)
+    assert out.read_bytes()[:8] == PNG
+    code, text, _ = _main(capsys, "compare", *logs[:2])
+    assert code == cli.EXIT_OK
+    assert "1: pi_ff" in text and "2: pi_ff" in text and "tripped" in text
+    code, _, err = _main(capsys, "compare", logs[0])
+    assert code == cli.EXIT_CONFIG and "two or more" in err
+
+
+# -- damaged logs --------------------------------------------------------------------------
+def _records(data: bytes):
+    """(opcode, position, length) of each top-level MCAP record."""
+    pos = len(MAGIC)
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        yield op, pos, length
+        pos += 9 + length
+
+
+def test_truncated_garbage_and_corrupted_files_give_one_line_and_exit_2(runs, tmp_path, capsys):
+    _, path = runs["quickstart"]
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(os.urandom(50_000))
+    # zero bytes inside the first chunk's compressed data (past its header)
+    first_chunk = next(pos for op, pos, _ in _records(data) if op == 6)
+    bad = bytearray(data)
+    bad[first_chunk + 1000 : first_chunk + 1064] = bytes(64)
+    corrupted = tmp_path / "corrupted.mcap"
+    corrupted.write_bytes(bytes(bad))
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    cases = {
+        cut: "truncated",
+        garbage: "not an MCAP log",
+        corrupted: "chunk at byte",
+        empty: "not an MCAP log",
+        tmp_path / "missing.mcap": "cannot open",
+    }
+    for f, what in cases.items():
+        code, out, err = _main(capsys, "replay", f, "--json")
+        assert code == cli.EXIT_CONFIG, (f, err)
+        assert out == "" and len(err.splitlines()) == 1 and str(f) in err and what in err, err
+    # the same from a real process: no traceback, one line
+    proc = subprocess.run(
+        [sys.executable, "-m", "ehs_bench.cli", "replay", str(cut)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert proc.returncode == cli.EXIT_CONFIG and proc.stdout == ""
+    assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert "--salvage" in proc.stderr  # it says how to read the complete chunks before the cut
+    # --salvage reads the complete chunks before the cut, and says so
+    code, out, _ = _main(capsys, "replay", cut, "--json", "--salvage")
+    assert code == cli.EXIT_OK
+    s = json.loads(out)
+    assert not s["log_complete"] and 0 < s["recovered"]["cycles"] < 1000
+    assert "truncated" in s["recovered"]["note"] and s["status"] == "unfinished"
+    with pytest.raises(LogError):
+        read_log(corrupted)
+
+
+_DRIVER = """
+    import sys
+    from pathlib import Path
+
+    if __name__ == "__main__":  # the log writer process re-imports this script
+        from ehs_bench import recorder
+        from ehs_bench.bench import execute, plan_run
+        from ehs_bench.config import load_experiment, load_rig
+
+        exp_path, progress = Path(sys.argv[1]), Path(sys.argv[2])
+        shipped = [0]
+        flush = recorder.Recorder.flush
+
+        def counting_flush(self):  # how many cycles have gone to the writer process
+            n = len(self._timings)
+            flush(self)
+            shipped[0] += n
+            if n and shipped[0] % 100 < n:
+                progress.write_text(str(shipped[0]))
+
+        recorder.Recorder.flush = counting_flush
+        exp, rig_path = load_experiment(exp_path)
+        plan = plan_run(exp, exp_path, load_rig(rig_path))
+        execute(plan, seed=0, duration_s=exp.duration_s)
+"""
+
+
+def _killed_run(tmp_path, write_rig, write_experiment, group: bool) -> tuple[Path, int]:
+    """A realtime run killed with SIGKILL once 2000 cycles have gone to the writer: the whole
+    process group (bench and writer), or the bench process only. Returns the log and the
+    number of cycles shipped to the writer before the kill (at least)."""
+    rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})
+    exp = write_experiment(rig, {"mode": "realtime", "duration_s": 30.0, "log": {"chunk_kib": 64}})
+    driver = tmp_path / "driver.py"
+    driver.write_text(textwrap.dedent(_DRIVER))
+    progress = tmp_path / "shipped"
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, str(driver), str(exp), str(progress)],
+        env=env,
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,  # its own process group: the bench and its log writer
+    )
+    try:
+        deadline = time.monotonic() + 60
+        shipped = 0
+        while shipped < 2000:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the run did not get going"
+            time.sleep(0.01)
+            text = progress.read_text() if progress.exists() else ""
+            shipped = int(text) if text else 0
+        if group:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        logs = list((tmp_path / "logs").glob("*.mcap"))
+        assert len(logs) == 1
+        if not group:  # the writer sees the pipe close and finalises the file
+            deadline = time.monotonic() + 30
+            while logs[0].read_bytes()[-8:] != MAGIC:
+                assert time.monotonic() < deadline, "the writer did not finalise the log"
+                time.sleep(0.05)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever is left of that group
+        except ProcessLookupError:
+            pass
+        proc.stderr.close()
+    return logs[0], shipped
+
+
+def _stream_reader_cycles(path: Path) -> int:
+    """Cycle messages mcap's own stream reader gets out of a file without a summary."""
+    n = 0
+    topics: dict[int, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if type(record).__name__ == "Channel":
+                    topics[record.id] = record.topic
+                elif type(record).__name__ == "Message":
+                    n += topics.get(record.channel_id) == "/bench/cycle"
+        except Exception:  # noqa: BLE001 - it stops at the unfinished chunk
+            pass
+    return n
+
+
+def test_whole_bench_killed_replay_recovers_the_complete_chunks(
+    tmp_path, write_rig, write_experiment, capsys
+):
+    path, shipped = _killed_run(tmp_path, write_rig, write_experiment, group=True)
+    code, out, err = _main(capsys, "replay", path, "--json")
+    assert code == cli.EXIT_OK, err
+    s = json.loads(out)
+    rec = s["recovered"]
+    assert not s["log_complete"] and not rec["summary_section"] and s["status"] == "unfinished"
+    n = rec["cycles"]
+    log = read_log(path)
+    assert np.array_equal(log.cycles["cycle"], np.arange(n))  # contiguous from cycle 0
+    timed = len(log.timing["cycle"])  # a chunk may end between a batch's cycles and timings
+    assert np.array_equal(log.timing["cycle"], np.arange(timed)) and n - 10 <= timed <= n
+    assert n == _stream_reader_cycles(path)  # every complete chunk, as mcap's reader sees them
+    # all but the writer's open chunk (64 KiB: some 25 cycles) and a batch or two in the pipe
+    assert shipped - 100 <= n, (shipped, n)
+    code, out, _ = _main(capsys, "replay", path)
+    assert f"recovered {n} cycles" in out and "summary section was missing" in out
+
+
+def test_bench_process_killed_the_writer_still_finalises_the_log(
+    tmp_path, write_rig, write_experiment, capsys
+):
+    path, shipped = _killed_run(tmp_path, write_rig, write_experiment, group=False)
+    code, out, err = _main(capsys, "replay", path, "--json")
+    assert code == cli.EXIT_OK, err
+    s = json.loads(out)
+    assert s["log_complete"] and "recovered" not in s  # summary section written
+    assert s["status"] == "unfinished" and "no stop event" in s["note"]
+    assert s["logged_summary_agrees"] is None  # the bench died before logging its summary
+    assert s["n_cycles"] >= shipped  # every batch that reached the pipe is in the log
+    log = read_log(path)
+    assert np.array_equal(log.timing["cycle"], np.arange(s["n_cycles"]))
+    assert s["timing"]["overruns"] == int(log.timing["overruns"][-1])
+
+
+def test_cli_rerun_export_and_to_bus_on_a_quickstart_log(tmp_path, capsys):
+    """The CLI wiring of the rerun and raw-traffic functions (their own tests go deeper)."""
+    from ehs_bench import cli
+
+    from .conftest import QUICKSTART
+
+    assert (
+        cli.main(["run", str(QUICKSTART), "--duration", "0.3", "--json", "--out", str(tmp_path)])
+        == 0
+    )
+    log = json.loads(capsys.readouterr().out)["log"]
+    assert cli.main(["replay", log, "--rerun", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["exact"] is True
+    assert cli.main(["replay", log, "--rerun", "--set", "kp=2500", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["exact"] is False
+    assert cli.main(["replay", log, "--rerun", "--set", "kq=1"]) == 2
+    assert "kq" in capsys.readouterr().err
+    assert cli.main(["replay", log, "--set", "kp=1"]) == 2  # --set needs --rerun
+    capsys.readouterr()
+    out = tmp_path / "frames.asc"
+    assert cli.main(["export", log, "--format", "asc", str(out)]) == 0
+    assert out.stat().st_size > 0 and "wrote" in capsys.readouterr().out
+    assert (
+        cli.main(["replay", log, "--to-bus", "virtual:cli-replay", "--speed", "50", "--json"]) == 0
+    )
+    played = json.loads(capsys.readouterr().out)
+    assert played["sent"] == played["frames"] > 0
