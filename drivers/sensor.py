@@ -7,6 +7,10 @@ from drivers.pdo import TpdoClient
 from drivers.protocol import SENSOR_PDO, SensorStatus
 from drivers.scaling import LinearScale
 
+# plain ints on the hot path: IntFlag arithmetic costs a Python call per operation
+_FAULT = int(SensorStatus.FAULT)
+_RANGE = int(SensorStatus.OVER_RANGE | SensorStatus.UNDER_RANGE)
+
 
 class SensorClient(TpdoClient):
     """Decodes a sensor's raw ADC counts into SI units; holds the last good sample while stale."""
@@ -27,9 +31,9 @@ class SensorClient(TpdoClient):
         if raw > self.scale.max_count:
             return False
         self.status = status
-        if status & SensorStatus.FAULT:
+        if status & _FAULT:
             return None  # the transducer says this sample is invalid: keep the last good one
-        if status & (SensorStatus.OVER_RANGE | SensorStatus.UNDER_RANGE):
+        if status & _RANGE:
             self.out_of_range += 1  # clipped at the ADC rail: a valid but saturated sample
         self.raw = raw
         self.value = self.scale.to_si(raw)

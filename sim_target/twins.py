@@ -133,12 +133,9 @@ class SensorTwin:
         """(raw counts, status byte) for a true value."""
         value += self._next_noise()
         if value != value:  # NaN: a transducer reports a fault, it does not crash
-            return 0, int(SensorStatus.FAULT)
+            return 0, _FAULT
         raw, clip = self.scale.to_raw(value)
-        status = (
-            0 if clip == 0 else SensorStatus.OVER_RANGE if clip > 0 else SensorStatus.UNDER_RANGE
-        )
-        return raw, int(status)
+        return raw, (0 if clip == 0 else _OVER if clip > 0 else _UNDER)
 
     def frame(self, value: float, stamp: float) -> can.Message:
         raw, status = self.measure(value)
@@ -152,6 +149,9 @@ class SensorTwin:
 
 
 _R = int(ControlWord.RESET)
+_FAULT = int(SensorStatus.FAULT)  # plain ints on the hot path (IntFlag ops are Python calls)
+_OVER = int(SensorStatus.OVER_RANGE)
+_UNDER = int(SensorStatus.UNDER_RANGE)
 _ACTIVE, _HOLD = ValveState.ACTIVE, ValveState.HOLD
 _FAULT_REACTION = ValveState.FAULT_REACTION
 _STATUS_WORD = {s: encode_status_word(s) for s in ValveState}  # without the R echo
