@@ -124,7 +124,10 @@ class SafetyConfig(Strict):
         description="the amplifier reports a fault (status word fault bit or EMCY)",
     )
     heartbeat_timeout_s: float | None = Field(
-        default=None, gt=0, description="a device's heartbeat older than this trips (stop)"
+        default=None, gt=0, description="a device's heartbeat older than this trips [s]"
+    )
+    heartbeat_action: Action = Field(
+        default="stop", description="the action when a heartbeat is missing"
     )
     preflight_timeout_s: float = Field(
         default=2.0,
@@ -309,7 +312,7 @@ class Supervisor:
                 fire(
                     "heartbeat",
                     f"no heartbeat within {cfg.heartbeat_timeout_s:g} s from {', '.join(missing)}",
-                    "stop",
+                    cfg.heartbeat_action,
                     missing=missing,
                 )
         # the controller's request
