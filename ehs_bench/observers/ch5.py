@@ -53,7 +53,35 @@ def _flow(h3kv: float, Ps: float, x3: float, u_ma: float, floor: float) -> float
     return h3kv * math.sqrt(dp if dp > floor else floor) * u_ma
 
 
-class HighGainDOB:
+class _DOB:
+    """What both chapter 5 observers hold: the nominal model's terms, the two observer time
+    constants, and the estimates (d2_hat, d3_hat)."""
+
+    __slots__ = (
+        "eps2",
+        "eps3",
+        "dt_s",
+        "pressure_floor_pa",
+        "_p",
+        "_m_inv",
+        "_h3kv",
+        "d2_hat",
+        "d3_hat",
+    )
+
+    def __init__(
+        self, model: PlantParams, dt_s: float, eps2: float, eps3: float, pressure_floor_pa: float
+    ) -> None:
+        self._p = model
+        self.dt_s = dt_s
+        self.eps2 = eps2
+        self.eps3 = eps3
+        self.pressure_floor_pa = pressure_floor_pa
+        self._m_inv = 1.0 / model.m
+        self._h3kv = model.h3 * model.kv  # h3 of (5.5), per mA
+
+
+class HighGainDOB(_DOB):
     """HGDOB (5.10)-(5.11): d_hat_i = xi_i + x_i / eps_i with auxiliary states
 
         xi_i' = -xi_i / eps_i + w_i,   w_i = -(x_i / eps_i + phi_i) / eps_i,   i = 2, 3   (5.11)
@@ -75,13 +103,6 @@ class HighGainDOB:
     """
 
     __slots__ = (
-        "eps2",
-        "eps3",
-        "dt_s",
-        "pressure_floor_pa",
-        "_p",
-        "_m_inv",
-        "_h3kv",
         "_a2",
         "_b2",
         "_c2",
@@ -94,8 +115,6 @@ class HighGainDOB:
         "_w2",
         "_w3",
         "_x3",
-        "d2_hat",
-        "d3_hat",
     )
 
     def __init__(
@@ -106,13 +125,7 @@ class HighGainDOB:
         eps3: float,
         pressure_floor_pa: float = 1.0e5,
     ) -> None:
-        self._p = model
-        self.dt_s = dt_s
-        self.eps2 = eps2
-        self.eps3 = eps3
-        self.pressure_floor_pa = pressure_floor_pa
-        self._m_inv = 1.0 / model.m
-        self._h3kv = model.h3 * model.kv  # h3 of (5.5), per mA
+        super().__init__(model, dt_s, eps2, eps3, pressure_floor_pa)
         self._a2, self._b2, self._c2 = lag_coefficients(dt_s, eps2)
         self._a3, self._b3, self._c3 = lag_coefficients(dt_s, eps3)
         self.reset()
@@ -156,7 +169,7 @@ class HighGainDOB:
         return self.d2_hat, self.d3_hat
 
 
-class DifferentiatingDOB:
+class DifferentiatingDOB(_DOB):
     """The plain DOB (5.8): d_hat_i' = (x_i' - phi_i - d_hat_i) / eps_i, i = 2, 3, fed with
     derivatives of the measured states.
 
@@ -176,13 +189,6 @@ class DifferentiatingDOB:
     """
 
     __slots__ = (
-        "eps2",
-        "eps3",
-        "dt_s",
-        "pressure_floor_pa",
-        "_p",
-        "_m_inv",
-        "_h3kv",
         "_a2",
         "_b2",
         "_a3",
@@ -195,8 +201,6 @@ class DifferentiatingDOB:
         "_x3",
         "x2_dot",
         "x3_dot",
-        "d2_hat",
-        "d3_hat",
     )
 
     def __init__(
@@ -208,13 +212,7 @@ class DifferentiatingDOB:
         cutoff_hz: float,
         pressure_floor_pa: float = 1.0e5,
     ) -> None:
-        self._p = model
-        self.dt_s = dt_s
-        self.eps2 = eps2
-        self.eps3 = eps3
-        self.pressure_floor_pa = pressure_floor_pa
-        self._m_inv = 1.0 / model.m
-        self._h3kv = model.h3 * model.kv
+        super().__init__(model, dt_s, eps2, eps3, pressure_floor_pa)
         self._a2, self._b2, _ = lag_coefficients(dt_s, eps2)
         self._a3, self._b3, _ = lag_coefficients(dt_s, eps3)
         self._dx2 = TustinDifferentiator(dt_s, cutoff_hz)
