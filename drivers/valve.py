@@ -38,6 +38,7 @@ class ValveAmplifierClient(TpdoClient):
 
     def __init__(self, cfg: ValveConfig) -> None:
         super().__init__(cfg.tpdo_cob_id)
+        self.last_setpoint_ma = 0.0
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.scale = CurrentScale(cfg.rated_current_ma)
         self.status_word = 0
@@ -53,14 +54,12 @@ class ValveAmplifierClient(TpdoClient):
         if control_word & _R and not self.control_word & _R:
             self.emcy_latched = False  # a fault reset is requested: the device will confirm
         self.control_word = control_word
-        data = encode_setpoint(control_word, self.scale.to_raw(current_ma))
+        raw = self.scale.to_raw(current_ma)
+        self.last_setpoint_ma = self.scale.to_ma(raw)  # what the amplifier receives (INT16)
+        data = encode_setpoint(control_word, raw)
         return can.Message(
             timestamp=stamp, arbitration_id=self.rpdo_cob_id, data=data, is_extended_id=False
         )
-
-    def quantise(self, current_ma: float) -> float:
-        """The current the amplifier actually receives after INT16 encoding."""
-        return self.scale.to_ma(self.scale.to_raw(current_ma))
 
     @property
     def faulted(self) -> bool:

@@ -271,7 +271,7 @@ class Runner:
                 overran = pacer.realtime and t1 > pacer.deadline_ns(slot)
                 if overran:
                     overruns += 1
-                u_app = valve.quantise(u)
+                u_app = valve.last_setpoint_ma  # encoded once, by the write above
                 x_true = truth() if truth is not None else ()
                 e_meas.append(meas.position_m - r.x)
                 if x_true:
