@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from pydantic import ValidationError
 
 from drivers.rig import RigDrivers
 from ehs_bench import __version__
@@ -70,8 +71,12 @@ def plan_run(
     mode_flag: bool = False,
     force_gains: bool = False,
     inject: tuple[str, ...] = (),
+    gain_overrides: dict[str, Any] | None = None,
 ) -> Plan:
-    """Check that the pieces fit together; ConfigError names the file and key if not."""
+    """Check that the pieces fit together; ConfigError names the file and key if not.
+
+    `gain_overrides` (the CLI's `--set`) replace the experiment's gains for this run; an
+    override that does not validate is named as `--set KEY`."""
     ctl_name = controller or experiment.controller.name
     try:
         cls = lookup(ctl_name)
@@ -80,7 +85,21 @@ def plan_run(
         raise ConfigError(f"{where}: {exc.args[0]}") from None
     # gains written for another controller do not carry over to a --controller override
     raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
-    gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
+    if gain_overrides:
+        merged = dict(raw_gains) | gain_overrides
+        try:
+            gains = cls.Gains.model_validate(merged)
+        except ValidationError as exc:
+            loc = exc.errors()[0]["loc"]
+            text = describe(exc, model=cls.Gains, data=merged)
+            if loc and loc[0] in gain_overrides:
+                raise ConfigError(f"--set {text} ({ctl_name} gains)") from None
+            raise ConfigError(f"{experiment_path}: controller.gains.{text}") from None
+        # the run's record (log metadata, summary) carries the gains it ran with
+        choice = experiment.controller.model_copy(update={"name": ctl_name, "gains": merged})
+        experiment = experiment.model_copy(update={"controller": choice})
+    else:
+        gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
     if cls.needs_model and rig.model is None:
         raise ConfigError(
             f"{rig.path}: model: {ctl_name} is model-based and the rig gives no nominal model "

@@ -8,6 +8,7 @@ import math
 import os
 import signal
 import sys
+import textwrap
 import traceback
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,18 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_CONFIG, f"{self.prog}: error: {message}\n")
 
 
+def _tuning_args(p: argparse.ArgumentParser) -> None:
+    """--set and --rate, shared by `run` and `check`."""
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a controller gain for this run (repeatable), e.g. --set kp=2000",
+    )
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate [Hz] (overrides rate_hz)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ehs-bench", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -27,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("experiment", type=Path, help="experiment YAML")
     r.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
     r.add_argument("--controller", help="controller name (its default gains)")
+    _tuning_args(r)
     r.add_argument("--duration", type=float, metavar="S", help="run length [s]")
     r.add_argument("--seed", type=int, metavar="N", help="sensor-noise seed")
     r.add_argument("--mode", choices=["auto", "lockstep", "realtime"], help="pacing")
@@ -54,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("experiment", type=Path, help="experiment YAML")
     k.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
     k.add_argument("--controller", help="controller name (its default gains)")
+    _tuning_args(k)
     k.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp = sub.add_parser("reproduce", help="run the dissertation's cases and check its claims")
     rp.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
@@ -179,11 +194,17 @@ def _load_plan(args: argparse.Namespace) -> Any:
     """Experiment + rig + controller, validated (shared by `run` and `check`)."""
     from ehs_bench.bench import plan_run
     from ehs_bench.config import ConfigError, load_experiment, load_rig
+    from ehs_bench.rerun import parse_sets
 
     mode = getattr(args, "mode", None)
+    overrides = parse_sets(args.set)
     exp, rig_path = load_experiment(args.experiment)
     if mode:
         exp = exp.model_copy(update={"mode": mode})
+    if args.rate is not None:
+        if not (args.rate > 0 and math.isfinite(args.rate)):
+            raise ConfigError(f"--rate: expected a positive rate in Hz, got {args.rate:g}")
+        exp = exp.model_copy(update={"rate_hz": args.rate})
     rig_file = args.rig or rig_path
     where = "--rig" if args.rig else f"{args.experiment}: rig"  # where the path came from
     if not rig_file.exists():
@@ -200,6 +221,7 @@ def _load_plan(args: argparse.Namespace) -> Any:
         mode_flag=bool(mode),
         force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
         inject=tuple(getattr(args, "inject", ())),
+        gain_overrides=overrides,
     )
     return plan
 
@@ -214,8 +236,10 @@ def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
     n = duration * exp.rate_hz
     if abs(n - round(n)) > 1e-6 or round(n) < 1:
+        flags = [f for f, v in (("--duration", args.duration), ("--rate", args.rate)) if v]
+        where = " with ".join(flags) or f"{args.experiment}: duration_s"
         raise ConfigError(
-            f"--duration: {duration:g} s is {n:g} cycles at {exp.rate_hz:g} Hz; "
+            f"{where}: {duration:g} s is {n:g} cycles at {exp.rate_hz:g} Hz; "
             "expected a whole number of cycles, at least one"
         )
     seed = exp.seed if args.seed is None else args.seed
@@ -357,6 +381,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ehs_bench.config import ConfigError
     from ehs_bench.reproduce import (
+        CHAPTER_NOTES,
         CHAPTERS,
         claims_text,
         estimates_text,
@@ -392,6 +417,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                     "rate_hz": rate,
                     "rows": [r.as_dict() for r in rows],
                     "claims": [c.as_dict() for c in claims],
+                    "notes": CHAPTER_NOTES.get(ch, ""),
                     "figures": [str(p) for p in pngs],
                 }
             )
@@ -406,6 +432,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                         print(f"  note: {r.case} {r.controller}: gain condition fails: {f}")
                 print("claims:")
                 print(claims_text(claims))
+                if ch in CHAPTER_NOTES:
+                    print(
+                        textwrap.fill(
+                            CHAPTER_NOTES[ch], 94, initial_indent="note: ", subsequent_indent="  "
+                        )
+                    )
     mark = {True: "holds", False: "no", None: "?"}
     report["claims_by_rate"] = [
         {"case": case, "claim": text, "holds": {f"{r:g}": v for r, v in by_rate.items()}}

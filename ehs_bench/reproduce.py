@@ -23,6 +23,10 @@ from ehs_bench.logread import RunLog, read_log
 
 CASES_DIR = Path(__file__).resolve().parent.parent / "configs" / "cases"
 RIPPLE_WINDOW_S = 0.025  # ripple = RMS of an estimate minus its centred 25 ms moving average
+# "The DOB's ripple exceeds the HGDOB's" needs it larger by this factor: the dissertation
+# contrasts "large" with "small" ripples, and a tie is not that. Over seeds 0-4 of case 6 the
+# DOB/HGDOB ratio stays within +-1 % of its mean (0.86-0.88 at 1 kHz, 0.98-1.00 at 5 kHz).
+RIPPLE_MARGIN = 1.05
 
 
 @dataclass(frozen=True)
@@ -34,13 +38,41 @@ class Case:
     title: str
 
 
-# Our proposals, run as extra rows next to the printed ones (the claims use only the printed
-# controllers): a label -> (controller, gain overrides).
-OURS: dict[str, tuple[str, dict[str, Any]]] = {
-    # Remark 5.3's one-period difference of alpha2 amplifies sensor noise by 1/T; a filtered
-    # derivative with the velocity estimate's own cut-off keeps 5 kHz with noise inside kb.
-    "blf_hgdob (ours: filtered alpha dot)": ("blf_hgdob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
-    "blf_dob (ours: filtered alpha dot)": ("blf_dob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
+# Rows beyond the printed controllers, each labelled: a label -> (controller, gain overrides).
+# The claims about the dissertation use the printed rows; these get claims of their own.
+OURS_ALPHA = " (ours: filtered alpha dot)"
+DOB_TUSTIN_1000 = "blf_dob (d/dt: Tustin 1000 Hz)"
+DOB_TUSTIN_318 = "blf_dob (d/dt: Tustin 318 Hz)"
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    # Ours: Remark 5.3's one-period difference of alpha2 amplifies sensor noise by 1/T; a
+    # filtered derivative with the velocity estimate's own cut-off keeps 5 kHz with noise
+    # inside kb (identical to the printed law at 1 kHz).
+    "blf_hgdob" + OURS_ALPHA: ("blf_hgdob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
+    "blf_dob" + OURS_ALPHA: ("blf_dob", {"alpha_dot_cutoff_hz": 1000 / math.pi}),
+    # Sensitivity: the DOB (5.8) with other differentiators than the text's forward-Euler one,
+    # because that choice alone decides the ripple claims of cases 5-6 (CHAPTER_NOTES).
+    DOB_TUSTIN_1000: ("blf_dob", {"dob_cutoff_hz": 1000.0}),
+    DOB_TUSTIN_318: ("blf_dob", {"dob_cutoff_hz": 1000 / math.pi}),
+}
+_DOB_ROWS = (
+    "blf_dob",
+    "blf_hgdob",
+    "blf_dob" + OURS_ALPHA,
+    "blf_hgdob" + OURS_ALPHA,
+    DOB_TUSTIN_1000,
+    DOB_TUSTIN_318,
+)
+# What a reader of a chapter's claims needs to weigh them; printed after them, and in --json.
+CHAPTER_NOTES = {
+    "ch5": (
+        "C5-5/C5-6: sampled with the text's forward-Euler derivative, the DOB (5.8) and the "
+        "HGDOB (5.10)-(5.11) are one filter, d_hat_k = a d_hat_k-1 + (1 - a)((x_k - x_k-1)/T "
+        "- phi), a = exp(-T/eps), up to the hold of phi (tests/test_ch5.py::"
+        "test_dob_with_backward_differences_is_the_hgdob); in continuous time both are "
+        "(s x - phi)/(eps s + 1). Their ripples can differ only through how (5.8)'s "
+        "derivative is formed, which the text does not fix for its simulations; the "
+        "'d/dt: Tustin' rows show the verdict following that choice."
+    ),
 }
 
 CASES: dict[str, list[Case]] = {
@@ -109,24 +141,14 @@ CASES: dict[str, list[Case]] = {
             "C5-5",
             "ch5",
             "ch5/case5.yaml",
-            (
-                "blf_dob",
-                "blf_hgdob",
-                "blf_dob (ours: filtered alpha dot)",
-                "blf_hgdob (ours: filtered alpha dot)",
-            ),
+            _DOB_ROWS,
             "case 4, no noise",
         ),
         Case(
             "C5-6",
             "ch5",
             "ch5/case6.yaml",
-            (
-                "blf_dob",
-                "blf_hgdob",
-                "blf_dob (ours: filtered alpha dot)",
-                "blf_hgdob (ours: filtered alpha dot)",
-            ),
+            _DOB_ROWS,
             "case 4 with noise",
         ),
     ],
@@ -218,8 +240,8 @@ def run_case(
         raise ConfigError(f"--rate: {rate_hz:g} Hz gives no whole number of cycles in {path}")
     exp = exp.model_copy(update={"rate_hz": float(rate_hz), "mode": "lockstep"})
     name = controller
-    if controller in OURS:  # one of our variants: the printed gains with our overrides
-        name, overrides = OURS[controller]
+    if controller in VARIANTS:  # a labelled variant: the printed gains with overrides
+        name, overrides = VARIANTS[controller]
         base = exp.controller.gains if exp.controller.name == name else {}
         choice = exp.controller.model_copy(update={"name": name, "gains": base | overrides})
         exp = exp.model_copy(update={"controller": choice})
@@ -267,8 +289,13 @@ def _claim(
     decide: Callable[..., tuple[bool, str]],
 ) -> Claim:
     got = [_get(rows, c, k) for c, k in needed]
-    if any(r is None or r.status != "completed" for r in got):
-        return Claim(case, text, None, "a run it needs did not complete")
+    missing = [
+        f"{k}: {'not run' if r is None else r.status}"
+        for (_, k), r in zip(needed, got, strict=True)
+        if r is None or r.status != "completed"
+    ]
+    if missing:
+        return Claim(case, text, None, "a run it needs did not complete: " + ", ".join(missing))
     holds, detail = decide(*got)
     return Claim(case, text, bool(holds), detail)
 
@@ -464,22 +491,29 @@ def claims_ch5(rows: list[Row]) -> list[Claim]:
             ),
         )
     )
-    ours = " (ours: filtered alpha dot)"
+    ours = OURS_ALPHA
     for case, what in (
         ("C5-5", "ripples at start and friction reversals"),
         ("C5-6", "amplifies the noise"),
     ):
-        for tag in ("", ours):  # the printed gains, then our variant (labelled as ours)
+        for dob, hgdob, tag in (
+            ("blf_dob", "blf_hgdob", ""),  # the printed gains, the text's derivative
+            ("blf_dob" + ours, "blf_hgdob" + ours, ours),  # our variant, labelled as ours
+            (DOB_TUSTIN_1000, "blf_hgdob", " (sensitivity: DOB d/dt Tustin 1000 Hz)"),
+            (DOB_TUSTIN_318, "blf_hgdob", " (sensitivity: DOB d/dt Tustin 318 Hz)"),
+        ):
             out.append(
                 _claim(
                     case,
                     f"the DOB (5.8) {what}: its d2_hat ripple exceeds the HGDOB's{tag}",
                     rows,
-                    [(case, "blf_dob" + tag), (case, "blf_hgdob" + tag)],
+                    [(case, dob), (case, hgdob)],
                     lambda d, h: (
-                        d.extra["ripple_d2_hat"] > h.extra["ripple_d2_hat"],
+                        d.extra["ripple_d2_hat"] > RIPPLE_MARGIN * h.extra["ripple_d2_hat"],
                         f"ripple (RMS minus {RIPPLE_WINDOW_S * 1e3:g} ms mean) "
-                        f"{d.extra['ripple_d2_hat']:.4g} vs {h.extra['ripple_d2_hat']:.4g}",
+                        f"{d.extra['ripple_d2_hat']:.4g} vs {h.extra['ripple_d2_hat']:.4g}, "
+                        f"x{d.extra['ripple_d2_hat'] / h.extra['ripple_d2_hat']:.2f} "
+                        f"(needs > x{RIPPLE_MARGIN:g})",
                     ),
                 )
             )

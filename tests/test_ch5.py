@@ -351,6 +351,19 @@ def test_default_velocity_filter_is_the_dissertations_euler_difference_at_1khz()
             assert ca.internals[0] == pytest.approx(3e-5 * (2 * k - 1) / 1e-3)  # (x_k - x_k-1)/T
 
 
+@pytest.mark.parametrize("dt", [1e-3, 2e-4])
+def test_default_dob_derivative_is_the_backward_difference_at_the_running_rate(dt):
+    # Section 5.5.2: derivatives "using the forward Euler method". The DOB inside blf_dob,
+    # fed a pressure parabola, forms (x3_k - x3_k-1)/T at 1 and at 5 kHz.
+    ctl = BLFDOB(BLFDOBGains(), ControlContext(dt, LIMIT, NOMINAL))
+    obs = ctl._obs
+    x3 = [2e5 * k * k for k in range(12)]
+    for k, v in enumerate(x3):
+        obs.step(0.0, 0.0, v, 0.0)
+        if k:
+            assert obs.x3_dot == pytest.approx((v - x3[k - 1]) / dt, rel=1e-9)
+
+
 # -- Theorem 5.2 -------------------------------------------------------------------------------
 CTX = ControlContext(1e-3, LIMIT, NOMINAL)
 

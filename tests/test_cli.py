@@ -435,3 +435,63 @@ def test_aborted_run_exits_3_with_strict_json(
     assert s["status"] == "aborted"
     assert s["n_cycles"] == 0
     assert Path(s["log"]).is_file()
+
+
+# -- --set and --rate: tuning from the command line --------------------------------------------
+def _run_json(capsys: pytest.CaptureFixture[str], tmp_path: Path, *extra: str) -> dict:
+    argv = ["run", str(QUICKSTART), "--json", "--duration", "0.5", "--out", str(tmp_path)]
+    assert cli.main([*argv, *extra]) == cli.EXIT_OK
+    return _strict_json(capsys.readouterr().out)
+
+
+def test_set_overrides_a_gain_for_the_run_and_its_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ehs_bench.logread import read_log
+
+    base = _run_json(capsys, tmp_path / "a")
+    stiff = _run_json(capsys, tmp_path / "b", "--set", "kp=3000", "--set", "kff=100")
+    # a stiffer proportional gain on the same plant and reference tracks more closely (PI+FF
+    # on rig A is far from its stability limit at kp = 3000: 1 s runs gave 1.0 and 0.64 mm)
+    assert stiff["metrics"]["rms_error_m"] < 0.8 * base["metrics"]["rms_error_m"]
+    log = read_log(stiff["log"])
+    gains = log.experiment["controller"]["gains"]
+    assert (gains["kp"], gains["ki"], gains["kff"]) == (3000.0, 200.0, 100.0)
+
+
+def test_rate_flag_sets_the_control_rate(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    s = _run_json(capsys, tmp_path, "--rate", "2000")
+    assert s["rate_hz"] == 2000.0 and s["n_cycles"] == 1000
+
+
+@pytest.mark.parametrize(
+    ("extra", "needles"),
+    [
+        (["--set", "kpp=1"], ["--set kpp: unknown key", "'kp'", "pi_ff gains"]),
+        (["--set", "kp=fast"], ["--set kp: ", "valid number"]),
+        (["--set", "kp"], ["--set kp: expected key=value"]),
+        (["--set", "kp=1", "--set", "kp=2"], ["--set kp: given twice"]),
+        (["--set", "kp={a: 1}"], ["--set kp: expected a number"]),
+        (["--rate", "0"], ["--rate: expected a positive rate"]),
+        (["--rate", "nan"], ["--rate: expected a positive rate"]),
+        (["--rate", "333"], ["--duration with --rate: 0.2 s is 66.6 cycles at 333 Hz"]),
+        (["--rate", "20000"], ["rate_hz: 20000", "max_rate_hz"]),
+    ],
+)
+def test_bad_set_or_rate_is_one_line_and_runs_nothing(
+    case: Case, capsys: pytest.CaptureFixture[str], extra: list[str], needles: list[str]
+) -> None:
+    case.exp_text = case.exp_text.replace("duration_s: 5.0", "duration_s: 0.2")
+    code, err = case.run(capsys, *extra)
+    _assert_config_error(code, err, *needles)
+
+
+def test_check_with_set_rejects_eps2_at_4_k2(capsys: pytest.CaptureFixture[str]) -> None:
+    case1 = ROOT / "configs" / "cases" / "ch5" / "case1.yaml"
+    assert cli.main(["check", str(case1), "--json"]) == cli.EXIT_OK
+    capsys.readouterr()
+    # Theorem 5.2 needs eps2 < 4 k2 = 2800 with the printed k2 = 700
+    assert cli.main(["check", str(case1), "--json", "--set", "eps2=2800"]) == cli.EXIT_CONFIG
+    report = _strict_json(capsys.readouterr().out)
+    failing = [c["name"] for c in report["checks"] if not c["holds"]]
+    assert failing == ["Theorem 5.2: eps2 < 4 k2"]

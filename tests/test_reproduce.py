@@ -24,12 +24,12 @@ def row(
 
 def test_every_case_file_exists_and_names_its_compared_controllers():
     from ehs_bench.controllers import REGISTRY
-    from ehs_bench.reproduce import OURS
+    from ehs_bench.reproduce import VARIANTS
 
     for cases in CASES.values():
         for case in cases:
             assert (CASES_DIR / case.file).is_file(), case.file
-            names = {OURS[c][0] if c in OURS else c for c in case.controllers}
+            names = {VARIANTS[c][0] if c in VARIANTS else c for c in case.controllers}
             assert names <= set(REGISTRY), case.controllers
 
 
@@ -54,6 +54,40 @@ def test_chapter5_claims_decide_on_the_numbers():
     assert verdict[("C5-3", "CLF violates |z1| < kb")] is False  # 0.5 mm < kb
     # cases with no runs are undecided, not passed
     assert verdict[("C5-2", "BLF w/ HGDOB keeps |z1| < kb")] is None
+
+
+def test_dob_ripple_claims_keep_the_printed_and_the_sensitivity_rows_apart():
+    from ehs_bench.reproduce import DOB_TUSTIN_318, DOB_TUSTIN_1000
+
+    tripped = row("C5-6", DOB_TUSTIN_318, 2e-3, 1e-3)
+    tripped.status = "tripped"
+    rows = [
+        row("C5-6", "blf_dob", 0.1e-3, 0.03e-3, ripple_d2_hat=47.7),
+        row("C5-6", "blf_hgdob", 0.1e-3, 0.03e-3, ripple_d2_hat=55.3),
+        row("C5-6", DOB_TUSTIN_1000, 0.5e-3, 0.07e-3, ripple_d2_hat=123.9),
+        tripped,
+    ]
+    got = {c.text: c for c in claims_ch5(rows) if c.case == "C5-6"}
+    base = "the DOB (5.8) amplifies the noise: its d2_hat ripple exceeds the HGDOB's"
+    assert got[base].holds is False and "47.7 vs 55.3, x0.86" in got[base].detail
+    assert got[base + " (sensitivity: DOB d/dt Tustin 1000 Hz)"].holds is True
+    t318 = got[base + " (sensitivity: DOB d/dt Tustin 318 Hz)"]
+    assert t318.holds is None and f"{DOB_TUSTIN_318}: tripped" in t318.detail
+    assert got[base + " (ours: filtered alpha dot)"].holds is None  # not run
+
+
+def test_a_ripple_tie_is_not_a_larger_ripple():
+    verdict = {
+        c.text: c.holds
+        for c in claims_ch5(
+            [
+                row("C5-5", "blf_dob", 0.1e-3, 0.01e-3, ripple_d2_hat=10.4),
+                row("C5-5", "blf_hgdob", 0.1e-3, 0.01e-3, ripple_d2_hat=10.0),
+            ]
+        )
+    }
+    text = "the DOB (5.8) ripples at start and friction reversals: its d2_hat ripple exceeds"
+    assert verdict[text + " the HGDOB's"] is False  # 4 % is a tie (RIPPLE_MARGIN)
 
 
 def test_one_case_through_the_whole_bench(tmp_path):

@@ -126,10 +126,11 @@ class BLFDOBGains(BLFGains):
     eps2: float = Field(default=6.7e-4, gt=0, description="DOB time constant for d2 [s] (5.8)")
     eps3: float = Field(default=1.0e-3, gt=0, description="DOB time constant for d3 [s] (5.8)")
     dob_cutoff_hz: float | None = Field(
-        default=1000.0,
+        default=None,
         gt=0,
-        description="roll-off of the Tustin differentiators that give x2' and x3' to the "
-        "DOB [Hz] (not printed); null: backward difference as for the velocity",
+        description="how the DOB gets x2' and x3': null, the backward difference over one "
+        "period (the dissertation's forward-Euler derivative, section 5.5.2); a value, a "
+        "filtered Tustin derivative with this roll-off [Hz] (not the dissertation's)",
     )
 
 
@@ -370,11 +371,13 @@ class BLFHGDOB(_Backstepping):
 class BLFDOB(BLFHGDOB):
     """BLF backstepping (5.17) with the plain DOB (5.8), which differentiates the states.
 
-    The DOB's derivatives of x2 and x3 come from Tustin differentiators with roll-off
-    `dob_cutoff_hz` (not printed). Default 1000 Hz: a time constant (0.16 ms) well below
-    eps2, eps3, so the DOB keeps its printed bandwidth, and a sharper derivative than the
-    backward difference the HGDOB effectively forms (with the backward difference the two
-    observers are the same sampled filter; see ehs_bench.observers.ch5).
+    The DOB's derivatives of x2 and x3 are, by default, backward differences over one control
+    period: the text forms its derivatives "using the forward Euler method" (section 5.5.2).
+    Sampled that way, (5.8) is the HGDOB's filter (ehs_bench.observers.ch5; only the hold of
+    phi differs), so the ripple claims of cases 5-6 rest on the differentiator alone.
+    `dob_cutoff_hz` puts a filtered Tustin derivative in its place; `reproduce` runs two such
+    variants as sensitivity rows. (A 1000 Hz roll-off at a 1 kHz rate lies above Nyquist: its
+    pole at z = -0.52 rings, 2.2x the backward difference's noise; at 5 kHz it smooths.)
     """
 
     name = "blf_dob"
