@@ -624,8 +624,18 @@ def figures(rows: list[Row], out_dir: Path) -> list[Path]:
             for n in ("d2_hat", "d_hat", "x3_hat", "x2_hat")
             if any(f"controller.{n}" in lg.cycles for _, lg in logs)
         ][:1]
-        n_axes = 3 + len(est)
-        fig, axes = plt.subplots(n_axes, 1, figsize=(9, 2.4 * n_axes), sharex=True)
+        # one estimate panel per run that estimates (overlaid, six noisy traces hide each
+        # other, as the dissertation's figs. 5.9-5.10 show DOB and HGDOB apart), shared y
+        est_runs = [
+            (r, lg)
+            for r, lg in logs
+            for name in est
+            if np.any(lg.cycles.get(f"controller.{name}", 0.0))
+        ]
+        n_axes = 3 + len(est_runs)
+        fig, axes = plt.subplots(
+            n_axes, 1, figsize=(9, 2.4 * min(n_axes, 5) + 1.6 * max(0, n_axes - 5)), sharex=True
+        )
         ref_drawn = False
         for r, lg in logs:
             c = lg.cycles
@@ -635,10 +645,7 @@ def figures(rows: list[Row], out_dir: Path) -> list[Path]:
                 ref_drawn = True
             axes[0].plot(t, c["plant.x1"] * 1e3, lw=1, label=r.controller)
             axes[1].plot(t, (c["plant.x1"] - c["reference.x"]) * 1e3, lw=1, label=r.controller)
-            axes[2].plot(t, c["current.applied_ma"], lw=1, label=r.controller)
-            for ax, name in zip(axes[3:], est, strict=True):
-                if np.any(c.get(f"controller.{name}", 0.0)):  # skip a controller's zero estimate
-                    ax.plot(t, c[f"controller.{name}"], lw=1, label=f"{r.controller} {name}")
+            axes[2].plot(t, c["current.applied_ma"], lw=0.6, label=r.controller)
         kb = next((r.kb_m for r in case_rows if r.kb_m), None)
         if kb:
             for s in (1, -1):
@@ -652,14 +659,21 @@ def figures(rows: list[Row], out_dir: Path) -> list[Path]:
                 color="r",
                 fontsize=8,
             )
-        if est and est[0] == "d_hat" and logs:
-            c = logs[-1][1].cycles
-            axes[3].plot(c["t"], c["plant.FL"], "k", lw=0.8, alpha=0.6, label="d (plant)")
+        for ax, (r, lg) in zip(axes[3:], est_runs, strict=True):
+            name, c = est[0], lg.cycles
+            truth = {"d_hat": "plant.FL", "x3_hat": "plant.x3", "x2_hat": "plant.x2"}.get(name)
+            if truth in c:  # the plant's value the estimate is after (d2 is not logged)
+                ax.plot(c["t"], c[truth], "k", lw=0.8, alpha=0.6, label=f"{truth} (truth)")
+            ax.plot(c["t"], c[f"controller.{name}"], lw=0.8, label=f"{r.controller} {name}")
+            ax.set_ylabel(name)
+        if len(est_runs) > 1:
+            lo = min(ax.get_ylim()[0] for ax in axes[3:])
+            hi = max(ax.get_ylim()[1] for ax in axes[3:])
+            for ax in axes[3:]:
+                ax.set_ylim(lo, hi)
         axes[0].set_ylabel("position [mm]")
         axes[1].set_ylabel("error x1 - xd [mm]")
         axes[2].set_ylabel("current [mA]")
-        for ax, name in zip(axes[3:], est, strict=True):
-            ax.set_ylabel(name)
         axes[-1].set_xlabel("time [s]")
         for ax in axes:
             ax.grid(alpha=0.3)

@@ -122,3 +122,18 @@ def test_json_report_shape(tmp_path, monkeypatch, capsys):
     assert res["chapter"] == "ch5" and len(res["rows"]) == 3 and res["claims"]
     assert all(set(c) == {"case", "text", "holds", "detail"} for c in res["claims"])
     assert report["claims_by_rate"][0]["holds"].keys() == {"1000"}
+
+
+def test_figures_give_each_estimating_run_its_own_panel(tmp_path):
+    import matplotlib.image
+
+    from ehs_bench.reproduce import figures
+
+    rows, _ = reproduce("ch5", 1000.0, tmp_path, only={"C5-2", "C5-5"}, duration_s=0.3)
+    pngs = {p.name: matplotlib.image.imread(p) for p in figures(rows, tmp_path)}
+    assert set(pngs) == {"C5-2-1000Hz.png", "C5-5-1000Hz.png"}
+    # 110 dpi; 2.4 in per panel for the first five, 1.6 in for each further one.
+    # C5-2: tracking, error, current + blf_hgdob's d2_hat (clf and blf estimate nothing)
+    assert pngs["C5-2-1000Hz.png"].shape[0] == round(110 * 2.4 * 4)
+    # C5-5: the three + one d2_hat panel for each of its six observer runs
+    assert pngs["C5-5-1000Hz.png"].shape[0] == round(110 * (2.4 * 5 + 1.6 * 4))
