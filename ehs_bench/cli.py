@@ -70,6 +70,43 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--controller", help="controller name (its default gains)")
     _tuning_args(k)
     k.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sw = sub.add_parser(
+        "sweep", help="run a grid of gains (rates, seeds) on the simulated rig, in parallel"
+    )
+    sw.add_argument("experiment", type=Path, help="experiment YAML")
+    sw.add_argument(
+        "--grid",
+        action="append",
+        required=True,
+        metavar="KEY=V1,V2,...",
+        help="a gain (or rate_hz, seed) and its values (repeatable: the sweep is the product), "
+        "e.g. --grid kp=1500,3000",
+    )
+    sw.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    sw.add_argument("--controller", help="controller name (its default gains)")
+    _tuning_args(sw)
+    sw.add_argument("--duration", type=float, metavar="S", help="run length [s]")
+    sw.add_argument("--seed", type=int, metavar="N", help="sensor-noise seed")
+    sw.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: one per CPU)")
+    sw.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="the sweep's folder: logs and sweep.json (default: logs/sweep/<name>-<time>/)",
+    )
+    sw.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sw.add_argument(
+        "--sort",
+        default="rms_error_m",
+        metavar="METRIC",
+        help="order the table by this metric, smallest first (default rms_error_m, of the "
+        "true position; metrics.KEY: the measured one)",
+    )
+    sw.add_argument(
+        "--force-gains",
+        action="store_true",
+        help="run the points whose necessary gain conditions fail (marked in the table)",
+    )
     rp = sub.add_parser("reproduce", help="run the dissertation's cases and check its claims")
     rp.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
     rp.add_argument(
@@ -190,14 +227,12 @@ def cmd_controllers(_: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load_plan(args: argparse.Namespace) -> Any:
-    """Experiment + rig + controller, validated (shared by `run` and `check`)."""
-    from ehs_bench.bench import plan_run
+def _load_inputs(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The experiment (with --mode and --rate applied) and the rig, loaded and validated
+    (shared by `run`, `check` and `sweep`)."""
     from ehs_bench.config import ConfigError, load_experiment, load_rig
-    from ehs_bench.rerun import parse_sets
 
     mode = getattr(args, "mode", None)
-    overrides = parse_sets(args.set)
     exp, rig_path = load_experiment(args.experiment)
     if mode:
         exp = exp.model_copy(update={"mode": mode})
@@ -211,14 +246,23 @@ def _load_plan(args: argparse.Namespace) -> Any:
         raise ConfigError(f"{where}: {rig_file}: file not found")
     if not rig_file.is_file():
         raise ConfigError(f"{where}: {rig_file}: is not a file")
-    rig = load_rig(rig_file)
+    return exp, load_rig(rig_file)
+
+
+def _load_plan(args: argparse.Namespace) -> Any:
+    """Experiment + rig + controller, validated (shared by `run` and `check`)."""
+    from ehs_bench.bench import plan_run
+    from ehs_bench.rerun import parse_sets
+
+    overrides = parse_sets(args.set)
+    exp, rig = _load_inputs(args)
     plan = plan_run(
         exp,
         args.experiment,
         rig,
         controller=args.controller,
         out_dir=getattr(args, "out", None),
-        mode_flag=bool(mode),
+        mode_flag=bool(getattr(args, "mode", None)),
         force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
         inject=tuple(getattr(args, "inject", ())),
         gain_overrides=overrides,
@@ -376,6 +420,118 @@ def cmd_check(args: argparse.Namespace) -> int:
             mark = "holds" if c.holds else "FAILS" if c.necessary else "fails (informational)"
             print(f"  {mark:21s} {c.name}: {c.detail}")
     return EXIT_OK if ok else EXIT_CONFIG
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
+    from ehs_bench import sweep as sw
+    from ehs_bench.rerun import parse_sets
+
+    sets = parse_sets(args.set)
+    grid = sw.parse_grid(args.grid)
+    sw.resolve_metric(args.sort)
+    exp, rig = _load_inputs(args)
+    if args.out is not None:
+        out, where = args.out, "--out"
+    else:
+        out, where = sw.default_out_dir(exp, args.experiment), f"{args.experiment}: log.dir"
+    _check_out_dir(out, where)
+    base = [str(args.experiment)]  # the `run` flags every point shares
+    if args.rig:
+        base += ["--rig", str(args.rig)]
+    if args.controller:
+        base += ["--controller", args.controller]
+    base += [a for text in args.set for a in ("--set", text)]
+    for flag, value in (("--rate", args.rate), ("--duration", args.duration)):
+        if value is not None:
+            base += [flag, sw.yaml_text(value)]
+    if args.seed is not None:
+        base += ["--seed", str(args.seed)]
+    sweep = sw.plan_sweep(
+        exp,
+        args.experiment,
+        rig,
+        grid,
+        controller=args.controller,
+        sets=sets,
+        rate_flag=args.rate is not None,
+        duration_s=args.duration,
+        seed=args.seed,
+        out_dir=out,
+        force_gains=args.force_gains,
+        base_args=base,
+    )
+    jobs = sw.default_jobs(sweep, args.jobs, rig)
+    n = len(sweep.points)
+
+    def on_done(o: Any, done: int, total: int) -> None:
+        if args.json:
+            return
+        s = o.summary or {}
+        rms = (s.get("metrics_true") or s.get("metrics") or {}).get("rms_error_m")
+        what = o.status + (f", rms |e| {rms * 1e3:.4f} mm" if rms is not None else "")
+        what += f": {o.error}" if o.error else ""
+        print(f"  [{done}/{total}] #{o.point.index} {o.point.label()}: {what}", file=sys.stderr)
+
+    if not args.json:
+        print(
+            f"sweep: {n} point{'s' if n > 1 else ''} of {sweep.controller} on {sweep.rig}, "
+            f"{jobs} worker process{'es' if jobs > 1 else ''}; logs in {out}",
+            file=sys.stderr,
+        )
+    runner = sw.SweepRunner(sweep, jobs, on_done=on_done)
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        outcomes = runner.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    report = sw.report(
+        sweep,
+        outcomes,
+        sort=args.sort,
+        jobs=jobs,
+        wall_s=runner.wall_s,
+        stop_reason=runner.stop_reason,
+    )
+    sw.write_report(sweep, report)
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+    else:
+        dims = " x ".join(sweep.grid)
+        each = sweep.points[0].duration_s
+        print(
+            f"sweep {sweep.name}: {sweep.controller} on {sweep.rig}, {n} point"
+            f"{'s' if n > 1 else ''} ({dims}), "
+            f"{each:g} s each; sorted by {report['sort']}, best first"
+        )
+        print(sw.table(sweep, outcomes, args.sort))
+        if report["best"] is not None:
+            b = report["best"]
+            label = next(o.point.label() for o in outcomes if o.point.index == b["index"])
+            print(f"best: #{b['index']} {label}: {b['command']}")
+        else:
+            print("best: none (no point completed)")
+        ran = sum(o.status != "not run" for o in outcomes)
+        if runner.stop_reason:
+            print(f"interrupted ({runner.stop_reason}): {ran} of {n} points ran")
+        print(
+            f"logs and sweep.json in {out} ({ran} runs in {runner.wall_s:.1f} s on {jobs} "
+            f"process{'es' if jobs > 1 else ''})"
+        )
+    errors = [o for o in outcomes if o.status == "error"]
+    if report["status"] == "completed":
+        return EXIT_OK
+    if errors and not runner.stop_reason:
+        return _fail(
+            EXIT_INTERNAL,
+            f"{len(errors)} of {n} points failed: #{errors[0].point.index}: {errors[0].error}",
+        )
+    return EXIT_TRIPPED
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -642,6 +798,7 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {
         "run": cmd_run,
         "check": cmd_check,
+        "sweep": cmd_sweep,
         "reproduce": cmd_reproduce,
         "controllers": cmd_controllers,
         "sim-serve": cmd_sim_serve,

@@ -452,7 +452,7 @@ def test_set_overrides_a_gain_for_the_run_and_its_log(
     base = _run_json(capsys, tmp_path / "a")
     stiff = _run_json(capsys, tmp_path / "b", "--set", "kp=3000", "--set", "kff=100")
     # a stiffer proportional gain on the same plant and reference tracks more closely (PI+FF
-    # on rig A is far from its stability limit at kp = 3000: 1 s runs gave 1.0 and 0.64 mm)
+    # on rig A is far from its stability limit at kp = 3000: 1 s runs gave 0.97 and 0.54 mm)
     assert stiff["metrics"]["rms_error_m"] < 0.8 * base["metrics"]["rms_error_m"]
     log = read_log(stiff["log"])
     gains = log.experiment["controller"]["gains"]
