@@ -8,6 +8,11 @@ Prints, for the quickstart (rig A, PI+FF, 5 s at 1 kHz), simulated seconds per w
   virtual   no-log over python-can's `virtual` bus instead of ehs_loopback
   writer    the writer process's encoding + MCAP writing alone, fed recorded batches
 and the ratios between them. Best of N repeats (the machine is noisy).
+
+With --parts it also breaks the no-log cycle down by part (plant, the twins' answer, the
+drivers' decoding, the supervisor, ...), from timers wrapped around one run's objects: each
+timer adds about a quarter of a microsecond to its part, so the parts sum to a little more
+than the plain no-log figure.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -88,6 +95,77 @@ def loop_only(plan, interface: str, capture: _Capture | None = None) -> float:
         tbus.shutdown()
 
 
+def _timed(acc: dict[str, int], key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+    clock = time.perf_counter_ns
+
+    def timed(*args: Any) -> Any:
+        t = clock()
+        out = fn(*args)
+        acc[key] = acc.get(key, 0) + clock() - t
+        return out
+
+    return timed
+
+
+PARTS = (
+    ("plant", "plant RK4 (Plant.advance)"),
+    ("answer", "twins: sample, noise, build + send TPDOs"),
+    ("target", "target: receive + handle SYNC, setpoint"),
+    ("sync", "drivers: SYNC out (begin_cycle)"),
+    ("drain", "drivers: receive + decode answers"),
+    ("end", "drivers: end_cycle"),
+    ("supervisor", "safety supervisor"),
+    ("controller", "controller.step"),
+    ("write", "drivers: setpoint out (write)"),
+    ("rest", "runner, reference, measurement, bookkeeping"),
+)
+
+
+def loop_parts(plan) -> tuple[float, dict[str, float]]:
+    """One no-log run with timers around its parts: (wall s, {part: s})."""
+    rig = plan.rig
+    bus, tbus = open_bus(rig, "lockstep"), open_bus(rig, "lockstep")
+    acc: dict[str, int] = {}
+    try:
+        limit = rig.config.devices.valve.current_limit_ma
+        target = SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0)
+        ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit))
+        drv = RigDrivers(bus, rig.config.devices)
+        target.plant._step = _timed(acc, "plant", target.plant._step)
+        target._on_sync = _timed(acc, "on_sync", target._on_sync)
+        target.poll = _timed(acc, "poll", target.poll)
+        for name, key in (
+            ("begin_cycle", "sync"),
+            ("drain", "drain"),
+            ("end_cycle", "end"),
+            ("write", "write"),
+        ):
+            setattr(drv, name, _timed(acc, key, getattr(drv, name)))
+        ctl.step = _timed(acc, "controller", ctl.step)
+        runner = Runner(
+            drv,
+            ctl,
+            build_reference(plan.experiment.reference),
+            period_s=plan.period_s,
+            n_slots=plan.experiment.n_cycles,
+            current_limit_ma=limit,
+            pacer=LockstepPacer(),
+            target=target,
+        )
+        runner.supervisor.step = _timed(acc, "supervisor", runner.supervisor.step)
+        t = time.perf_counter()
+        runner.run()
+        wall = time.perf_counter() - t
+    finally:
+        bus.shutdown()
+        tbus.shutdown()
+    out = {k: v * 1e-9 for k, v in acc.items()}
+    out["answer"] = out.pop("on_sync") - out["plant"]
+    out["target"] = out.pop("poll") - out["answer"] - out["plant"]
+    out["rest"] = wall - sum(out.values())
+    return wall, out
+
+
 def writer_only(plan, capture: _Capture, path: Path) -> float:
     ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, 20.0))
     layout = cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
@@ -126,6 +204,7 @@ def writer_only(plan, capture: _Capture, path: Path) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--parts", action="store_true", help="also time the cycle's parts")
     args = ap.parse_args()
     exp, rig_path = load_experiment(EXP)
     plan = plan_run(exp, EXP, load_rig(rig_path))
@@ -154,6 +233,14 @@ def main() -> None:
     print(f"ehs_loopback vs virtual (no-log): {best['virtual'] / best['no-log']:.2f}x faster")
     print(f"full loop vs no-log loop: {best['full'] / best['no-log']:.2f}x the time")
     print("full (process) includes starting and finalising the writer process; full is the loop")
+    if args.parts:
+        runs = [loop_parts(plan) for _ in range(args.repeat)]
+        wall, parts = min(runs, key=lambda r: r[0])
+        n = exp.n_cycles
+        per = wall / n * 1e6
+        print(f"\nno-log cycle by part (best of {args.repeat}, with timers: {per:.1f} us/cycle)")
+        for key, what in PARTS:
+            print(f"  {what:46s} {parts[key] / n * 1e6:6.1f} us")
 
 
 if __name__ == "__main__":

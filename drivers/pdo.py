@@ -14,7 +14,6 @@ from drivers.protocol import (
     NmtState,
     decode_emcy,
     decode_heartbeat,
-    next_counter,
 )
 
 INF = float("inf")
@@ -48,7 +47,8 @@ class TpdoClient:
 
     def handle(self, msg: can.Message) -> None:
         data = msg.data
-        if msg.dlc != self.length or len(data) != self.length or msg.is_remote_frame:
+        length = self.length
+        if msg.dlc != length or len(data) != length or msg.is_remote_frame:
             self.malformed += 1
             return
         accepted = self._accept(data)
@@ -56,9 +56,10 @@ class TpdoClient:
             self.malformed += 1
             return
         counter = data[-1]
-        if self.fresh or counter == self.counter:  # a second frame this cycle, or a repeat
+        last = self.counter
+        if self.fresh or counter == last:  # a second frame this cycle, or a repeat
             self.duplicates += 1
-        elif self.counter >= 0 and counter != next_counter(self.counter):
+        elif last >= 0 and counter != (last + 1) & 0xFF:  # next_counter(last)
             self.counter_gaps += 1
         self.counter = counter
         self.frames += 1

@@ -74,6 +74,8 @@ from __future__ import annotations
 import struct
 from enum import IntEnum, IntFlag
 
+import can
+
 NMT_COB_ID = 0x000  # bench -> nodes: network management
 SYNC_COB_ID = 0x080
 EMCY_BASE = 0x080  # device -> bench: emergency, 0x080 + node (node >= 1: never SYNC itself)
@@ -94,6 +96,30 @@ VALVE_STATUS_PDO = struct.Struct("<HhB")
 NMT_FRAME = struct.Struct("<BB")
 # EMCY: error code (UINT16), error register (UINT8), reason (manufacturer byte 0), 4 bytes zero.
 EMCY_FRAME = struct.Struct("<HBB4x")
+
+
+_new_object = object.__new__
+
+
+def data_frame(cob_id: int, data: bytes, stamp: float) -> can.Message:
+    """A standard-id data frame: the same can.Message as
+    `can.Message(timestamp=stamp, arbitration_id=cob_id, data=data, is_extended_id=False)`,
+    every attribute set as its constructor sets it, without the constructor's keyword and
+    type handling (half the cost, on the hot path: eight frames a cycle)."""
+    msg = _new_object(can.Message)
+    msg.timestamp = stamp
+    msg.arbitration_id = cob_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = bytearray(data)
+    msg.dlc = len(data)
+    return msg
 
 
 class SensorStatus(IntFlag):

@@ -15,6 +15,7 @@ from drivers.protocol import (
     ControlWord,
     NmtCommand,
     NmtState,
+    data_frame,
     encode_nmt,
     encode_sync,
     next_sync,
@@ -90,26 +91,16 @@ class RigDrivers:
         """Start a cycle: take frames that arrived after the last cycle's read (late answers:
         their values are kept, but they do not make this cycle fresh), clear the fresh flags,
         send SYNC."""
-        recv = self._recv
-        msg = recv(0.0)
-        while msg is not None:
+        while (msg := self._recv(0.0)) is not None:
             if self.dispatch(msg):
                 self.late_frames += 1
-            msg = recv(0.0)
         for c in self.clients:
-            c.begin_cycle()
+            c.fresh = False  # TpdoClient.begin_cycle
         self._stamp = stamp
         if self._to_start:
             self._start_booted(stamp)
-        self._sync_counter = next_sync(self._sync_counter)
-        self.send(
-            can.Message(
-                timestamp=stamp,
-                arbitration_id=self.sync_cob_id,
-                data=encode_sync(self._sync_counter),
-                is_extended_id=False,
-            )
-        )
+        self._sync_counter = counter = next_sync(self._sync_counter)
+        self.send(data_frame(self.sync_cob_id, encode_sync(counter), stamp))
 
     def dispatch(self, msg: can.Message) -> bool:
         """Hand a received frame to its client; False for a node's heartbeat or EMCY (which
@@ -141,11 +132,22 @@ class RigDrivers:
 
     def drain(self) -> None:
         """Take every frame already waiting (lockstep: the twins have answered synchronously)."""
-        recv = self._recv
-        msg = recv(0.0)
-        while msg is not None:
-            self.dispatch(msg)
-            msg = recv(0.0)
+        recv, dispatch, tap, by_id = self.bus.recv, self.dispatch, self.tap, self._by_id
+        while True:
+            try:  # _recv(0.0), inlined
+                msg = recv(0.0)
+            except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
+                self.rx_errors += 1
+                return
+            if msg is None:
+                return
+            client = by_id.get(msg.arbitration_id)
+            if client is None or msg.is_error_frame or msg.is_extended_id:
+                dispatch(msg)  # not process data: heartbeat, EMCY, unexpected
+                continue
+            if tap is not None:  # dispatch(msg) for a client's frame, inlined
+                tap(msg, False)
+            client.handle(msg)
 
     def collect(self, deadline_ns: int) -> None:
         """Take frames until every device has answered this cycle or the deadline passes."""
@@ -196,14 +198,7 @@ class RigDrivers:
         return self._send_nmt(command, node, self._stamp if stamp is None else stamp)
 
     def _send_nmt(self, command: int, node: int, stamp: float) -> bool:
-        return self.send(
-            can.Message(
-                timestamp=stamp,
-                arbitration_id=NMT_COB_ID,
-                data=encode_nmt(int(command), node),
-                is_extended_id=False,
-            )
-        )
+        return self.send(data_frame(NMT_COB_ID, encode_nmt(int(command), node), stamp))
 
     def node(self, node_or_name: int | str) -> NodeMonitor:
         """A device's NodeMonitor by node id or device name; KeyError if none."""
@@ -219,11 +214,13 @@ class RigDrivers:
     def nodes_missing(self, now: float, timeout_s: float) -> list[str]:
         """Devices whose last heartbeat is older than `timeout_s` at `now` (or that never sent
         one), in config order; devices configured with heartbeat_ms 0 are not supervised."""
-        return [
-            n.name
-            for n in self.nodes.values()
-            if n.heartbeat_ms > 0 and now - n.last_heartbeat > timeout_s
-        ]
+        nodes = self.nodes.values()
+        for n in nodes:  # every cycle: find out first whether there is anything to list
+            if n.heartbeat_ms > 0 and now - n.last_heartbeat > timeout_s:
+                break
+        else:
+            return []
+        return [n.name for n in nodes if n.heartbeat_ms > 0 and now - n.last_heartbeat > timeout_s]
 
     def nodes_not_in(self, state: NmtState = NmtState.OPERATIONAL) -> list[str]:
         """Devices whose last heartbeat did not report `state` (or that sent none)."""
@@ -239,8 +236,8 @@ class RigDrivers:
         self.write(0.0, int(CW_DISABLED) | r, stamp)
 
     def end_cycle(self) -> None:
-        for c in self.clients:
-            c.end_cycle()
+        for c in self.clients:  # TpdoClient.end_cycle
+            c.stale_cycles = 0 if c.fresh else c.stale_cycles + 1
 
     def write(self, current_ma: float, control_word: int, stamp: float) -> None:
         self.send(self.valve.setpoint_frame(current_ma, control_word, stamp))

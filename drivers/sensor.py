@@ -10,6 +10,7 @@ from drivers.scaling import LinearScale
 # plain ints on the hot path: IntFlag arithmetic costs a Python call per operation
 _FAULT = int(SensorStatus.FAULT)
 _RANGE = int(SensorStatus.OVER_RANGE | SensorStatus.UNDER_RANGE)
+_unpack = SENSOR_PDO.unpack
 
 
 class SensorClient(TpdoClient):
@@ -20,15 +21,17 @@ class SensorClient(TpdoClient):
     def __init__(self, name: str, cfg: SensorConfig) -> None:
         super().__init__(cfg.tpdo_cob_id)
         self.name = name
-        self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
+        self.scale = scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
+        # the scale's constants, for LinearScale.to_si inlined in _accept
+        self._lo, self._upc, self._top = scale.lo, scale._units_per_count, scale.max_count
         self.value = float("nan")  # SI
         self.raw = -1
         self.status = 0  # the last frame's status byte (SensorStatus bits)
         self.out_of_range = 0
 
     def _accept(self, data: bytes | bytearray) -> bool | None:
-        raw, status, _ = SENSOR_PDO.unpack(data)
-        if raw > self.scale.max_count:
+        raw, status, _ = _unpack(data)
+        if raw > self._top:
             return False
         self.status = status
         if status & _FAULT:
@@ -36,7 +39,7 @@ class SensorClient(TpdoClient):
         if status & _RANGE:
             self.out_of_range += 1  # clipped at the ADC rail: a valid but saturated sample
         self.raw = raw
-        self.value = self.scale.to_si(raw)
+        self.value = self._lo + raw * self._upc  # LinearScale.to_si
         return True
 
     def counters(self) -> dict[str, int]:

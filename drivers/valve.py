@@ -12,15 +12,18 @@ from drivers.protocol import (
     STATUS_FAULT,
     STATUS_STATE_MASK,
     STATUS_STATE_SHIFT,
+    VALVE_SETPOINT_PDO,
     VALVE_STATE_BY_CODE,
     VALVE_STATUS_PDO,
     ControlWord,
     ValveState,
-    encode_setpoint,
+    data_frame,
 )
-from drivers.scaling import CurrentScale
+from drivers.scaling import INT16_MAX, INT16_MIN, SETPOINT_FULL_SCALE, CurrentScale
 
 _R = int(ControlWord.RESET)
+_pack_setpoint = VALVE_SETPOINT_PDO.pack
+_unpack_status = VALVE_STATUS_PDO.unpack
 
 
 class ValveAmplifierClient(TpdoClient):
@@ -41,6 +44,7 @@ class ValveAmplifierClient(TpdoClient):
         self.last_setpoint_ma = 0.0
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.scale = CurrentScale(cfg.rated_current_ma)
+        self._rated_ma = self.scale.rated_ma  # for CurrentScale's conversions, inlined
         self.status_word = 0
         self.state: ValveState | None = None
         self.actual_ma = float("nan")
@@ -54,12 +58,11 @@ class ValveAmplifierClient(TpdoClient):
         if control_word & _R and not self.control_word & _R:
             self.emcy_latched = False  # a fault reset is requested: the device will confirm
         self.control_word = control_word
-        raw = self.scale.to_raw(current_ma)
-        self.last_setpoint_ma = self.scale.to_ma(raw)  # what the amplifier receives (INT16)
-        data = encode_setpoint(control_word, raw)
-        return can.Message(
-            timestamp=stamp, arbitration_id=self.rpdo_cob_id, data=data, is_extended_id=False
-        )
+        rated = self._rated_ma
+        c = round(current_ma * SETPOINT_FULL_SCALE / rated)  # CurrentScale.to_raw
+        raw = INT16_MIN if c < INT16_MIN else INT16_MAX if c > INT16_MAX else c
+        self.last_setpoint_ma = raw * rated / SETPOINT_FULL_SCALE  # what the amplifier receives
+        return data_frame(self.rpdo_cob_id, _pack_setpoint(control_word, raw), stamp)
 
     @property
     def faulted(self) -> bool:
@@ -73,11 +76,11 @@ class ValveAmplifierClient(TpdoClient):
         self.emcy_latched = emcy.code != EMCY_NO_ERROR
 
     def _accept(self, data: bytes | bytearray) -> bool | None:
-        status_word, actual, _ = VALVE_STATUS_PDO.unpack(data)
+        status_word, actual, _ = _unpack_status(data)
         state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
         if state is None:
             return False
         self.status_word = status_word
         self.state = state
-        self.actual_ma = self.scale.to_ma(actual)
+        self.actual_ma = actual * self._rated_ma / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
         return True

@@ -195,6 +195,13 @@ class Runner:
         ramp_left: int | None = None
         ramp_from = 0.0
         target_events = getattr(target, "take_events", None) if target is not None else None
+        realtime = pacer.realtime
+        n_slots = self.n_slots
+        progress = self.progress
+        stop_file = self.stop_file
+        step_ctl, step_sup, wait = ctl.step, sup.step, pacer.wait
+        begin_cycle, drain, end_cycle, write = drv.begin_cycle, drv.drain, drv.end_cycle, drv.write
+        perf_ns = time.perf_counter_ns
         ctl.reset()
         if rec is not None:
             rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
@@ -209,28 +216,28 @@ class Runner:
             if failed:
                 self.stop_reason = self.stop_reason or failed
             pacer.start()
-            while slot < self.n_slots:
+            while slot < n_slots:
                 if self.stop_reason and ramp_left is None:
                     if not n or not self.ramp_cycles:  # nothing to ramp down from
                         status = "aborted"
                         break
                     ramp_left, ramp_from = self.ramp_cycles, u_last  # ramp to hold, then stop
-                woke, late_ns = pacer.wait(slot)
-                skipped += min(woke, self.n_slots) - slot  # only slots of this run count
+                woke, late_ns = wait(slot)
+                skipped += min(woke, n_slots) - slot  # only slots of this run count
                 slot = woke
-                if slot >= self.n_slots:
+                if slot >= n_slots:
                     break
-                t0 = time.perf_counter_ns()
+                t0 = perf_ns()
                 t = slot * dt
                 stamp = t if lockstep else time.time()
                 # read
-                drv.begin_cycle(stamp)
+                begin_cycle(stamp)
                 if poll is not None:
                     poll()
-                    drv.drain()
+                    drain()
                 else:
                     drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
-                drv.end_cycle()
+                end_cycle()
                 if target_events is not None:
                     for ev in target_events():  # injected faults, logged beside the reaction
                         if rec is not None:
@@ -249,14 +256,14 @@ class Runner:
                 )
                 # update
                 r = ref_of(t)
-                cmd = ctl.step(t, meas, r)
+                cmd = step_ctl(t, meas, r)
                 u_req = float(cmd.current_ma)
                 sat = u_req > limit or u_req < -limit
                 # safety: saturation, slew, limits; the action applies in this very cycle
-                verdict = sup.step(n, t, meas, r.x, u_req, drv, overran, stamp)
+                verdict = step_sup(n, t, meas, r.x, u_req, drv, overran, stamp)
                 u, cw = verdict.current_ma, verdict.control_word
-                for trip in verdict.new:
-                    if rec is not None:
+                if verdict.new and rec is not None:
+                    for trip in verdict.new:
                         kind = "warning" if trip.action == "warn" else "trip"
                         rec.event(self._log_time_ns(t), t, n, kind, trip.reason, trip.as_dict())
                 if ramp_left is not None:  # operator stop: ramp the current down, then HOLD
@@ -265,10 +272,10 @@ class Runner:
                     if ramp_left == 0:
                         u, cw = 0.0, int(CW_HOLD) if cw == cw_active else cw
                 # write
-                drv.write(u, cw, stamp)
+                write(u, cw, stamp)
                 u_last = u
-                t1 = time.perf_counter_ns()
-                overran = pacer.realtime and t1 > pacer.deadline_ns(slot)
+                t1 = perf_ns()
+                overran = realtime and t1 > pacer.deadline_ns(slot)
                 if overran:
                     overruns += 1
                 u_app = valve.last_setpoint_ma  # encoded once, by the write above
@@ -281,7 +288,7 @@ class Runner:
                 c_us = (t1 - t0) * 1e-3
                 compute_us.append(c_us)
                 if rec is not None:
-                    log_ns = self._log_time_ns(t)
+                    log_ns = time.time_ns() if realtime else round(t * 1e9)  # _log_time_ns(t)
                     rec.cycle(
                         log_ns,
                         (
@@ -311,14 +318,14 @@ class Runner:
                     rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, skipped))
                 n += 1
                 slot += 1
-                if self.progress is not None and n % 250 == 0:
-                    self.progress(slot, self.n_slots)
+                if progress is not None and n % 250 == 0:
+                    progress(slot, n_slots)
                 if verdict.end_run:
                     status = "tripped"
                     break
-                if self.stop_file is not None and n % STOP_FILE_EVERY == 0 and not self.stop_reason:
-                    if self.stop_file.exists():
-                        self.stop_reason = f"operator stop (stop file {self.stop_file})"
+                if stop_file is not None and n % STOP_FILE_EVERY == 0 and not self.stop_reason:
+                    if stop_file.exists():
+                        self.stop_reason = f"operator stop (stop file {stop_file})"
                 if ramp_left == 0:
                     status = "aborted"
                     break

@@ -11,7 +11,9 @@ explicit state and no clock; the runner passes t and what the drivers saw.
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 from dataclasses import dataclass, field
+from math import isfinite
 from typing import Any, Literal
 
 from pydantic import Field
@@ -41,6 +43,7 @@ def needed_sensors(needs: tuple[str, ...], present: list[str]) -> tuple[str, ...
 
 
 _RANK = {"warn": 0, "hold": 1, "stop": 2}
+_CW_ACTIVE, _CW_HOLD, _CW_DISABLED = int(CW_ACTIVE), int(CW_HOLD), int(CW_DISABLED)
 
 
 class Limit(Strict):
@@ -140,6 +143,18 @@ class SafetyConfig(Strict):
     )
 
 
+def _over(
+    name: str, lim: Limit, value: float, what: str, unit: str
+) -> tuple[str, str, Action, dict[str, Any]]:
+    """What an upper limit's rule fires: name, reason, action, values."""
+    return (
+        name,
+        f"{what} {value:.4g} {unit} above {lim.max:.4g} {unit}",
+        lim.action,
+        {"value": value},
+    )
+
+
 @dataclass
 class Trip:
     limit: str
@@ -160,7 +175,7 @@ class Trip:
         }
 
 
-@dataclass
+@dataclass(slots=True)
 class Verdict:
     """What to send this cycle and what happened."""
 
@@ -193,7 +208,18 @@ class Supervisor:
         self.mode = "active"  # active | hold | stopped
         self.trips: list[Trip] = []
         self._fired: set[str] = set()
-        self._counts: dict[str, int] = {}
+        self._counts: defaultdict[str, int] = defaultdict(int)  # rule -> persistence count
+        cfg = self.cfg  # frozen: its persistence thresholds, read once
+        self._cycles = (
+            cfg.stale.cycles,
+            cfg.frozen.cycles,
+            cfg.broken_wire.cycles,
+            cfg.valve_fault.cycles,
+            cfg.controller_output.cycles,
+            cfg.overruns.cycles,
+        )
+        # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
+        self._need_keys = tuple((n, f"stale:{n}", f"wire:{n}") for n in self.needs)
         self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
         self._u_last = 0.0
         self._x_last = math.nan
@@ -231,12 +257,10 @@ class Supervisor:
         return problems
 
     # -- rules ---------------------------------------------------------------------------
-    def _persist(self, name: str, beyond: bool, cycles: int) -> bool:
-        """True once `beyond` has held `cycles` consecutive cycles."""
-        n = self._counts.get(name, 0) + 1 if beyond else 0
-        self._counts[name] = n
-        return n >= cycles
-
+    # Every rule is evaluated every cycle, in the order below (which is the order in which
+    # trips of one cycle are reported). A persistence count `n` is the number of consecutive
+    # cycles its condition has held: counts[key] + 1 while it holds, else 0; the rule fires
+    # once n reaches its `cycles`. A limit on a non-finite value neither counts nor resets.
     def step(
         self,
         k: int,
@@ -251,196 +275,230 @@ class Supervisor:
         """Check cycle k; `overran`: the previous cycle missed its deadline; `bus_now`: the
         bus clock (frame timestamps: simulated time in lockstep) for heartbeat ages."""
         cfg = self.cfg
+        counts = self._counts
         fired: list[tuple[str, str, Action, dict[str, Any]]] = []
-
-        def fire(name: str, reason: str, action: Action, **values: Any) -> None:
-            fired.append((name, reason, action, values))
-
+        fire = fired.append
+        n_stale, n_frozen, n_wire, n_valve, n_output, n_overruns = self._cycles
         # sensors: freshness, frozen counters, broken wires
-        for name in self.needs:
-            c = drivers.sensors.get(name)
+        sensors = drivers.sensors
+        frozen = self._frozen
+        for name, stale_key, wire_key in self._need_keys:
+            c = sensors.get(name)
             if c is None:
                 continue
-            if self._persist(f"stale:{name}", not c.fresh, cfg.stale.cycles):
+            fresh = c.fresh
+            n = counts[stale_key] = 0 if fresh else counts[stale_key] + 1
+            if n >= n_stale:
                 fire(
-                    f"stale:{name}",
-                    f"{name}: no valid frame for {c.stale_cycles} cycles "
-                    f"(limit {cfg.stale.cycles})",
-                    cfg.stale.action,
-                    stale_cycles=c.stale_cycles,
-                    faults=c.faults,
+                    (
+                        stale_key,
+                        f"{name}: no valid frame for {c.stale_cycles} cycles "
+                        f"(limit {cfg.stale.cycles})",
+                        cfg.stale.action,
+                        {"stale_cycles": c.stale_cycles, "faults": c.faults},
+                    )
                 )
-            prev, same = self._frozen.get(name, (-1, 0))
-            same = same + 1 if c.fresh and c.counter == prev else 0
-            self._frozen[name] = (c.counter, same)
-            if same >= cfg.frozen.cycles:
+            counter = c.counter
+            prev, same = frozen.get(name, (-1, 0))
+            same = same + 1 if fresh and counter == prev else 0
+            frozen[name] = (counter, same)
+            if same >= n_frozen:
                 fire(
-                    f"frozen:{name}",
-                    f"{name}: rolling counter frozen at {c.counter} for {same} cycles",
-                    cfg.frozen.action,
-                    counter=c.counter,
+                    (
+                        f"frozen:{name}",
+                        f"{name}: rolling counter frozen at {counter} for {same} cycles",
+                        cfg.frozen.action,
+                        {"counter": counter},
+                    )
                 )
-            rail = c.fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
-            if self._persist(f"wire:{name}", bool(rail), cfg.broken_wire.cycles):
+            rail = fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
+            n = counts[wire_key] = counts[wire_key] + 1 if rail else 0
+            if n >= n_wire:
                 fire(
-                    f"broken_wire:{name}",
-                    f"{name}: reads its ADC rail (raw {c.raw}, "
-                    f"status 0x{c.status:02X}): broken wire or sensor out of range",
-                    cfg.broken_wire.action,
-                    raw=c.raw,
-                    status=c.status,
+                    (
+                        f"broken_wire:{name}",
+                        f"{name}: reads its ADC rail (raw {c.raw}, "
+                        f"status 0x{c.status:02X}): broken wire or sensor out of range",
+                        cfg.broken_wire.action,
+                        {"raw": c.raw, "status": c.status},
+                    )
                 )
         valve = drivers.valve
-        if self._persist("stale:valve", not valve.fresh, cfg.stale.cycles):
+        n = counts["stale:valve"] = 0 if valve.fresh else counts["stale:valve"] + 1
+        if n >= n_stale:
             fire(
-                "stale:valve",
-                f"valve amplifier: no status frame for {valve.stale_cycles} cycles",
-                cfg.stale.action,
-                stale_cycles=valve.stale_cycles,
+                (
+                    "stale:valve",
+                    f"valve amplifier: no status frame for {valve.stale_cycles} cycles",
+                    cfg.stale.action,
+                    {"stale_cycles": valve.stale_cycles},
+                )
             )
-        if self._persist("valve_fault", valve.faulted, cfg.valve_fault.cycles):
+        n = counts["valve_fault"] = counts["valve_fault"] + 1 if valve.faulted else 0
+        if n >= n_valve:
             fire(
-                "valve_fault",
-                f"valve amplifier fault (status word 0x{valve.status_word:04X}"
-                f"{', EMCY' if getattr(valve, 'emcy_count', 0) else ''})",
-                cfg.valve_fault.action,
-                status_word=valve.status_word,
+                (
+                    "valve_fault",
+                    f"valve amplifier fault (status word 0x{valve.status_word:04X}"
+                    f"{', EMCY' if getattr(valve, 'emcy_count', 0) else ''})",
+                    cfg.valve_fault.action,
+                    {"status_word": valve.status_word},
+                )
             )
-        if cfg.heartbeat_timeout_s is not None and hasattr(drivers, "nodes_missing"):
-            missing = drivers.nodes_missing(bus_now, cfg.heartbeat_timeout_s)
+        timeout = cfg.heartbeat_timeout_s
+        if timeout is not None and hasattr(drivers, "nodes_missing"):
+            missing = drivers.nodes_missing(bus_now, timeout)
             if missing:
                 fire(
-                    "heartbeat",
-                    f"no heartbeat within {cfg.heartbeat_timeout_s:g} s from {', '.join(missing)}",
-                    cfg.heartbeat_action,
-                    missing=missing,
+                    (
+                        "heartbeat",
+                        f"no heartbeat within {timeout:g} s from {', '.join(missing)}",
+                        cfg.heartbeat_action,
+                        {"missing": missing},
+                    )
                 )
         # the controller's request
-        if self._persist(
-            "controller_output", not math.isfinite(u_req), cfg.controller_output.cycles
-        ):
+        bad = not isfinite(u_req)
+        n = counts["controller_output"] = counts["controller_output"] + 1 if bad else 0
+        if n >= n_output:
             fire(
-                "controller_output",
-                f"controller requested {u_req} mA",
-                cfg.controller_output.action,
-                requested_ma=repr(u_req),
+                (
+                    "controller_output",
+                    f"controller requested {u_req} mA",
+                    cfg.controller_output.action,
+                    {"requested_ma": repr(u_req)},
+                )
             )
         # the actuator's state
         x = meas.position_m
+        x_ok = isfinite(x)
         jump = cfg.jump_max_mps
-        dx = abs(x - self._x_last) if math.isfinite(x) and math.isfinite(self._x_last) else 0.0
+        dx = abs(x - self._x_last) if x_ok and isfinite(self._x_last) else 0.0
         spike = jump is not None and dx > jump.max * self.dt_s
-        if self._persist("jump", spike, jump.cycles if jump else 1):
+        n = counts["jump"] = counts["jump"] + 1 if spike else 0
+        if n >= (jump.cycles if jump else 1):
             fire(
-                "jump",
-                f"LVDT jumped {dx * 1e3:.3f} mm in one cycle (faster than "
-                f"{jump.max:g} m/s): implausible",
-                jump.action,
-                jump_m=dx,
+                (
+                    "jump",
+                    f"LVDT jumped {dx * 1e3:.3f} mm in one cycle (faster than "
+                    f"{jump.max:g} m/s): implausible",
+                    jump.action,
+                    {"jump_m": dx},
+                )
             )
         if spike:
             self._x_last = x  # the next sample's jump is measured from here
-        elif math.isfinite(x):
+        elif x_ok:
             self.velocity = self._velocity.step(x)
             self._x_last = x
-        if cfg.stroke is not None and (x < cfg.stroke.min_m or x > cfg.stroke.max_m):
+        stroke = cfg.stroke
+        if stroke is not None and (x < stroke.min_m or x > stroke.max_m):
             fire(
-                "stroke",
-                f"position {x * 1e3:.3f} mm outside the soft limits "
-                f"[{cfg.stroke.min_m * 1e3:g}, {cfg.stroke.max_m * 1e3:g}] mm",
-                cfg.stroke.action,
-                position_m=x,
-            )
-        self._limit(
-            fire,
-            "pressure",
-            cfg.pressure_max_pa,
-            max(meas.pressure_a_pa, meas.pressure_b_pa),
-            "chamber pressure",
-            "Pa",
-        )
-        self._limit(
-            fire,
-            "load_pressure",
-            cfg.load_pressure_max_pa,
-            abs(meas.load_pressure_pa),
-            "|load pressure|",
-            "Pa",
-        )
-        if cfg.supply_min_pa is not None:
-            low = meas.supply_pressure_pa < cfg.supply_min_pa.max
-            if self._persist("supply", low, cfg.supply_min_pa.cycles):
-                fire(
-                    "supply",
-                    f"supply pressure {meas.supply_pressure_pa:.4g} Pa below "
-                    f"{cfg.supply_min_pa.max:.4g} Pa",
-                    cfg.supply_min_pa.action,
-                    supply_pressure_pa=meas.supply_pressure_pa,
+                (
+                    "stroke",
+                    f"position {x * 1e3:.3f} mm outside the soft limits "
+                    f"[{stroke.min_m * 1e3:g}, {stroke.max_m * 1e3:g}] mm",
+                    stroke.action,
+                    {"position_m": x},
                 )
-        self._limit(fire, "force", cfg.force_max_n, abs(meas.force_n), "|rod force|", "N")
-        self._limit(fire, "velocity", cfg.velocity_max_mps, abs(self.velocity), "|velocity|", "m/s")
-        self._limit(
-            fire,
-            "tracking_error",
-            cfg.tracking_error_max_m,
-            abs(x - ref_x),
-            "|tracking error|",
-            "m",
-        )
-        if self._persist("overruns", overran, cfg.overruns.cycles):
-            fire("overruns", f"{cfg.overruns.cycles} consecutive overruns", cfg.overruns.action)
+            )
+        upper = self._upper
+        lim = cfg.pressure_max_pa
+        if lim is not None:
+            upper(
+                fire,
+                "pressure",
+                lim,
+                max(meas.pressure_a_pa, meas.pressure_b_pa),
+                "chamber pressure",
+                "Pa",
+            )
+        lim = cfg.load_pressure_max_pa
+        if lim is not None:
+            upper(fire, "load_pressure", lim, abs(meas.load_pressure_pa), "|load pressure|", "Pa")
+        lim = cfg.supply_min_pa
+        if lim is not None:
+            low = meas.supply_pressure_pa < lim.max
+            n = counts["supply"] = counts["supply"] + 1 if low else 0
+            if n >= lim.cycles:
+                fire(
+                    (
+                        "supply",
+                        f"supply pressure {meas.supply_pressure_pa:.4g} Pa below {lim.max:.4g} Pa",
+                        lim.action,
+                        {"supply_pressure_pa": meas.supply_pressure_pa},
+                    )
+                )
+        lim = cfg.force_max_n
+        if lim is not None:
+            upper(fire, "force", lim, abs(meas.force_n), "|rod force|", "N")
+        lim = cfg.velocity_max_mps
+        if lim is not None:
+            upper(fire, "velocity", lim, abs(self.velocity), "|velocity|", "m/s")
+        lim = cfg.tracking_error_max_m
+        if lim is not None:
+            upper(fire, "tracking_error", lim, abs(x - ref_x), "|tracking error|", "m")
+        n = counts["overruns"] = counts["overruns"] + 1 if overran else 0
+        if n >= n_overruns:
+            fire(
+                (
+                    "overruns",
+                    f"{cfg.overruns.cycles} consecutive overruns",
+                    cfg.overruns.action,
+                    {},
+                )
+            )
 
         new = []
-        for name, reason, action, values in fired:
-            if name in self._fired:
-                continue  # each limit reports once per run
-            self._fired.add(name)
-            trip = Trip(name, reason, action, k, t, values)
-            new.append(trip)
-            if action != "warn":
-                self.trips.append(trip)
-            if _RANK[action] > _RANK.get(self.mode_action, -1):
-                self.mode = {"hold": "hold", "stop": "stopped"}.get(action, self.mode)
+        if fired:
+            for name, reason, action, values in fired:
+                if name in self._fired:
+                    continue  # each limit reports once per run
+                self._fired.add(name)
+                trip = Trip(name, reason, action, k, t, values)
+                new.append(trip)
+                if action != "warn":
+                    self.trips.append(trip)
+                if _RANK[action] > _RANK.get(self.mode_action, -1):
+                    self.mode = {"hold": "hold", "stop": "stopped"}.get(action, self.mode)
         return self._command(u_req, x, new)
 
     @property
     def mode_action(self) -> str:
         return {"active": "warn", "hold": "hold", "stopped": "stop"}[self.mode]
 
-    def _limit(
-        self, fire: Any, name: str, lim: Limit | None, value: float, what: str, unit: str
-    ) -> None:
-        if lim is None or not math.isfinite(value):
-            return
-        if self._persist(name, value > lim.max, lim.cycles):
-            fire(
-                name,
-                f"{what} {value:.4g} {unit} above {lim.max:.4g} {unit}",
-                lim.action,
-                value=value,
-            )
+    def _upper(self, fire: Any, name: str, lim: Limit, value: float, what: str, unit: str) -> None:
+        """An upper limit's rule: fire once `value > lim.max` has held `lim.cycles` cycles; a
+        non-finite value neither counts nor resets."""
+        if isfinite(value):
+            counts = self._counts
+            n = counts[name] = counts[name] + 1 if value > lim.max else 0
+            if n >= lim.cycles:
+                fire(_over(name, lim, value, what, unit))
 
     def _command(self, u_req: float, x: float, new: list[Trip]) -> Verdict:
-        if self.mode == "stopped":
+        mode = self.mode
+        if mode == "stopped":
             self._u_last = 0.0
-            return Verdict(0.0, int(CW_DISABLED), new, True)
-        if self.mode == "hold":
+            return Verdict(0.0, _CW_DISABLED, new, True)
+        if mode == "hold":
             self._u_last = 0.0
-            return Verdict(0.0, int(CW_HOLD), new, False)
-        u = u_req if math.isfinite(u_req) else 0.0
+            return Verdict(0.0, _CW_HOLD, new, False)
+        u = u_req if isfinite(u_req) else 0.0
         lim = self.limit
         u = lim if u > lim else -lim if u < -lim else u
         s = self.cfg.stroke
-        if s is not None and s.braking_zone_m > 0 and math.isfinite(x):
+        if s is not None and s.braking_zone_m > 0 and isfinite(x):
             # inside a braking zone, current driving toward the limit fades to zero at it
             if u > 0 and x > s.max_m - s.braking_zone_m:
                 u *= max(0.0, (s.max_m - x) / s.braking_zone_m)
             elif u < 0 and x < s.min_m + s.braking_zone_m:
                 u *= max(0.0, (x - s.min_m) / s.braking_zone_m)
-        du = u - self._u_last
-        if du > self.du_max:
-            u = self._u_last + self.du_max
-        elif du < -self.du_max:
-            u = self._u_last - self.du_max
+        u_last, du_max = self._u_last, self.du_max
+        du = u - u_last
+        if du > du_max:
+            u = u_last + du_max
+        elif du < -du_max:
+            u = u_last - du_max
         self._u_last = u
-        return Verdict(u, int(CW_ACTIVE), new, False)
+        return Verdict(u, _CW_ACTIVE, new, False)

@@ -10,6 +10,7 @@ every frame.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from queue import Empty, SimpleQueue
 from typing import Any
 
@@ -17,6 +18,13 @@ import can
 
 _channels: dict[Any, list[LoopbackBus]] = {}
 _lock = threading.Lock()
+
+
+def _connect(peers: list[LoopbackBus]) -> None:
+    """After a bus joined or left a channel: each bus's receivers (every other bus on the
+    channel, and itself with receive_own_messages), as the `put` of their queues."""
+    for bus in peers:
+        bus._puts = tuple(p._queue.put for p in peers if p is not bus or bus._own)
 
 
 class LoopbackBus(can.BusABC):
@@ -28,17 +36,18 @@ class LoopbackBus(can.BusABC):
         self._own = receive_own_messages
         self._queue: SimpleQueue[can.Message] = SimpleQueue()
         self._open = True
+        self._puts: tuple[Callable[[can.Message], None], ...] = ()  # the receivers' queues
         with _lock:
             self._peers = _channels.setdefault(channel, [])
             self._peers.append(self)
+            _connect(self._peers)
         self._channel_id = channel
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError("Cannot send on a closed bus")
-        for peer in self._peers:
-            if peer is not self or self._own:
-                peer._queue.put(msg)
+        for put in self._puts:
+            put(msg)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As BusABC.recv; without filters it skips the base class's per-frame bookkeeping
@@ -67,6 +76,7 @@ class LoopbackBus(can.BusABC):
             self._open = False
             with _lock:
                 self._peers.remove(self)
+                _connect(self._peers)
                 if not self._peers:
                     _channels.pop(self._channel_id, None)
         super().shutdown()

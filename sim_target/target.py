@@ -28,6 +28,7 @@ from sim_target.plant import Plant, State
 from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
+SENSOR_KEYS = ("lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell")
 MAX_CATCH_UP_PERIODS = 50
 _ARMED = (
     ValveState.HOLD,
@@ -98,6 +99,7 @@ class SimTarget:
         self.valve = ValveAmplifierTwin(devices.valve, source(noise.valve_current, streams[-1]))
         self.twins: list[SensorTwin | ValveAmplifierTwin] = [*self.sensors.values(), self.valve]
         self._pdo_sensors: list[tuple[str, SensorTwin]] = []  # the operational sensors
+        self._pdo_slots: list[tuple[int, SensorTwin]] = []  # the same, by SENSOR_KEYS index
         self._valve_pdo = False  # the valve is operational
         self._hb_due_ns = _NEVER  # the earliest heartbeat instant of any twin
         self._sync_stamp = 0.0
@@ -124,17 +126,21 @@ class SimTarget:
         critically centred valve on a symmetric cylinder. The load cell sits between rod and
         load and reads the force the rod transmits: k x1 + b x2 + FL.
         """
-        x1, x2, x3 = self.x[0], self.x[1], self.x[2]
-        ps = self.params.Ps
-        return {
-            "lvdt": x1,
-            "pressure_a": 0.5 * (ps + x3),
-            "pressure_b": 0.5 * (ps - x3),
-            "pressure_supply": ps,
-            "load_cell": self.params.k * x1
-            + self.params.b * x2
-            + self.plant.load_force(self.t, x1, x2),
-        }
+        return dict(zip(SENSOR_KEYS, self._true_values(), strict=True))
+
+    def _true_values(self) -> tuple[float, float, float, float, float]:
+        """sensor_values() as a tuple in the order of SENSOR_KEYS (the hot path's form)."""
+        x = self.x
+        x1, x3 = x[0], x[2]
+        p = self.params
+        ps = p.Ps
+        return (
+            x1,
+            0.5 * (ps + x3),
+            0.5 * (ps - x3),
+            ps,
+            p.k * x1 + p.b * x[1] + self.plant.load_force(self.t, x1, x[1]),
+        )
 
     def truth(self) -> tuple[float, ...]:
         """Plant state and forces for the log, in the order of TRUTH_KEYS."""
@@ -201,15 +207,15 @@ class SimTarget:
             self._faulty_answer(faults, stamp)
         else:
             send = self.bus.send
-            if self._pdo_sensors:
-                values = self.sensor_values()
-                for name, twin in self._pdo_sensors:
-                    send(twin.frame(values[name], stamp))
+            if self._pdo_slots:
+                values = self._true_values()
+                for i, twin in self._pdo_slots:
+                    send(twin.frame(values[i], stamp))
             if self._valve_pdo:
                 send(valve.status_frame(stamp))
         valve.tick()
         if not self.realtime:
-            now_ns = self._now_ns()
+            now_ns = round(self._sync_stamp * 1e9)  # _now_ns() in lockstep
             if now_ns >= self._hb_due_ns:
                 self._heartbeats(now_ns, stamp)
 
@@ -309,6 +315,7 @@ class SimTarget:
 
     def _nmt_changed(self) -> None:
         self._pdo_sensors = [(n, t) for n, t in self.sensors.items() if t.nmt.operational]
+        self._pdo_slots = [(SENSOR_KEYS.index(n), t) for n, t in self._pdo_sensors]
         self._valve_pdo = self.valve.nmt.operational
         self._hb_due_ns = min(
             (t.nmt.next_heartbeat_ns for t in self.twins if t.nmt.next_heartbeat_ns >= 0),
@@ -359,10 +366,10 @@ class SimTarget:
 
     def poll(self) -> None:
         """Process every frame waiting on the bus (lockstep: called by the runner each cycle)."""
-        recv = self.bus.recv
+        recv, handle = self.bus.recv, self.handle
         msg = recv(0.0)
         while msg is not None:
-            self.handle(msg)
+            handle(msg)
             msg = recv(0.0)
 
     # -- realtime: serve from a thread ----------------------------------------------------

@@ -8,6 +8,9 @@ only build payloads and keep state; the target puts the frames on the bus.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable, Iterator
+
 import can
 import numpy as np
 
@@ -21,47 +24,54 @@ from drivers.protocol import (
     FAULT_STATES,
     HEARTBEAT_BASE,
     SENSOR_PDO,
+    VALVE_SETPOINT_PDO,
+    VALVE_STATUS_PDO,
     ControlWord,
     FaultReason,
     NmtCommand,
     NmtState,
     SensorStatus,
     ValveState,
-    decode_setpoint,
+    data_frame,
     encode_emcy,
     encode_status_word,
-    encode_valve_status,
-    next_counter,
 )
-from drivers.scaling import CurrentScale, LinearScale
+from drivers.scaling import INT16_MAX, INT16_MIN, SETPOINT_FULL_SCALE, CurrentScale, LinearScale
 
 _NOISE_BLOCK = 4096
 
 
 class NoiseSource:
-    """White noise samples drawn in blocks (one numpy call per 4096 samples, not per frame)."""
+    """White noise samples drawn in blocks (one numpy call per 4096 samples, not per frame).
+
+    `draw` (also the instance's call) returns the next sample: for level 0 always 0.0 and no
+    draws from the generator; else the samples of each block in turn, the next block drawn
+    when the last one is used up. `level` and `distribution` are fixed at construction.
+    """
 
     def __init__(self, level: float, distribution: str, rng: np.random.Generator) -> None:
         self.level = level
         self.uniform = distribution == "uniform"
         self._rng = rng
-        self._block: list[float] = []
-        self._i = 0
+        # C-level iterators: a sample costs one call, no Python frame
+        self.draw: Callable[[], float] = (
+            itertools.repeat(0.0).__next__
+            if level == 0.0
+            else itertools.chain.from_iterable(self._blocks()).__next__
+        )
+
+    def _blocks(self) -> Iterator[list[float]]:
+        rng, level = self._rng, self.level
+        while True:
+            raw = (
+                rng.uniform(-1.0, 1.0, _NOISE_BLOCK)
+                if self.uniform
+                else rng.standard_normal(_NOISE_BLOCK)
+            )
+            yield (level * raw).tolist()
 
     def __call__(self) -> float:
-        if self.level == 0.0:
-            return 0.0
-        if self._i >= len(self._block):
-            raw = (
-                self._rng.uniform(-1.0, 1.0, _NOISE_BLOCK)
-                if self.uniform
-                else self._rng.standard_normal(_NOISE_BLOCK)
-            )
-            self._block = (self.level * raw).tolist()
-            self._i = 0
-        n = self._block[self._i]
-        self._i += 1
-        return n
+        return self.draw()
 
 
 class NmtSlave:
@@ -120,8 +130,10 @@ class SensorTwin:
     def __init__(self, name: str, cfg: SensorConfig, noise: NoiseSource) -> None:
         self.name = name
         self.cob_id = cfg.tpdo_cob_id
-        self.scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
-        self._next_noise = noise
+        self.scale = scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
+        # the scale's constants, for LinearScale.to_raw inlined in frame()
+        self._lo, self._cpu, self._top = scale.lo, scale._counts_per_unit, scale.max_count
+        self._next_noise = noise.draw
         self.counter = 0xFF  # the first frame carries counter 0
         self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
 
@@ -129,25 +141,28 @@ class SensorTwin:
         """NMT reset (node or communication): the rolling counter starts again at 0."""
         self.counter = 0xFF
 
-    def measure(self, value: float) -> tuple[int, int]:
-        """(raw counts, status byte) for a true value."""
+    def frame(self, value: float, stamp: float) -> can.Message:
+        """The TPDO for a true value: noise added, quantised as `scale.to_raw` does (clipped
+        at the rails with the over/under-range status), NaN reported as a fault."""
         value += self._next_noise()
         if value != value:  # NaN: a transducer reports a fault, it does not crash
-            return 0, _FAULT
-        raw, clip = self.scale.to_raw(value)
-        return raw, (0 if clip == 0 else _OVER if clip > 0 else _UNDER)
-
-    def frame(self, value: float, stamp: float) -> can.Message:
-        raw, status = self.measure(value)
-        self.counter = next_counter(self.counter)
-        return can.Message(
-            timestamp=stamp,
-            arbitration_id=self.cob_id,
-            data=SENSOR_PDO.pack(raw, status, self.counter),
-            is_extended_id=False,
-        )
+            raw, status = 0, _FAULT
+        else:
+            raw = round((value - self._lo) * self._cpu)  # LinearScale.to_raw, inlined
+            if raw < 0:
+                raw, status = 0, _UNDER
+            elif raw > self._top:
+                raw, status = self._top, _OVER
+            else:
+                status = 0
+        self.counter = counter = (self.counter + 1) & 0xFF  # next_counter
+        return data_frame(self.cob_id, _pack_sensor(raw, status, counter), stamp)
 
 
+_pack_sensor = SENSOR_PDO.pack
+_pack_status = VALVE_STATUS_PDO.pack
+_unpack_setpoint = VALVE_SETPOINT_PDO.unpack
+_SETPOINT_LEN = VALVE_SETPOINT_PDO.size
 _R = int(ControlWord.RESET)
 _FAULT = int(SensorStatus.FAULT)  # plain ints on the hot path (IntFlag ops are Python calls)
 _OVER = int(SensorStatus.OVER_RANGE)
@@ -175,11 +190,12 @@ class ValveAmplifierTwin:
     """
 
     def __init__(self, cfg: ValveConfig, noise: NoiseSource | None = None) -> None:
-        self._noise = noise
+        self._noise = noise.draw if noise is not None else None
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
         self.emcy_cob_id = EMCY_BASE + cfg.node_id
         self.scale = CurrentScale(cfg.rated_current_ma)
+        self._rated_ma = self.scale.rated_ma  # for CurrentScale's conversions, inlined
         self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
         self.hold_setpoint_ma = 0.0  # HOLD's null current
         self.trip_current_ma: float | None = None  # internal over-current trip, off by default
@@ -220,11 +236,10 @@ class ValveAmplifierTwin:
 
     # -- the wire -------------------------------------------------------------------------
     def on_setpoint(self, data: bytes | bytearray) -> None:
-        decoded = decode_setpoint(data)
-        if decoded is None:
+        if len(data) != _SETPOINT_LEN:  # decode_setpoint, inlined
             self.malformed += 1
             return
-        cw, sp = decoded
+        cw, sp = _unpack_setpoint(data)
         self.control_word, self.setpoint_raw = cw, sp
         r = bool(cw & _R)
         rising = r and not self._r_prev
@@ -236,7 +251,7 @@ class ValveAmplifierTwin:
             return
         state = self.state = CONTROL_TARGET[cw & 0x7]
         if state is _ACTIVE:
-            current = self.scale.to_ma(sp)
+            current = sp * self._rated_ma / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
             if self._noise is not None:
                 current += self._noise()  # input noise on the torque-motor current
             trip = self.trip_current_ma
@@ -250,14 +265,11 @@ class ValveAmplifierTwin:
             self.current_ma = 0.0
 
     def status_frame(self, stamp: float) -> can.Message:
-        self.counter = next_counter(self.counter)
+        self.counter = counter = (self.counter + 1) & 0xFF  # next_counter
         status_word = _STATUS_WORD[self.state] | (self.control_word & _R)
-        return can.Message(
-            timestamp=stamp,
-            arbitration_id=self.cob_id,
-            data=encode_valve_status(status_word, self.scale.to_raw(self.current_ma), self.counter),
-            is_extended_id=False,
-        )
+        c = round(self.current_ma * SETPOINT_FULL_SCALE / self._rated_ma)  # to_raw, inlined
+        actual = INT16_MIN if c < INT16_MIN else INT16_MAX if c > INT16_MAX else c
+        return data_frame(self.cob_id, _pack_status(status_word, actual, counter), stamp)
 
     def tick(self) -> None:
         """Once per SYNC, after the status frame: a fault reaction reported once is done."""
