@@ -9,6 +9,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,19 @@ from ehs_bench.safety import SafetyConfig, Supervisor
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
 PREFLIGHT_LOCKSTEP_SYNCS = 3  # lockstep: the twins answer at once; a few SYNCs decide
+# A failed pre-flight names the problems that held over its last this many SYNCs: over a
+# network link a healthy sensor's answer can miss one cycle, and naming it would send the
+# operator after the wrong device (the silent one stays silent throughout).
+PREFLIGHT_PERSISTENT_SYNCS = 50
+
+
+def _persistent(problems: list[tuple[str, str]], recent: deque[set[str]]) -> list[str]:
+    """The texts of the last attempt's problems that every recent attempt had; all of the last
+    attempt's when none held throughout."""
+    always = set.intersection(*recent) if recent else set()
+    return [text for key, text in problems if key in always] or [text for _, text in problems]
+
+
 STOP_FILE_EVERY = 50  # cycles between looks for the stop file
 
 
@@ -126,6 +140,7 @@ class Runner:
         timeout_s = self.supervisor.cfg.preflight_timeout_s
         deadline = time.perf_counter_ns() + round(timeout_s * 1e9)
         drv.nmt(int(NmtCommand.START), 0, stamp=0.0 if lockstep else time.time())
+        recent: deque[set[str]] = deque(maxlen=PREFLIGHT_PERSISTENT_SYNCS)
         for attempt in range(10**9):
             start = time.perf_counter_ns()
             stamp = 0.0 if lockstep else time.time()
@@ -141,10 +156,11 @@ class Runner:
                 drv.write(0.0, int(CW_HOLD), stamp)  # armed; cycle 0 sends ACTIVE
                 return ""
             drv.disable(stamp)
+            recent.append({key for key, _ in problems})
             late = time.perf_counter_ns() > deadline
             if (lockstep and attempt >= PREFLIGHT_LOCKSTEP_SYNCS) or late:
                 waited = f"{attempt + 1} SYNCs" if lockstep else f"{timeout_s:g} s"
-                return f"pre-flight (after {waited}): {'; '.join(problems)}"
+                return f"pre-flight (after {waited}): {'; '.join(_persistent(problems, recent))}"
             if self.stop_reason:
                 return self.stop_reason
             rest = start + period_ns - time.perf_counter_ns()

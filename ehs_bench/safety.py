@@ -226,34 +226,48 @@ class Supervisor:
         self._velocity.reset()
         self.velocity = 0.0
 
-    def preflight(self, drivers: Any) -> list[str]:
-        """What stops the valve from being armed: silent devices, sensors not fresh or out of
-        range, the piston outside the soft limits, no supply pressure, a faulted amplifier."""
+    def preflight(self, drivers: Any) -> list[tuple[str, str]]:
+        """What stops the valve from being armed, as (key, text): silent devices, sensors not
+        fresh or out of range, the piston outside the soft limits, no supply pressure, a
+        faulted amplifier. The key names the problem apart from its values, so a caller can
+        tell a persistent problem from one that came and went."""
         problems = []
         silent = drivers.silent()
         if silent:
-            problems.append(f"no answer to SYNC from {', '.join(silent)}")
+            problems.append(("silent", f"no answer to SYNC from {', '.join(silent)}"))
         for name, c in drivers.sensors.items():
             if name in silent:
                 continue
             if not c.fresh:
-                problems.append(f"{name} not fresh")
+                problems.append((f"stale:{name}", f"{name} not fresh"))
             elif c.status:
-                problems.append(f"{name} status 0x{c.status:02X} (out of range or fault)")
+                problems.append(
+                    (f"status:{name}", f"{name} status 0x{c.status:02X} (out of range or fault)")
+                )
         lvdt = drivers.sensors.get("lvdt")
         s = self.cfg.stroke
         if s is not None and lvdt is not None and lvdt.fresh:
             if not s.min_m <= lvdt.value <= s.max_m:
-                problems.append(f"position {lvdt.value * 1e3:.3f} mm outside the soft limits")
+                problems.append(
+                    ("stroke", f"position {lvdt.value * 1e3:.3f} mm outside the soft limits")
+                )
         supply = drivers.sensors.get("pressure_supply")
         if self.cfg.supply_min_pa is not None and supply is not None and supply.fresh:
             if supply.value < self.cfg.supply_min_pa.max:
                 problems.append(
-                    f"supply pressure {supply.value:.4g} Pa below "
-                    f"{self.cfg.supply_min_pa.max:.4g} Pa"
+                    (
+                        "supply",
+                        f"supply pressure {supply.value:.4g} Pa below "
+                        f"{self.cfg.supply_min_pa.max:.4g} Pa",
+                    )
                 )
         if drivers.valve.faulted:
-            problems.append(f"valve amplifier faulted (status 0x{drivers.valve.status_word:04X})")
+            problems.append(
+                (
+                    "valve_fault",
+                    f"valve amplifier faulted (status 0x{drivers.valve.status_word:04X})",
+                )
+            )
         return problems
 
     # -- rules ---------------------------------------------------------------------------

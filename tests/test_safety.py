@@ -164,3 +164,43 @@ def test_consecutive_overruns():
         s.step(k, k * DT, meas(), 0.0, 1.0, drivers(), f, 0.0).end_run for k, f in enumerate(flags)
     ]
     assert ends == [False, False, False, False, False, True]
+
+
+def test_a_failed_preflight_names_what_held_throughout():
+    from collections import deque
+
+    from ehs_bench.loop import _persistent
+
+    last = [("silent", "no answer to SYNC from load_cell"), ("stale:lvdt", "lvdt not fresh")]
+    # the LVDT's answer missed the last cycle only (a late frame over a network link)
+    recent = deque([{"silent"}, {"silent", "stale:lvdt"}, {"silent"}, {k for k, _ in last}])
+    assert _persistent(last, recent) == ["no answer to SYNC from load_cell"]
+    # a sensor that never was fresh is named with the silent one
+    recent = deque([{k for k, _ in last}] * 3)
+    assert _persistent(last, recent) == [t for _, t in last]
+    # nothing held throughout: say everything the last attempt saw rather than nothing
+    recent = deque([{"stale:lvdt"}, {"silent"}])
+    assert _persistent(last, recent) == [t for _, t in last]
+
+
+def test_preflight_keys_name_each_problem_apart_from_its_values():
+    drv = SimpleNamespace(
+        silent=lambda: ["load_cell"],
+        sensors={
+            "load_cell": SimpleNamespace(fresh=False, status=0),
+            "lvdt": SimpleNamespace(fresh=True, status=0, value=0.5),
+            "pressure_a": SimpleNamespace(fresh=False, status=0),
+            "pressure_supply": SimpleNamespace(fresh=True, status=0x02, value=1e6),
+        },
+        valve=SimpleNamespace(faulted=True, status_word=0x88),
+    )
+    cfg = SafetyConfig(stroke={"min_m": -0.05, "max_m": 0.05}, supply_min_pa={"max": 1.5e7})
+    keys = [k for k, _ in Supervisor(cfg, DT, 20.0, ("lvdt",)).preflight(drv)]
+    assert keys == [
+        "silent",
+        "stale:pressure_a",
+        "status:pressure_supply",
+        "stroke",
+        "supply",
+        "valve_fault",
+    ]
