@@ -29,11 +29,8 @@ from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
 SENSOR_KEYS = ("lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell")
-MAX_CATCH_UP_PERIODS = 50
-_ARMED = (
-    ValveState.HOLD,
-    ValveState.ACTIVE,
-)  # realtime: a longer gap between SYNCs is not simulated in full
+MAX_CATCH_UP_PERIODS = 50  # realtime: a longer gap between SYNCs is not simulated in full
+_ARMED = (ValveState.HOLD, ValveState.ACTIVE)  # the plant's clock starts in these states
 _NEVER = sys.maxsize  # no heartbeat due
 _SERVE_POLL_S = 0.05  # realtime: longest wait for a frame before the clock is looked at
 _NMT_COMMANDS = frozenset(int(c) for c in NmtCommand)
