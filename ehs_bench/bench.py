@@ -61,6 +61,18 @@ class Plan:
         return ControlContext(self.period_s, valve.current_limit_ma, self.rig.model)
 
 
+def whole_cycles(duration_s: float, rate_hz: float, where: str) -> int:
+    """The cycles in `duration_s` at `rate_hz`; ConfigError naming `where` unless a positive
+    whole number (a run is whole periods)."""
+    n = duration_s * rate_hz
+    if abs(n - round(n)) > 1e-6 or round(n) < 1:
+        raise ConfigError(
+            f"{where}: {duration_s:g} s is {n:g} cycles at {rate_hz:g} Hz; "
+            "expected a whole number of cycles, at least one"
+        )
+    return round(n)
+
+
 def plan_run(
     experiment: ExperimentConfig,
     experiment_path: Path,
@@ -69,6 +81,7 @@ def plan_run(
     controller: str | None = None,
     out_dir: Path | None = None,
     mode_flag: bool = False,
+    rate_flag: bool = False,
     force_gains: bool = False,
     inject: tuple[str, ...] = (),
     gain_overrides: dict[str, Any] | None = None,
@@ -114,8 +127,9 @@ def plan_run(
             f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
     if experiment.rate_hz > rig.config.max_rate_hz:
+        where = "--rate" if rate_flag else f"{experiment_path}: rate_hz"
         raise ConfigError(
-            f"{experiment_path}: rate_hz: {experiment.rate_hz} exceeds the rig's max_rate_hz "
+            f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
     faults = _faults(experiment, experiment_path, rig, inject)

@@ -263,6 +263,7 @@ def _load_plan(args: argparse.Namespace) -> Any:
         controller=args.controller,
         out_dir=getattr(args, "out", None),
         mode_flag=bool(getattr(args, "mode", None)),
+        rate_flag=args.rate is not None,
         force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
         inject=tuple(getattr(args, "inject", ())),
         gain_overrides=overrides,
@@ -271,6 +272,7 @@ def _load_plan(args: argparse.Namespace) -> Any:
 
 
 def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
+    from ehs_bench.bench import whole_cycles
     from ehs_bench.config import ConfigError
 
     plan = _load_plan(args)
@@ -278,14 +280,10 @@ def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
     duration = exp.duration_s if args.duration is None else args.duration
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
-    n = duration * exp.rate_hz
-    if abs(n - round(n)) > 1e-6 or round(n) < 1:
-        flags = [f for f, v in (("--duration", args.duration), ("--rate", args.rate)) if v]
-        where = " with ".join(flags) or f"{args.experiment}: duration_s"
-        raise ConfigError(
-            f"{where}: {duration:g} s is {n:g} cycles at {exp.rate_hz:g} Hz; "
-            "expected a whole number of cycles, at least one"
-        )
+    where = [f for f, v in (("--duration", args.duration), ("--rate", args.rate)) if v]
+    if args.duration is None:  # the length comes from the file
+        where.append(f"{args.experiment}: duration_s")
+    whole_cycles(duration, exp.rate_hz, " with ".join(where))
     seed = exp.seed if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")

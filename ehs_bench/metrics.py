@@ -10,11 +10,17 @@ def tracking_metrics(
 ) -> dict[str, float]:
     """RMS, max and mean |error| (measured - reference), max |applied current|, saturated share."""
     n = len(error_m)
-    if n == 0:
-        nan = float("nan")
+    if n == 0:  # no cycle ran (a refused pre-flight): nothing to measure, not a zero
         return dict.fromkeys(
-            ("rms_error_m", "max_abs_error_m", "mean_abs_error_m", "max_abs_current_ma"), nan
-        ) | {"saturated_fraction": 0.0}
+            (
+                "rms_error_m",
+                "max_abs_error_m",
+                "mean_abs_error_m",
+                "max_abs_current_ma",
+                "saturated_fraction",
+            ),
+            float("nan"),
+        )
     abs_e = np.abs(error_m)
     return {
         "rms_error_m": float(np.sqrt(np.mean(np.square(error_m)))),

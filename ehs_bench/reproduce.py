@@ -52,7 +52,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # Sensitivity: the DOB (5.8) with other differentiators than the text's forward-Euler one,
     # because that choice alone decides the ripple claims of cases 5-6 (CHAPTER_NOTES).
     DOB_TUSTIN_1000: ("blf_dob", {"dob_cutoff_hz": 1000.0}),
-    DOB_TUSTIN_318: ("blf_dob", {"dob_cutoff_hz": 1000 / math.pi}),
+    DOB_TUSTIN_318: ("blf_dob", {"dob_cutoff_hz": 1000 / math.pi}),  # = the default at 1 kHz
 }
 _DOB_ROWS = (
     "blf_dob",
@@ -239,14 +239,16 @@ def run_case(
     if abs(n - round(n)) > 1e-6:
         raise ConfigError(f"--rate: {rate_hz:g} Hz gives no whole number of cycles in {path}")
     exp = exp.model_copy(update={"rate_hz": float(rate_hz), "mode": "lockstep"})
-    name = controller
-    if controller in VARIANTS:  # a labelled variant: the printed gains with overrides
-        name, overrides = VARIANTS[controller]
-        base = exp.controller.gains if exp.controller.name == name else {}
-        choice = exp.controller.model_copy(update={"name": name, "gains": base | overrides})
-        exp = exp.model_copy(update={"controller": choice})
+    # a labelled variant: the printed gains with its overrides
+    name, overrides = VARIANTS.get(controller, (controller, None))
     plan = plan_run(
-        exp, path, load_rig(rig_path), controller=name, out_dir=out_dir, force_gains=True
+        exp,
+        path,
+        load_rig(rig_path),
+        controller=name,
+        out_dir=out_dir,
+        force_gains=True,
+        gain_overrides=overrides,
     )
     failed = [f"{c.name}: {c.detail}" for c in plan.failed_checks()]
     result, log_path = execute(plan, seed=exp.seed, duration_s=exp.duration_s)

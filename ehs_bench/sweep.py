@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from ehs_bench.bench import Plan, execute, finite, plan_run, summary
+from ehs_bench.bench import Plan, execute, finite, plan_run, summary, whole_cycles
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, describe
 from ehs_bench.metrics import tracking_metrics
 
@@ -96,7 +96,8 @@ def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
                 raise ConfigError(
                     f"--grid {key}: expected numbers, bools, null or lists, got a mapping"
                 )
-            tag = f"{type(v).__name__}:{v!r}"
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            tag = f"number:{float(v)!r}" if number else f"{type(v).__name__}:{v!r}"  # 1 == 1.0
             if tag in seen:
                 raise ConfigError(f"--grid {key}: value {yaml_text(v)} given twice")
             seen.add(tag)
@@ -159,15 +160,6 @@ class Sweep:
     base_args: tuple[str, ...] = ()  # `ehs-bench run` flags every point shares (see run_command)
 
 
-def _whole_cycles(duration_s: float, rate_hz: float, where: str) -> None:
-    n = duration_s * rate_hz
-    if abs(n - round(n)) > 1e-6 or round(n) < 1:
-        raise ConfigError(
-            f"{where}: {duration_s:g} s is {n:g} cycles at {rate_hz:g} Hz; "
-            "expected a whole number of cycles, at least one"
-        )
-
-
 def _label(values: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={_short(v)}" for k, v in values.items())
 
@@ -180,7 +172,9 @@ def _check_special(key: str, values: tuple[Any, ...], rig: Rig) -> None:
         if key == "rate_hz":
             number = isinstance(v, (int, float)) and not isinstance(v, bool)
             if not (number and math.isfinite(v) and v > 0):
-                raise ConfigError(f"--grid rate_hz: expected positive rates in Hz, got {v!r}")
+                raise ConfigError(
+                    f"--grid rate_hz: expected positive rates in Hz, got {yaml_text(v)}"
+                )
             if v > rig.config.max_rate_hz:
                 raise ConfigError(
                     f"--grid rate_hz={_short(v)}: exceeds the rig's max_rate_hz "
@@ -242,6 +236,11 @@ def plan_sweep(
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
     experiment = experiment.model_copy(update={"mode": "lockstep"})
+    for key in SPECIAL:
+        if key in grid:
+            _check_special(key, tuple(grid[key]), rig)
+    if "rate_hz" in grid:  # the file's rate is not run: plan the shared part at a swept one
+        experiment = experiment.model_copy(update={"rate_hz": float(grid["rate_hz"][0])})
 
     # the shared part: controller, --set, the rig's model and max rate, faults
     base = plan_run(
@@ -250,6 +249,7 @@ def plan_sweep(
         rig,
         controller=controller,
         out_dir=out_dir,
+        rate_flag=rate_flag,
         force_gains=True,
         gain_overrides=sets or None,
     )
@@ -259,8 +259,7 @@ def plan_sweep(
     raw_gains = dict(choice.gains) if choice.name == ctl else {}
     for key, values in grid.items():
         if key in SPECIAL:
-            _check_special(key, values, rig)
-            continue
+            continue  # checked above
         for v in values:  # each value on its own: the message names the key
             merged = raw_gains | {key: v}
             try:
@@ -271,10 +270,10 @@ def plan_sweep(
     where_duration = "--duration" if duration_s is not None else f"{experiment_path}: duration_s"
     for rate in grid.get("rate_hz", (experiment.rate_hz,)):
         if "rate_hz" in grid:
-            _whole_cycles(duration, rate, f"--grid rate_hz={_short(rate)} with {where_duration}")
+            whole_cycles(duration, rate, f"--grid rate_hz={_short(rate)} with {where_duration}")
         else:
             flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
-            _whole_cycles(duration, rate, " with ".join(flags) or where_duration)
+            whole_cycles(duration, rate, " with ".join(flags) or where_duration)
 
     points: list[Point] = []
     keys = list(grid)
@@ -459,11 +458,19 @@ class SweepRunner:
         try:
             s = future.result()
         except BrokenProcessPool as exc:
-            outcome = Outcome(point, "error", error=f"the worker process died: {exc}")
+            outcome = Outcome(
+                point,
+                "error",
+                error=f"the worker pool broke (a worker process died; the pool ends every run "
+                f"in it, so this point's log may be unfinished: `replay --salvage`): {exc}",
+            )
         except Exception as exc:  # noqa: BLE001 - one point's failure is that point's row
             outcome = Outcome(point, "error", error=f"{type(exc).__name__}: {exc}")
         else:
-            outcome = Outcome(point, "not run") if s is None else Outcome(point, s["status"], s)
+            if s is None or s["n_cycles"] == 0:  # stopped before its first cycle
+                outcome = Outcome(point, "not run", s)
+            else:
+                outcome = Outcome(point, s["status"], s)
         self._outcomes[point.index] = outcome
         if self.on_done is not None:
             self.on_done(outcome, len(self._outcomes), len(self.sweep.points))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 import re
@@ -475,7 +476,7 @@ def test_rate_flag_sets_the_control_rate(tmp_path: Path, capsys: pytest.CaptureF
         (["--rate", "0"], ["--rate: expected a positive rate"]),
         (["--rate", "nan"], ["--rate: expected a positive rate"]),
         (["--rate", "333"], ["--duration with --rate: 0.2 s is 66.6 cycles at 333 Hz"]),
-        (["--rate", "20000"], ["rate_hz: 20000", "max_rate_hz"]),
+        (["--rate", "20000"], ["--rate: 20000 Hz exceeds the rig's max_rate_hz"]),
     ],
 )
 def test_bad_set_or_rate_is_one_line_and_runs_nothing(
@@ -495,3 +496,26 @@ def test_check_with_set_rejects_eps2_at_4_k2(capsys: pytest.CaptureFixture[str])
     report = _strict_json(capsys.readouterr().out)
     failing = [c["name"] for c in report["checks"] if not c["holds"]]
     assert failing == ["Theorem 5.2: eps2 < 4 k2"]
+
+
+def test_rate_against_the_files_duration_names_both(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = cli.main(["run", str(QUICKSTART), "--rate", "333.3", "--out", str(tmp_path)])
+    _assert_config_error(
+        code,
+        capsys.readouterr().err,
+        "--rate with ",
+        "quickstart.yaml: duration_s: 5 s is 1666.5 cycles",
+    )
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_metrics_of_no_cycle_are_not_a_number() -> None:
+    import numpy as np
+
+    from ehs_bench.metrics import tracking_metrics
+
+    empty = np.array([])
+    m = tracking_metrics(empty, empty, empty.astype(bool))
+    assert set(m) == METRIC_KEYS and all(math.isnan(v) for v in m.values())

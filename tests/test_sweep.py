@@ -231,6 +231,8 @@ def _assert_refused(tmp_path: Path, argv: list[str], *needles: str) -> None:
         (["--grid", "kp=[1,2"], ["--grid kp: cannot read"]),
         (["--grid", "kp={a: 1}"], ["--grid kp: expected numbers"]),
         (["--grid", "kp=1500,1500"], ["--grid kp: value 1500 given twice"]),
+        (["--grid", "kp=1500,1500.0"], ["--grid kp: value 1500.0 given twice"]),  # 1500 == 1500.0
+        (["--grid", "kp=1", "--rate", "20000"], ["--rate: 20000 Hz exceeds", "max_rate_hz"]),
         (["--grid", "kp=1", "--grid", "kp=2"], ["--grid kp: given twice"]),
         (["--grid", "kp=1,2", "--set", "kp=3"], ["--grid kp: also given with --set"]),
         (["--grid", "kp=1", "--set", "kq=3"], ["--set kq: unknown key"]),
@@ -375,3 +377,15 @@ def test_interrupted_sweep_exits_3_and_reports_what_ran(tmp_path: Path, how: str
     while _live_in_group(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _live_in_group(proc.pid) == []  # no orphaned worker or log writer
+
+
+def test_a_swept_rate_replaces_the_files_rate(tmp_path: Path) -> None:
+    # the file's 20 kHz exceeds rig A's max_rate_hz (10 kHz) but is never run: the grid's are
+    exp = tmp_path / "fast.yaml"
+    text = QUICKSTART.read_text().replace("rate_hz: 1000.0", "rate_hz: 20000.0")
+    exp.write_text(text.replace("../rigs/sim_rig_a.yaml", str(RIGS / "sim_rig_a.yaml")))
+    report = _sweep_json(
+        str(exp), "--grid", "rate_hz=1000,2000", "--duration", "0.1", "--out", str(tmp_path / "out")
+    )
+    got = sorted((p["values"]["rate_hz"], p["summary"]["n_cycles"]) for p in report["points"])
+    assert got == [(1000, 100), (2000, 200)]
