@@ -72,27 +72,29 @@ def loop_only(plan, interface: str, capture: _Capture | None = None) -> float:
         rig = type(rig)(rig.config.model_copy(update={"bus": bus_cfg}), rig.path, rig.simulation)
     bus, tbus = open_bus(rig, "lockstep"), open_bus(rig, "lockstep")
     try:
-        limit = rig.config.devices.valve.current_limit_ma
-        target = SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0)
-        ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit))
-        drv = RigDrivers(bus, rig.config.devices, tap=capture.frame if capture else None)
-        runner = Runner(
-            drv,
-            ctl,
-            build_reference(plan.experiment.reference),
-            period_s=plan.period_s,
-            n_slots=plan.experiment.n_cycles,
-            current_limit_ma=limit,
-            pacer=LockstepPacer(),
-            target=target,
-            recorder=capture,
-        )
+        runner = _runner(plan, rig, bus, tbus, capture)
         t = time.perf_counter()
         runner.run()
         return time.perf_counter() - t
     finally:
         bus.shutdown()
         tbus.shutdown()
+
+
+def _runner(plan, rig, bus, tbus, capture: _Capture | None = None) -> Runner:
+    """The quickstart's lockstep loop on the given bus pair, built as the bench builds it."""
+    limit = rig.config.devices.valve.current_limit_ma
+    return Runner(
+        RigDrivers(bus, rig.config.devices, tap=capture.frame if capture else None),
+        plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit)),
+        build_reference(plan.experiment.reference),
+        period_s=plan.period_s,
+        n_slots=plan.experiment.n_cycles,
+        current_limit_ma=limit,
+        pacer=LockstepPacer(),
+        target=SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0),
+        recorder=capture,
+    )
 
 
 def _timed(acc: dict[str, int], key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -127,10 +129,8 @@ def loop_parts(plan) -> tuple[float, dict[str, float]]:
     bus, tbus = open_bus(rig, "lockstep"), open_bus(rig, "lockstep")
     acc: dict[str, int] = {}
     try:
-        limit = rig.config.devices.valve.current_limit_ma
-        target = SimTarget(tbus, rig.config.devices, rig.simulation, plan.period_s, 0)
-        ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, limit))
-        drv = RigDrivers(bus, rig.config.devices)
+        runner = _runner(plan, rig, bus, tbus)
+        target, ctl, drv = runner.target, runner.controller, runner.drivers
         target.plant._step = _timed(acc, "plant", target.plant._step)
         target._on_sync = _timed(acc, "on_sync", target._on_sync)
         target.poll = _timed(acc, "poll", target.poll)
@@ -141,17 +141,7 @@ def loop_parts(plan) -> tuple[float, dict[str, float]]:
             ("write", "write"),
         ):
             setattr(drv, name, _timed(acc, key, getattr(drv, name)))
-        ctl.step = _timed(acc, "controller", ctl.step)
-        runner = Runner(
-            drv,
-            ctl,
-            build_reference(plan.experiment.reference),
-            period_s=plan.period_s,
-            n_slots=plan.experiment.n_cycles,
-            current_limit_ma=limit,
-            pacer=LockstepPacer(),
-            target=target,
-        )
+        ctl.step = _timed(acc, "controller", ctl.step)  # the runner binds these in run()
         runner.supervisor.step = _timed(acc, "supervisor", runner.supervisor.step)
         t = time.perf_counter()
         runner.run()

@@ -304,7 +304,7 @@ class Runner:
                 c_us = (t1 - t0) * 1e-3
                 compute_us.append(c_us)
                 if rec is not None:
-                    log_ns = time.time_ns() if realtime else round(t * 1e9)  # _log_time_ns(t)
+                    log_ns = self._log_time_ns(t)
                     rec.cycle(
                         log_ns,
                         (

@@ -212,7 +212,7 @@ class SimTarget:
                 send(valve.status_frame(stamp))
         valve.tick()
         if not self.realtime:
-            now_ns = round(self._sync_stamp * 1e9)  # _now_ns() in lockstep
+            now_ns = self._now_ns()
             if now_ns >= self._hb_due_ns:
                 self._heartbeats(now_ns, stamp)
 

@@ -190,6 +190,13 @@ class _Backstepping(Controller):
     def _make_observer(self, gains: Any, ctx: ControlContext) -> Any:
         return None
 
+    def _rate(self, filtered: TustinDifferentiator | None, value: float, last: float) -> float:
+        """alpha_i' of a virtual control: Remark 5.3's backward difference over one period (0
+        on the first sample), or the filtered derivative when `alpha_dot_cutoff_hz` is set."""
+        if filtered is not None:
+            return filtered.step(value)
+        return 0.0 if self._first else (value - last) * self._inv_dt
+
     def reset(self) -> None:
         self._vel.reset()
         if self._obs is not None:
@@ -231,23 +238,13 @@ class _Backstepping(Controller):
         else:
             alpha1 = -k1 * z1  # (5.35) alpha1 = -k1 z1
             bar = z1  # (5.35) the CLF cross term z1
-        if self._da1 is not None:
-            alpha1_dot = self._da1.step(alpha1)  # filtered alternative to Remark 5.3
-        elif self._first:
-            alpha1_dot = 0.0
-        else:
-            alpha1_dot = (alpha1 - self._alpha1) * self._inv_dt  # Remark 5.3, backward difference
+        alpha1_dot = self._rate(self._da1, alpha1, self._alpha1)
         z2 = x2 - yd1 - alpha1  # (5.17) z2 = x2 - yd' - alpha1
         f2 = -self._k_m * x1 - self._b_m * x2  # (5.5) f2 = -(k x1 + b x2)/m
         alpha2 = (
             -f2 - self._k2 * z2 - (g2 - 1.0) * yd2 + alpha1_dot - bar - d2_hat
         ) / g2  # (5.17) / (5.35) with d2_hat = 0
-        if self._da2 is not None:
-            alpha2_dot = self._da2.step(alpha2)  # filtered alternative to Remark 5.3
-        elif self._first:
-            alpha2_dot = 0.0
-        else:
-            alpha2_dot = (alpha2 - self._alpha2) * self._inv_dt  # Remark 5.3, backward difference
+        alpha2_dot = self._rate(self._da2, alpha2, self._alpha2)
         z3 = x3 - yd2 - alpha2  # (5.17) z3 = x3 - yd'' - alpha2
         f3 = -self._h1 * x2 - self._h2 * x3  # (5.5) f3 = -h1 x2 - h2 x3
         num = -f3 - d3_hat + yd3 + alpha2_dot - self._k3 * z3 - g2 * z2  # (5.17) bracket of u

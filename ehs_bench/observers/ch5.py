@@ -65,6 +65,12 @@ class _DOB:
         "_p",
         "_m_inv",
         "_h3kv",
+        "_a2",
+        "_b2",
+        "_c2",
+        "_a3",
+        "_b3",
+        "_c3",
         "d2_hat",
         "d3_hat",
     )
@@ -79,6 +85,13 @@ class _DOB:
         self.pressure_floor_pa = pressure_floor_pa
         self._m_inv = 1.0 / model.m
         self._h3kv = model.h3 * model.kv  # h3 of (5.5), per mA
+        self._a2, self._b2, self._c2 = lag_coefficients(dt_s, eps2)  # the exact lag over T
+        self._a3, self._b3, self._c3 = lag_coefficients(dt_s, eps3)
+
+    def _held_flow(self, x3_prev: float, x3: float, u_ma: float) -> float:
+        """g3 u of (5.5) averaged over the period u was held: the trapezoid in x3."""
+        h3kv, Ps, floor = self._h3kv, self._p.Ps, self.pressure_floor_pa
+        return 0.5 * (_flow(h3kv, Ps, x3_prev, u_ma, floor) + _flow(h3kv, Ps, x3, u_ma, floor))
 
 
 class HighGainDOB(_DOB):
@@ -103,12 +116,6 @@ class HighGainDOB(_DOB):
     """
 
     __slots__ = (
-        "_a2",
-        "_b2",
-        "_c2",
-        "_a3",
-        "_b3",
-        "_c3",
         "_started",
         "xi2",
         "xi3",
@@ -126,8 +133,6 @@ class HighGainDOB(_DOB):
         pressure_floor_pa: float = 1.0e5,
     ) -> None:
         super().__init__(model, dt_s, eps2, eps3, pressure_floor_pa)
-        self._a2, self._b2, self._c2 = lag_coefficients(dt_s, eps2)
-        self._a3, self._b3, self._c3 = lag_coefficients(dt_s, eps3)
         self.reset()
 
     def reset(self) -> None:
@@ -149,11 +154,7 @@ class HighGainDOB(_DOB):
             self.xi2 = -x2 / eps2  # (5.10) with d2_hat(0) = 0
             self.xi3 = -x3 / eps3  # (5.10) with d3_hat(0) = 0
         else:
-            floor = self.pressure_floor_pa
-            q = 0.5 * (
-                _flow(self._h3kv, p.Ps, self._x3, u_prev_ma, floor)
-                + _flow(self._h3kv, p.Ps, x3, u_prev_ma, floor)
-            )  # g3 u of (5.11), averaged over the held interval
+            q = self._held_flow(self._x3, x3, u_prev_ma)  # g3 u of (5.11) over the period
             # (5.11) exactly: xi_k = a xi_{k-1} + eps [(1-a) w_{k-1} + c (w_k - w_{k-1})] (FOH)
             self.xi2 = self._a2 * self.xi2 + eps2 * (
                 self._b2 * self._w2 + self._c2 * (w2 - self._w2)
@@ -189,10 +190,6 @@ class DifferentiatingDOB(_DOB):
     """
 
     __slots__ = (
-        "_a2",
-        "_b2",
-        "_a3",
-        "_b3",
         "_dx2",
         "_dx3",
         "_started",
@@ -213,8 +210,6 @@ class DifferentiatingDOB(_DOB):
         pressure_floor_pa: float = 1.0e5,
     ) -> None:
         super().__init__(model, dt_s, eps2, eps3, pressure_floor_pa)
-        self._a2, self._b2, _ = lag_coefficients(dt_s, eps2)
-        self._a3, self._b3, _ = lag_coefficients(dt_s, eps3)
         self._dx2 = TustinDifferentiator(dt_s, cutoff_hz)
         self._dx3 = TustinDifferentiator(dt_s, cutoff_hz)
         self.reset()
@@ -238,11 +233,7 @@ class DifferentiatingDOB(_DOB):
         if not self._started:
             self._started = True
         else:
-            floor = self.pressure_floor_pa
-            q = 0.5 * (
-                _flow(self._h3kv, p.Ps, self._x3, u_prev_ma, floor)
-                + _flow(self._h3kv, p.Ps, x3, u_prev_ma, floor)
-            )  # g3 u over the held interval
+            q = self._held_flow(self._x3, x3, u_prev_ma)  # g3 u over the period
             r2 = x2_dot - 0.5 * (phi2 + self._phi2)  # x2' + (k x1 + b x2 - Ap x3)/m of (5.8)
             r3 = x3_dot - 0.5 * (f3 + self._f3) - q  # x3' + h1 x2 + h2 x3 - g3 u of (5.8)
             self.d2_hat = self._a2 * self.d2_hat + self._b2 * r2  # (5.8), exact for held r2
