@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import platform
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
 from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
+from ehs_bench.version import git_revision
 
 
 @dataclass(frozen=True)
@@ -213,30 +213,6 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _git_revision() -> str:
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if rev.returncode != 0:
-        return "unknown"
-    return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-
-
 def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str, str]]:
     """The MCAP metadata records: resolved config, versions, run parameters."""
     exp = plan.experiment.model_dump(mode="json")
@@ -256,7 +232,7 @@ def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str
             "experiment_path": str(plan.experiment_path),
             "rig_path": str(plan.rig.path),
         },
-        "versions": _versions() | {"git_revision": _git_revision()},
+        "versions": _versions() | {"git_revision": git_revision() or "unknown"},
         "run": {
             "controller": plan.controller_cls.name,
             "rig": plan.rig.config.name,

@@ -14,11 +14,25 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_TRIPPED = 0, 1, 2, 3
+MAX_ERROR_CHARS = 1000  # an error line is cut here
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # usage errors exit 2 with one line, like config
         self.exit(EXIT_CONFIG, f"{self.prog}: error: {message}\n")
+
+
+class _Version(argparse.Action):
+    """--version: the version and, from a checkout, the git revision (git asked only then)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        from ehs_bench.version import version_text
+
+        print(version_text())
+        parser.exit(EXIT_OK)
 
 
 def _tuning_args(p: argparse.ArgumentParser) -> None:
@@ -35,6 +49,7 @@ def _tuning_args(p: argparse.ArgumentParser) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ehs-bench", description=__doc__)
+    p.add_argument("--version", action=_Version, help="print the version (and git revision)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run an experiment on the rig (default: the simulated rig)")
     r.add_argument("experiment", type=Path, help="experiment YAML")
@@ -195,6 +210,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _fail(code: int, message: str) -> int:
     one_line = " ".join(str(message).split())  # the contract: one line on stderr
+    if len(one_line) > MAX_ERROR_CHARS:  # a value quoted whole would flood the terminal
+        one_line = one_line[: MAX_ERROR_CHARS - 3] + "..."
     print(f"ehs-bench: error: {one_line}", file=sys.stderr)
     return code
 

@@ -6,6 +6,7 @@ import difflib
 import math
 import os
 import re
+import reprlib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,6 +104,69 @@ def _no_duplicates(loader: _Loader, node: yaml.MappingNode, deep: bool = False) 
 
 _Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+
+# Aliases let a few hundred bytes of YAML stand for billions of nodes (a "billion laughs"
+# bomb); a config is a few hundred nodes, so a document that expands past this many is refused
+# before anything is built from it.
+MAX_YAML_NODES = 100_000
+
+
+def _expanded_size(root: yaml.Node) -> int:
+    """Nodes in the document once every alias is expanded (the node graph is shared, so this
+    is computed per distinct node, iteratively: deep nesting needs no recursion)."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        elif isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        else:
+            size[key] = 1
+            continue
+        if done:
+            on_path.discard(key)
+            total = 1 + sum(size[id(c)] for c in children)
+            if total > MAX_YAML_NODES:
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    f"aliases expand this to more than {MAX_YAML_NODES} nodes (refused: a "
+                    "config needs far fewer)",
+                    node.start_mark,
+                )
+            size[key] = total
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise yaml.composer.ComposerError(
+                None, None, "an alias refers to a node that contains it", node.start_mark
+            )
+        on_path.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in size)
+    return size[id(root)]
+
+
+def _bounded_single_data(self: _Loader) -> Any:
+    """yaml.load's document, refused before construction if its aliases expand too far."""
+    node = self.get_single_node()
+    if node is None:
+        return None
+    _expanded_size(node)
+    return self.construct_document(node)
+
+
+_Loader.get_single_data = _bounded_single_data  # type: ignore[method-assign]
+
+
+def clip(text: str, limit: int = 200) -> str:
+    """`text` cut to `limit` characters for an error message (a value can be huge)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _one_line(text: str) -> str:
@@ -209,9 +273,14 @@ def _unknown_key(model: type[BaseModel] | None, keys: list[str], data: Any) -> s
     return f"unknown key; expected one of: {', '.join(known)}"
 
 
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxlevel, _SHORT_REPR.maxstring, _SHORT_REPR.maxother = 3, 60, 60
+_SHORT_REPR.maxlist = _SHORT_REPR.maxtuple = _SHORT_REPR.maxdict = 6
+
+
 def _got(value: Any) -> str:
-    text = repr(value)
-    return f" (got {text if len(text) <= 60 else text[:57] + '...'})"
+    """The offending value, short: its repr is built only to a bounded depth and length."""
+    return f" (got {clip(_SHORT_REPR.repr(value), 60)})"
 
 
 def describe(

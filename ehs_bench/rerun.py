@@ -40,6 +40,7 @@ from ehs_bench.config import (
     RigConfig,
     _check_simulation,
     _Loader,
+    clip,
     describe,
     validate,
 )
@@ -75,12 +76,14 @@ def set_value(text: str) -> tuple[str, Any]:
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise ConfigError(f"--set {text}: expected key=value, e.g. --set kp=2000")
+        raise ConfigError(f"--set {clip(text)}: expected key=value, e.g. --set kp=2000")
     try:
         value = yaml.load(raw.strip() or "null", Loader=_Loader)  # noqa: S506 - SafeLoader
     except yaml.YAMLError as exc:
         problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"--set {key}: cannot read {raw!r} as a YAML value: {problem}") from None
+        raise ConfigError(
+            f"--set {clip(key)}: cannot read {clip(repr(raw))} as a YAML value: {problem}"
+        ) from None
     if isinstance(value, dict):
         raise ConfigError(f"--set {key}: expected a number, bool, null or list, got a mapping")
     return key, value

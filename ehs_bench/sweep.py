@@ -37,7 +37,7 @@ import yaml
 from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, execute, finite, plan_run, summary, whole_cycles
-from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, describe
+from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, clip, describe
 from ehs_bench.metrics import tracking_metrics
 
 __all__ = [
@@ -78,7 +78,9 @@ def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
         key, sep, raw = text.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ConfigError(f"--grid {text}: expected KEY=V1,V2,..., e.g. --grid kp=1500,3000")
+            raise ConfigError(
+                f"--grid {clip(text)}: expected KEY=V1,V2,..., e.g. --grid kp=1500,3000"
+            )
         if key in out:
             raise ConfigError(f"--grid {key}: given twice")
         try:
@@ -86,7 +88,8 @@ def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
         except yaml.YAMLError as exc:
             problem = getattr(exc, "problem", None) or str(exc)
             raise ConfigError(
-                f"--grid {key}: cannot read {raw!r} as comma-separated YAML values: {problem}"
+                f"--grid {clip(key)}: cannot read {clip(repr(raw))} as comma-separated YAML "
+                f"values: {problem}"
             ) from None
         if not isinstance(values, list) or not values:
             raise ConfigError(f"--grid {key}: expected at least one value, e.g. {key}=1,2")
