@@ -224,7 +224,7 @@ def test_describe_mapping_expected() -> None:
 
 def test_describe_long_input_is_shortened() -> None:
     msg = _describe(ExperimentConfig, _exp(rig=list(range(100))))
-    assert len(msg) < 120 and msg.endswith("...)")
+    assert len(msg) < 120 and "...]" in msg  # an excerpt of the list, marked as cut
 
 
 def test_whole_cycles_names_duration() -> None:
