@@ -313,10 +313,25 @@ def _num(value: float | None, scale: float = 1.0, fmt: str = ".4f") -> str:
 
 
 def _human(s: dict[str, Any]) -> str:
+    from ehs_bench.safety import trip_text
+
     m, tm = s["metrics"], s["timing"]
-    lines = [
+    head = (
         f"{s['status']}: {s['controller']} on {s['rig']} ({s['mode']}, {s['rate_hz']:g} Hz), "
-        f"{s['n_cycles']} cycles, {s['duration_s']:g} s in {s['wall_s']:.2f} s wall",
+        f"{s['n_cycles']} cycles, {s['duration_s']:g} s in {s['wall_s']:.2f} s wall"
+    )
+    if not s["n_cycles"]:  # stopped before the first control cycle: nothing to measure
+        lines = [head]
+        why = s.get("stop_reason") or "no control cycle ran"
+        lines.append(f"  not started: {why}")
+        if why.startswith("pre-flight"):
+            lines.append("  the valve was never armed (it stayed DISABLED at 0 mA); no metrics")
+        else:
+            lines.append("  stopped before the first control cycle: valve DISABLED at 0 mA")
+        lines.append(f"  log: {s['log']}")
+        return "\n".join(lines)
+    lines = [
+        head,
         f"  error (measured - reference): rms {_num(m['rms_error_m'], 1e3)} mm, "
         f"max {_num(m['max_abs_error_m'], 1e3)} mm, mean {_num(m['mean_abs_error_m'], 1e3)} mm",
     ]
@@ -337,7 +352,7 @@ def _human(s: dict[str, Any]) -> str:
         f"{tm.get('skipped_cycles', 0)}"
     )
     for trip in s["trips"]:
-        lines.append(f"  trip: {trip}")
+        lines.append(f"  {trip_text(trip)}")
     if s.get("stop_reason"):
         lines.append(f"  stopped: {s['stop_reason']}")
     lines.append(f"  log: {s['log']}")

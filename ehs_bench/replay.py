@@ -20,6 +20,7 @@ import numpy as np
 from ehs_bench.bench import finite
 from ehs_bench.logread import LogError, RunLog, read_log
 from ehs_bench.metrics import timing_summary, tracking_metrics
+from ehs_bench.safety import trip_text
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -176,10 +177,7 @@ def human(s: dict[str, Any]) -> str:
     for f in s.get("faults", []):
         lines.append(f"  fault: t = {f.get('t', float('nan')):g} s: {f.get('message', f)}")
     for trip in s["trips"]:
-        lines.append(
-            f"  trip: t = {trip.get('t', float('nan')):g} s: {trip.get('limit')} "
-            f"({trip.get('action')}): {trip.get('reason')}"
-        )
+        lines.append(f"  {trip_text(trip)}")
     if s.get("stop_reason"):
         lines.append(f"  stopped: {s['stop_reason']}")
     if s.get("error"):

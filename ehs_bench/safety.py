@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from math import isfinite
 from typing import Any, Literal
@@ -173,6 +174,26 @@ class Trip:
             "t": self.t,
             "values": self.values,
         }
+
+
+_ACTION_TAKEN = {
+    "warn": "a warning only; the run went on",
+    "hold": "valve to HOLD (null current) for the rest of the run",
+    "stop": "valve DISABLED at 0 mA; the run ended",
+}
+
+
+def trip_text(trip: Mapping[str, Any]) -> str:
+    """A trip (Trip.as_dict) as an operator reads it: when, what fired with its value and
+    limit (the rule's reason states both), and what the bench did."""
+    action = str(trip.get("action", ""))
+    t = trip.get("t")
+    when = f"t = {t:g} s" if isinstance(t, (int, float)) else "t = ?"
+    return (
+        f"{action.upper() or 'TRIP'} at cycle {trip.get('cycle', '?')} ({when}): "
+        f"{trip.get('reason', '?')} [{trip.get('limit', '?')}] -> "
+        f"{_ACTION_TAKEN.get(action, action)}"
+    )
 
 
 @dataclass(slots=True)

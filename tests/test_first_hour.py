@@ -149,3 +149,32 @@ def test_bomb_helper_expands_as_stated() -> None:
     data = yaml.safe_load("\n".join(_bomb(2)))
     assert len(data["x2"]) == 9 and len(data["x2"][0]) == 9 and len(data["x2"][0][0]) == 9
     assert 9**7 > MAX_YAML_NODES
+
+
+# -- the human summary ----------------------------------------------------------------------
+def test_human_summary_states_a_trip_as_a_sentence(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the LVDT's frames stop at t = 1.0 s (cycle 1000); stale 3 cycles: cycles 1000..1002
+    args = ["run", str(QUICKSTART), "--duration", "1.5", "--out", str(tmp_path)]
+    code = cli.main([*args, "--inject", "lvdt_dropout@1.0"])
+    out = capsys.readouterr().out
+    assert code == cli.EXIT_TRIPPED
+    assert "{'" not in out and "n/a" not in out
+    line = next(x for x in out.splitlines() if x.strip().startswith("STOP"))
+    assert line.strip() == (
+        "STOP at cycle 1002 (t = 1.002 s): lvdt: no valid frame for 3 cycles (limit 3) "
+        "[stale:lvdt] -> valve DISABLED at 0 mA; the run ended"
+    )
+
+
+def test_human_summary_of_a_run_refused_in_preflight(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", str(QUICKSTART), "--duration", "1", "--out", str(tmp_path)]
+    code = cli.main([*args, "--inject", "bus_silence@0"])
+    out = capsys.readouterr().out
+    assert code == cli.EXIT_TRIPPED
+    assert "n/a" not in out
+    assert "  not started: pre-flight (after 4 SYNCs): no answer to SYNC from lvdt" in out
+    assert "never armed" in out and "  log: " in out

@@ -83,7 +83,7 @@ def test_replay_table_says_what_the_log_says_about_the_run(runs, capsys):
     assert first.startswith("pi_ff on sim_rig_a (lockstep, 1000 Hz, seed 0): tripped")
     assert f"{run_s['n_cycles']} cycles" in first
     assert f"{run_s['metrics']['rms_error_m'] * 1e3:.4f}" in out
-    assert "trip: t = 0.502 s: stale:lvdt (stop)" in out
+    assert "STOP at cycle 502 (t = 0.502 s): lvdt: no valid frame for 3 cycles" in out
     assert "fault: t = 0.5 s" in out and "logged summary agrees" in out
 
 
