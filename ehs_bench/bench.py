@@ -203,6 +203,18 @@ def open_bus(rig: Rig, mode: str) -> can.BusABC:
         ) from None
 
 
+def close_bus(bus: can.BusABC) -> str:
+    """Shut `bus` down on any exit path; '' or why its own shutdown failed. A bus whose link
+    is already gone (a remote server killed) fails in its shutdown; it is then marked shut
+    down all the same, so its finaliser does not try again and print a traceback."""
+    try:
+        bus.shutdown()
+        return ""
+    except Exception as exc:  # noqa: BLE001 - a dead link must not hide the run's outcome
+        can.BusABC.shutdown(bus)  # the base class's bookkeeping: flag set, periodic tasks off
+        return f"{type(exc).__name__}: {exc}"
+
+
 def _versions() -> dict[str, str]:
     out = {"ehs-bench": __version__, "python": platform.python_version()}
     for dist in ("python-can", "foxglove-sdk", "numpy", "mcap", "pydantic", "pyyaml", "scipy"):
@@ -355,10 +367,7 @@ def execute(
     finally:
         for b in (bus, target_bus):
             if b is not None:
-                try:
-                    b.shutdown()
-                except Exception:  # noqa: BLE001, S110 - a dead link must not hide the cause
-                    pass
+                close_bus(b)
     return result, path
 
 
