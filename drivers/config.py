@@ -44,6 +44,15 @@ class BusConfig(Strict):
         default_factory=dict, description="extra keyword arguments passed to can.Bus"
     )
 
+    @model_validator(mode="after")
+    def _not_own(self) -> BusConfig:
+        if self.options.get("receive_own_messages"):
+            raise ValueError(
+                "options.receive_own_messages: expected false (or absent): the bench would "
+                "take its own frames for a second master's (safety.foreign_master)"
+            )
+        return self
+
 
 class SensorConfig(Strict):
     """A transducer that answers SYNC with one TPDO of raw ADC counts."""
@@ -96,6 +105,14 @@ class ValveConfig(Strict):
         gt=0, description="saturation applied after the controller [mA]"
     )
     heartbeat_ms: int = _heartbeat_ms()
+    heartbeat_consumer_ms: int = Field(
+        default=300,
+        ge=0,
+        le=65535,
+        description="consumer heartbeat time [ms] (CiA 301 0x1016) the amplifier watches the "
+        "master's heartbeat with: none for this long and, with its output enabled, it faults "
+        "(EMCY 0x8130, 0 mA); 0 = off",
+    )
 
     @model_validator(mode="after")
     def _limit(self) -> ValveConfig:
@@ -116,17 +133,50 @@ class ValveConfig(Strict):
         return self.status_cob_id if self.status_cob_id is not None else TPDO1_BASE + self.node_id
 
 
+class MasterConfig(Strict):
+    """The bench as NMT master: its node id and the heartbeat it produces, which the valve
+    amplifier consumes (a bench that dies goes silent, and the amplifier takes its output off)."""
+
+    node_id: int = Field(
+        default=127, ge=1, le=127, description="the bench's node id (heartbeat on 0x700 + node)"
+    )
+    heartbeat_ms: int = Field(
+        default=100,
+        ge=0,
+        le=65535,
+        description="heartbeat producer period [ms], on the frames' clock (simulated time in "
+        "lockstep); 0 = none",
+    )
+
+
 class DevicesConfig(Strict):
     """Everything on the bus: what both the drivers and the simulated twins are built from."""
 
     sync_cob_id: int = Field(default=SYNC_COB_ID, ge=1, le=0x7FF, description="SYNC COB-id")
+    master: MasterConfig = Field(
+        default_factory=MasterConfig, description="the bench's own node: id, heartbeat"
+    )
     valve: ValveConfig
     sensors: SensorsConfig
 
     @model_validator(mode="after")
     def _unique_ids(self) -> DevicesConfig:
+        consumer, producer = self.valve.heartbeat_consumer_ms, self.master.heartbeat_ms
+        if consumer and not consumer > producer:
+            raise ValueError(
+                f"valve.heartbeat_consumer_ms: {consumer} ms must exceed the master's heartbeat "
+                f"period (master.heartbeat_ms {producer} ms"
+                f"{': none is produced' if not producer else ''}), or be 0 (off)"
+            )
         present = self.sensors.present()
-        nodes: dict[int, str] = {self.valve.node_id: "valve.node_id"}
+        nodes: dict[int, str] = {
+            self.master.node_id: "master.node_id",
+            self.valve.node_id: "valve.node_id",
+        }
+        if self.valve.node_id == self.master.node_id:
+            raise ValueError(
+                f"valve.node_id: node id {self.valve.node_id} is already used by master.node_id"
+            )
         for n, s in present.items():
             key = f"sensors.{n}.node_id"
             if s.node_id in nodes:

@@ -17,6 +17,8 @@ Frames (COB-id, direction, payload):
   (+-16384 = +-rated).
 - heartbeat, `0x700 + node`, device -> bench: 1 byte, NMT state (0x00 boot-up, 0x04 stopped,
   0x05 operational, 0x7F pre-operational).
+- master heartbeat, `0x700 + master node`, bench -> devices: 1 byte, 0x05 (operational), every
+  `devices.master.heartbeat_ms` on the frames' clock; the valve amplifier consumes it.
 
 SYNC is 0x080 itself and node ids start at 1, so an EMCY (0x081..0x0FF) never collides with it.
 
@@ -27,11 +29,23 @@ and ignores RPDOs) until an NMT start, and sends a heartbeat with its state ever
 `heartbeat_ms` (0 = none) in every state. EMCY frames go out in pre-operational and operational.
 
 EMCY error codes used here: 0x0000 error reset / no error (sent when a fault is cleared),
-0x2310 continuous over-current (output side), 0x5000 device hardware. The error register
-(CANopen 0x1001) has bit 0 (generic) set with any error, plus bit 1 for a current error (0x2xxx),
-bit 2 voltage (0x3xxx), bit 3 temperature (0x4xxx), bit 4 communication (0x81xx), bit 7
-manufacturer-specific (0xFFxx). Reason codes (`FaultReason`, manufacturer byte 0): 0x00 none,
-0x01 injected by a test, 0x02 internal over-current trip; 0x10..0xFF are free for fault injectors.
+0x2310 continuous over-current (output side), 0x5000 device hardware, 0x8130 life guard or
+heartbeat error (CiA 301: a consumed heartbeat did not come within its consumer time). The
+error register (CANopen 0x1001) has bit 0 (generic) set with any error, plus bit 1 for a
+current error (0x2xxx), bit 2 voltage (0x3xxx), bit 3 temperature (0x4xxx), bit 4 communication
+(0x81xx), bit 7 manufacturer-specific (0xFFxx). Reason codes (`FaultReason`, manufacturer
+byte 0): 0x00 none, 0x01 injected by a test, 0x02 internal over-current trip, 0x03 the master's
+heartbeat lost; 0x10..0xFF are free for fault injectors.
+
+Heartbeat consumer (CiA 301 object 0x1016, on the valve amplifier): the amplifier watches the
+master's heartbeat (`devices.valve.heartbeat_consumer_ms`; 0 = off). Monitoring starts at the
+first master heartbeat received and restarts at the next one after a heartbeat event or an NMT
+reset. When none has come for the consumer time: in HOLD or ACTIVE (output enabled) EMCY
+0x8130 (reason 0x03) and the fault reaction below (FAULT_REACTION, 0 mA, then FAULT_HOLD);
+with the output already off (DISABLED, not operational, a fault state) nothing happens, as
+CiA 402's abort-connection reaction acts only with the drive enabled: a bench that ends its
+run commands DISABLED and then stops its heartbeat, and that is no fault. The NMT state is
+kept (error behaviour 0x1029 = 1, no state change), so the status TPDO still reports the fault.
 
 Valve amplifier device control (CiA 408 style). Control word bits (`ControlWord`): D 0x1, H 0x2,
 A 0x4, R 0x8 (fault reset on a rising edge). Status word: bits 0..3 echo D/H/A/R as the device
@@ -182,6 +196,7 @@ class ErrorRegister(IntFlag):
 EMCY_NO_ERROR = 0x0000  # error reset: the device left its fault state
 EMCY_OVER_CURRENT = 0x2310  # continuous over-current, device output side
 EMCY_DEVICE_HARDWARE = 0x5000  # device hardware
+EMCY_HEARTBEAT = 0x8130  # life guard or heartbeat error: a consumed heartbeat timed out
 
 
 class FaultReason(IntEnum):
@@ -193,6 +208,7 @@ class FaultReason(IntEnum):
     NONE = 0x00
     INJECTED = 0x01  # a test or fault injector raised the fault
     OVER_CURRENT = 0x02  # the amplifier's own over-current trip
+    HEARTBEAT_LOSS = 0x03  # the master's heartbeat did not come within the consumer time
 
 
 class ValveState(IntEnum):

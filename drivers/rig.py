@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -11,11 +12,13 @@ from drivers.config import DevicesConfig
 from drivers.pdo import NodeMonitor, TpdoClient
 from drivers.protocol import (
     CW_DISABLED,
+    HEARTBEAT_BASE,
     NMT_COB_ID,
     ControlWord,
     NmtCommand,
     NmtState,
     data_frame,
+    encode_heartbeat,
     encode_nmt,
     encode_sync,
     next_sync,
@@ -39,6 +42,19 @@ class RigDrivers:
     `nmt()`, after which NMT is the caller's alone. Each device's heartbeats (0x700 + node) and
     EMCY frames (0x080 + node) go to its `NodeMonitor` in `nodes` (the valve's EMCY also to the
     valve client), not to `unexpected_frames`, and never count as late frames.
+
+    It is also a heartbeat producer (`devices.master`): `begin_cycle` sends the master's
+    heartbeat (0x700 + master node id, state 0x05) when one is due on the frames' clock (the
+    cycle stamps: simulated time in lockstep, the wall clock in realtime), the first at the
+    first cycle (pre-flight's), then on the grid first stamp + n x period (a late cycle sends
+    the one it missed, a skipped one is not sent twice). The valve amplifier consumes it.
+
+    A frame received on an id the bench itself transmits (the valve's setpoint RPDO, SYNC, NMT,
+    its own heartbeat) was sent by another node: the buses here do not echo the bench's own
+    frames (python-can `virtual`, `ehs_loopback` and python-can-remote deliver a frame to the
+    other buses of the channel only; the rig file may not set `receive_own_messages`), so
+    it is a second master on the bus. Counted in `foreign_frames` (and by id in
+    `foreign_by_id`); the supervisor's `foreign_master` rule acts on it.
     """
 
     def __init__(
@@ -70,6 +86,24 @@ class RigDrivers:
         for n in self.nodes.values():
             self._node_frames[n.heartbeat_cob_id] = self._heartbeat_handler(n)
             self._node_frames[n.emcy_cob_id] = n.handle_emcy
+        master = devices.master
+        self.heartbeat_cob_id = HEARTBEAT_BASE + master.node_id
+        self._hb_period = master.heartbeat_ms * 1e-3
+        self._hb_data = encode_heartbeat(NmtState.OPERATIONAL)
+        self._hb_first: float | None = None  # the stamp of the first heartbeat (the grid's 0)
+        self._hb_due = -math.inf if self._hb_period > 0 else math.inf  # next heartbeat's stamp
+        self.heartbeats_sent = 0
+        # the ids only the bench sends, and what they are, for the foreign-producer count
+        self.own_ids = {
+            devices.valve.rpdo_cob_id: "valve setpoint",
+            devices.sync_cob_id: "SYNC",
+            NMT_COB_ID: "NMT",
+            self.heartbeat_cob_id: "master heartbeat",
+        }
+        for cob in self.own_ids:
+            self._node_frames[cob] = self._on_foreign
+        self.foreign_frames = 0  # frames received on the bench's own ids: a second master
+        self.foreign_by_id: dict[int, int] = {}
         self._stamp = 0.0  # the last cycle's stamp
         self._sync_counter = 0
         self.unexpected_frames = 0  # ids no client listens to, error frames
@@ -90,7 +124,7 @@ class RigDrivers:
     def begin_cycle(self, stamp: float) -> None:
         """Start a cycle: take frames that arrived after the last cycle's read (late answers:
         their values are kept, but they do not make this cycle fresh), clear the fresh flags,
-        send SYNC."""
+        (NMT start for nodes heard booting,) the master heartbeat if it is due, then SYNC."""
         while (msg := self._recv(0.0)) is not None:
             if self.dispatch(msg):
                 self.late_frames += 1
@@ -99,12 +133,40 @@ class RigDrivers:
         self._stamp = stamp
         if self._to_start:
             self._start_booted(stamp)
+        if stamp >= self._hb_due:
+            self._heartbeat(stamp)
         self._sync_counter = counter = next_sync(self._sync_counter)
         self.send(data_frame(self.sync_cob_id, encode_sync(counter), stamp))
 
+    def _heartbeat(self, stamp: float) -> None:
+        """Send the master heartbeat; the next is due at the first grid instant after `stamp`
+        (less a millionth of a period, so that a stamp k x dt that rounds a hair below the
+        instant n x period still counts as reaching it)."""
+        period = self._hb_period
+        if self._hb_first is None:
+            self._hb_first = stamp
+        first = self._hb_first
+        n = math.floor((stamp - first) / period + 1e-6) + 1
+        self._hb_due = first + (n - 1e-6) * period
+        self.heartbeats_sent += 1
+        self.send(data_frame(self.heartbeat_cob_id, self._hb_data, stamp))
+
+    def _on_foreign(self, msg: can.Message) -> None:
+        cob = msg.arbitration_id
+        self.foreign_frames += 1
+        self.foreign_by_id[cob] = self.foreign_by_id.get(cob, 0) + 1
+
+    def foreign_summary(self) -> str:
+        """The foreign frames received, by id: '2 frames on 0x201 (valve setpoint)'."""
+        return ", ".join(
+            f"{n} frame{'s' if n > 1 else ''} on 0x{cob:03X} ({self.own_ids[cob]})"
+            for cob, n in self.foreign_by_id.items()
+        )
+
     def dispatch(self, msg: can.Message) -> bool:
         """Hand a received frame to its client; False for a node's heartbeat or EMCY (which
-        is not an answer to a SYNC), True for anything else."""
+        is not an answer to a SYNC) and for a frame on one of the bench's own ids (counted in
+        `foreign_frames`), True for anything else."""
         if self.tap is not None:
             self.tap(msg, False)
         if msg.is_error_frame or msg.is_extended_id:
@@ -252,6 +314,8 @@ class RigDrivers:
             name: c.counters() | nodes[name].counters() for name, c in self.sensors.items()
         }
         out["valve"] = self.valve.counters() | nodes["valve"].counters()
+        out["heartbeats_sent"] = self.heartbeats_sent
+        out["foreign_frames"] = self.foreign_frames
         out["unexpected_frames"] = self.unexpected_frames
         out["late_frames"] = self.late_frames
         out["tx_errors"] = self.tx_errors

@@ -51,6 +51,13 @@ class SimTarget:
     time t = k x period has reached the next heartbeat instant; the instants are boot time +
     n x heartbeat_ms, so a run is reproducible) and the wall clock in realtime (from the serving
     thread). Frame timestamps: simulated time in lockstep, time.time() in realtime.
+
+    The valve twin consumes the master's heartbeat (devices.master.node_id, the valve's
+    heartbeat_consumer_ms): a heartbeat's arrival counts at its timestamp in lockstep (the
+    bench's cycle time) and on the wall clock in realtime; the consumer time is checked with
+    the heartbeats (after a SYNC's answer in lockstep; in realtime the serving thread wakes for
+    it, frames or not), so a bench that goes silent with the valve enabled faults it
+    (ValveAmplifierTwin.check_master) within the consumer time.
     """
 
     def __init__(
@@ -93,12 +100,17 @@ class SimTarget:
             name: SensorTwin(name, cfg, source(getattr(noise, name), ss))
             for (name, cfg), ss in zip(present.items(), streams[:-1], strict=True)
         }
-        self.valve = ValveAmplifierTwin(devices.valve, source(noise.valve_current, streams[-1]))
+        self.valve = ValveAmplifierTwin(
+            devices.valve, source(noise.valve_current, streams[-1]), devices.master.node_id
+        )
+        consumer = self.valve.consumer
+        self._master_hb_cob = consumer.cob_id if consumer is not None else -1
         self.twins: list[SensorTwin | ValveAmplifierTwin] = [*self.sensors.values(), self.valve]
         self._pdo_sensors: list[tuple[str, SensorTwin]] = []  # the operational sensors
         self._pdo_slots: list[tuple[int, SensorTwin]] = []  # the same, by SENSOR_KEYS index
         self._valve_pdo = False  # the valve is operational
         self._hb_due_ns = _NEVER  # the earliest heartbeat instant of any twin
+        self._due_ns = _NEVER  # the earliest of that and the heartbeat consumer's deadline
         self._sync_stamp = 0.0
         self._pending_faults: deque[tuple[int, int]] = deque()  # realtime: injected, not applied
         self._synced = False
@@ -165,6 +177,10 @@ class SimTarget:
                 self.ignored_rpdos += 1
         elif cob == NMT_COB_ID:
             self._on_nmt(msg.data)
+        elif cob == self._master_hb_cob:
+            now_ns = self._now_ns() if self.realtime else round(msg.timestamp * 1e9)
+            valve.on_master_heartbeat(msg.data, now_ns)
+            self._update_due()
         else:
             self.ignored_frames += 1
         if valve.outbox:
@@ -213,8 +229,8 @@ class SimTarget:
         valve.tick()
         if not self.realtime:
             now_ns = self._now_ns()
-            if now_ns >= self._hb_due_ns:
-                self._heartbeats(now_ns, stamp)
+            if now_ns >= self._due_ns:
+                self._timers(now_ns, stamp)
 
     def take_events(self) -> list[dict[str, Any]]:
         """Injected faults that started or ended since the last call, for the run's log."""
@@ -318,6 +334,24 @@ class SimTarget:
             (t.nmt.next_heartbeat_ns for t in self.twins if t.nmt.next_heartbeat_ns >= 0),
             default=_NEVER,
         )
+        self._update_due()
+
+    def _update_due(self) -> None:
+        consumer = self.valve.consumer
+        deadline = consumer.deadline_ns if consumer is not None else -1
+        hb = self._hb_due_ns
+        self._due_ns = deadline if 0 <= deadline < hb else hb
+
+    def _timers(self, now_ns: int, stamp: float) -> None:
+        """What is due at `now_ns`: the twins' heartbeats, the master's heartbeat consumer."""
+        if now_ns >= self._hb_due_ns:
+            self._heartbeats(now_ns, stamp)
+        valve = self.valve
+        if valve.consumer is not None:
+            valve.check_master(now_ns)
+            if valve.outbox:
+                self._flush()
+        self._update_due()
 
     def _heartbeats(self, now_ns: int, stamp: float) -> None:
         due = _NEVER
@@ -381,12 +415,12 @@ class SimTarget:
         while not self._stop.is_set():
             try:
                 now_ns = time.perf_counter_ns() - self._t0_ns
-                if now_ns >= self._hb_due_ns:
-                    self._heartbeats(now_ns, time.time())
+                if now_ns >= self._due_ns:
+                    self._timers(now_ns, time.time())
                 while faults:
                     self.valve.inject_fault(*faults.popleft())
                     self._flush()
-                wait = min(_SERVE_POLL_S, max(0.0, (self._hb_due_ns - now_ns) * 1e-9))
+                wait = min(_SERVE_POLL_S, max(0.0, (self._due_ns - now_ns) * 1e-9))
                 try:
                     msg = recv(wait)
                 except can.CanError:

@@ -19,6 +19,7 @@ from drivers.protocol import (
     CONTROL_TARGET,
     EMCY_BASE,
     EMCY_DEVICE_HARDWARE,
+    EMCY_HEARTBEAT,
     EMCY_NO_ERROR,
     EMCY_OVER_CURRENT,
     FAULT_STATES,
@@ -124,6 +125,45 @@ class NmtSlave:
         return True
 
 
+class HeartbeatConsumer:
+    """One entry of CiA 301 object 0x1016: watches one producer's heartbeat (times in integer
+    nanoseconds, on the caller's clock, as NmtSlave).
+
+    Monitoring starts at the first heartbeat received; `expired` is true (once) when none came
+    for `time_ms`, and monitoring then stops until the next heartbeat, as CiA 301 has it. An
+    NMT reset (`reset`) stops it too. time_ms 0: off, never expires.
+    """
+
+    def __init__(self, node_id: int, time_ms: int) -> None:
+        self.node_id = node_id
+        self.cob_id = HEARTBEAT_BASE + node_id
+        self.time_ns = time_ms * 1_000_000
+        self.deadline_ns = -1  # -1: not monitoring
+        self.heartbeats = 0
+        self.malformed = 0
+        self.events = 0  # heartbeat events: the producer went silent
+
+    def on_heartbeat(self, data: bytes | bytearray, now_ns: int) -> None:
+        if len(data) != 1:
+            self.malformed += 1
+            return
+        self.heartbeats += 1
+        if self.time_ns:
+            self.deadline_ns = now_ns + self.time_ns
+
+    def expired(self, now_ns: int) -> bool:
+        """True (once) when the consumer time has passed since the last heartbeat."""
+        d = self.deadline_ns
+        if d < 0 or now_ns < d:
+            return False
+        self.deadline_ns = -1
+        self.events += 1
+        return True
+
+    def reset(self) -> None:
+        self.deadline_ns = -1
+
+
 class SensorTwin:
     """A transducer: samples a true SI value, adds Gaussian noise, quantises to ADC counts."""
 
@@ -185,11 +225,27 @@ class ValveAmplifierTwin:
     Frames the twin raises itself (EMCY) wait in `outbox` as (COB-id, payload) until the target
     sends them; a twin in NMT STOPPED sends no EMCY (CANopen), so they are dropped then.
 
+    The output stage saturates at the rated current, as a real amplifier's does: a setpoint
+    beyond it (INT16 reaches 2 x rated) applies, and reports as actual current, +-rated
+    (counted in `saturations`).
+
+    With `master_node_id` and the config's heartbeat_consumer_ms it consumes the master's
+    heartbeat (`consumer`, CiA 301 0x1016): `on_master_heartbeat` as one arrives,
+    `check_master` on the target's clock; a master that goes silent with the output enabled
+    (HOLD or ACTIVE) raises EMCY 0x8130 (reason HEARTBEAT_LOSS) and the fault reaction. With the
+    output off (DISABLED, a fault state) it does nothing: that is how a run ends (DISABLED, then
+    the bench stops), and a later run's first heartbeat re-arms the monitoring.
+
     For fault injection: `inject_fault(code, reason)`; `trip_current_ma` (None = off) arms an
     internal over-current trip on the commanded current (EMCY 0x2310, reason OVER_CURRENT).
     """
 
-    def __init__(self, cfg: ValveConfig, noise: NoiseSource | None = None) -> None:
+    def __init__(
+        self,
+        cfg: ValveConfig,
+        noise: NoiseSource | None = None,
+        master_node_id: int | None = None,
+    ) -> None:
         self._noise = noise.draw if noise is not None else None
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
@@ -197,6 +253,12 @@ class ValveAmplifierTwin:
         self.scale = CurrentScale(cfg.rated_current_ma)
         self._rated_ma = self.scale.rated_ma  # for CurrentScale's conversions, inlined
         self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
+        self.consumer = (
+            HeartbeatConsumer(master_node_id, cfg.heartbeat_consumer_ms)
+            if master_node_id is not None and cfg.heartbeat_consumer_ms
+            else None
+        )
+        self.saturations = 0  # setpoints beyond the rated current, applied as +-rated
         self.hold_setpoint_ma = 0.0  # HOLD's null current
         self.trip_current_ma: float | None = None  # internal over-current trip, off by default
         self.outbox: list[tuple[int, bytes]] = []
@@ -221,8 +283,11 @@ class ValveAmplifierTwin:
         self.state = ValveState.DISABLED
 
     def reset_communication(self) -> None:
-        """NMT reset (node or communication): the rolling counter starts again at 0."""
+        """NMT reset (node or communication): the rolling counter starts again at 0, the
+        heartbeat consumer waits for the master's next heartbeat."""
         self.counter = 0xFF
+        if self.consumer is not None:
+            self.consumer.reset()
 
     @property
     def faulted(self) -> bool:
@@ -258,6 +323,10 @@ class ValveAmplifierTwin:
             if trip is not None and (current > trip or current < -trip):
                 self.inject_fault(EMCY_OVER_CURRENT, FaultReason.OVER_CURRENT)
                 return
+            rated = self._rated_ma
+            if current > rated or current < -rated:  # the output stage saturates
+                current = rated if current > 0 else -rated
+                self.saturations += 1
             self.current_ma = current
         elif state is _HOLD:
             self.current_ma = self.hold_setpoint_ma
@@ -276,6 +345,18 @@ class ValveAmplifierTwin:
         if self.state is _FAULT_REACTION:
             self.state = self._fault_target
             self.current_ma = self.hold_setpoint_ma if self.state is ValveState.FAULT_HOLD else 0.0
+
+    # -- the master's heartbeat ------------------------------------------------------------
+    def on_master_heartbeat(self, data: bytes | bytearray, now_ns: int) -> None:
+        """A heartbeat from the master (only called with a consumer)."""
+        self.consumer.on_heartbeat(data, now_ns)
+
+    def check_master(self, now_ns: int) -> None:
+        """At `now_ns` on the target's clock: a master silent for the consumer time, with the
+        output enabled, is a fault (EMCY 0x8130 queued, FAULT_REACTION, 0 mA)."""
+        consumer = self.consumer
+        if consumer is not None and consumer.expired(now_ns) and self.state in (_HOLD, _ACTIVE):
+            self.inject_fault(EMCY_HEARTBEAT, FaultReason.HEARTBEAT_LOSS)
 
     # -- faults ---------------------------------------------------------------------------
     def inject_fault(

@@ -49,8 +49,9 @@ def test_quickstart_log_has_every_cycle_frames_schemas_and_metadata(tmp_path):
     # and the NMT frames: the 6 nodes' boot-ups (taken before the first SYNC), the bench's one
     # NMT start for all of them, and a heartbeat from each node every 100 ms of simulated time
     # at the SYNCs of t = 0.1 .. 4.9 s (49 each; no SYNC at t = 5.0 s); and the pre-flight
-    # cycle that arms the valve: its SYNC, the 6 answers, and the HOLD setpoint
-    assert counts["/can/frames"] == 8 * 5000 + 1 + 6 + 1 + 6 * 49 + 8
+    # cycle that arms the valve: its SYNC, the 6 answers, and the HOLD setpoint; and the
+    # bench's own heartbeat every 100 ms, from the pre-flight's first SYNC (t = 0) to t = 4.9 s
+    assert counts["/can/frames"] == 8 * 5000 + 1 + 6 + 1 + 6 * 49 + 8 + 50
     assert counts["/bench/events"] >= 2
     for ch in mcap_summary.channels.values():
         schema = mcap_summary.schemas[ch.schema_id]

@@ -156,8 +156,9 @@ def test_send_errors_are_counted(devices):
     drv.begin_cycle(0.0)
     drv.write(1.0, int(CW_ACTIVE), 0.0)
     drv.drain()
-    # SYNC and setpoint fail to send; the reads before SYNC and in drain() fail to receive
-    assert drv.tx_errors == 2 and drv.rx_errors == 2
+    # the master heartbeat, SYNC and setpoint fail to send; the reads before SYNC and in
+    # drain() fail to receive
+    assert drv.tx_errors == 3 and drv.rx_errors == 2
     bus.shutdown()
 
 

@@ -243,9 +243,11 @@ def test_drivers_start_the_nodes_they_hear_boot_with_one_nmt_frame(devices, benc
     b = bench(devices)
     b.cycle()
     tx = [m for m, sent in b.frames if sent]
-    # boot-ups taken before the first SYNC, then one NMT start for all, then SYNC, setpoint
-    assert [(m.arbitration_id, bytes(m.data)) for m in tx[:2]] == [
+    # boot-ups taken before the first SYNC, then one NMT start for all, the bench's own
+    # heartbeat (node 127, operational), then SYNC, setpoint
+    assert [(m.arbitration_id, bytes(m.data)) for m in tx[:3]] == [
         (0x000, b"\x01\x00"),
+        (0x77F, b"\x05"),
         (0x080, b"\x01"),
     ]
     assert [m for m, sent in b.frames[:6]] == b.rx()[:6] and not any(s for _, s in b.frames[:6])
