@@ -162,7 +162,7 @@ class DevicesConfig(Strict):
     @model_validator(mode="after")
     def _unique_ids(self) -> DevicesConfig:
         consumer, producer = self.valve.heartbeat_consumer_ms, self.master.heartbeat_ms
-        if consumer and not consumer > producer:
+        if consumer and (not producer or consumer <= producer):
             raise ValueError(
                 f"valve.heartbeat_consumer_ms: {consumer} ms must exceed the master's heartbeat "
                 f"period (master.heartbeat_ms {producer} ms"

@@ -126,6 +126,12 @@ class SafetyConfig(Strict):
         default_factory=lambda: CountLimit(cycles=1),
         description="the amplifier reports a fault (status word fault bit or EMCY)",
     )
+    foreign_master: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=1),
+        description="a frame on an id only the bench sends (valve setpoint, SYNC, NMT, its "
+        "heartbeat) came in this many consecutive cycles: a second master on the bus; in "
+        "pre-flight one such frame refuses the run",
+    )
     heartbeat_timeout_s: float | None = Field(
         default=None, gt=0, description="a device's heartbeat older than this trips [s]"
     )
@@ -221,6 +227,8 @@ class Supervisor:
         # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
         self._need_keys = tuple((n, f"stale:{n}", f"wire:{n}") for n in self.needs)
         self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
+        self._foreign_seen = 0  # the drivers' foreign_frames at the last cycle
+        self._foreign_n = 0  # consecutive cycles in which foreign frames came
         self._u_last = 0.0
         self._x_last = math.nan
         self._velocity.reset()
@@ -261,6 +269,15 @@ class Supervisor:
                         f"{self.cfg.supply_min_pa.max:.4g} Pa",
                     )
                 )
+        foreign = getattr(drivers, "foreign_frames", 0)
+        if foreign:
+            problems.append(
+                (
+                    "foreign_master",
+                    f"a second master on the bus: {drivers.foreign_summary()} "
+                    "the bench did not send",
+                )
+            )
         if drivers.valve.faulted:
             problems.append(
                 (
@@ -357,6 +374,23 @@ class Supervisor:
                     f"{', EMCY' if getattr(valve, 'emcy_count', 0) else ''})",
                     cfg.valve_fault.action,
                     {"status_word": valve.status_word},
+                )
+            )
+        # a second master: frames on the ids only the bench sends (RigDrivers.foreign_frames)
+        foreign = getattr(drivers, "foreign_frames", 0)
+        if foreign != self._foreign_seen:
+            self._foreign_seen = foreign
+            self._foreign_n += 1
+        elif self._foreign_n:
+            self._foreign_n = 0
+        if self._foreign_n >= cfg.foreign_master.cycles:
+            fire(
+                (
+                    "foreign_master",
+                    f"a second master on the bus: {drivers.foreign_summary()} the bench did "
+                    "not send",
+                    cfg.foreign_master.action,
+                    {"foreign_frames": foreign},
                 )
             )
         timeout = cfg.heartbeat_timeout_s

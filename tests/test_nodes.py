@@ -657,3 +657,148 @@ def test_unknown_nmt_commands_and_other_nodes_ids_change_nothing(devices, bench)
     b.cycle()
     assert b.target.ignored_frames == ignored + 2 and b.target.nmt_commands == 1
     assert all(t.nmt.state is NmtState.PRE_OPERATIONAL for t in b.target.twins)
+
+
+# -- the master's heartbeat: producer (drivers), consumer (the valve twin) -------------------
+
+
+def no_master_heartbeat(devices: DevicesConfig) -> DevicesConfig:
+    """`devices` whose bench produces no heartbeat of its own (the test sends them by hand)."""
+    master = devices.master.model_copy(update={"heartbeat_ms": 0})
+    return devices.model_copy(update={"master": master})
+
+
+def master_beat(b: Bench) -> None:
+    """One master heartbeat (node 127, operational) at the bench's time, before its SYNC."""
+    b.drv.send(p.data_frame(0x77F, b"\x05", b.t))
+
+
+def test_the_presets_state_a_master_heartbeat_and_the_valves_consumer_time(devices):
+    # producer 100 ms, consumer 300 ms: two lost or late heartbeats (a stalled VM, a busy
+    # link) do not fault the valve; a dead bench's valve is off 0.3 s after its last beat
+    assert devices.master.node_id == 127 and devices.master.heartbeat_ms == 100
+    assert devices.valve.heartbeat_consumer_ms == 300
+    assert ValveAmplifierTwin(devices.valve, None, 127).consumer.cob_id == 0x77F
+    assert ValveAmplifierTwin(devices.valve).consumer is None  # no master named: off
+
+
+def test_drivers_send_the_master_heartbeat_every_period_of_the_frames_clock(devices, bench):
+    b = bench(devices)
+    for _ in range(1000):
+        b.cycle()
+    beats = [m for m, tx in b.frames if tx and m.arbitration_id == 0x77F]
+    assert [round(m.timestamp, 9) for m in beats] == [k / 10 for k in range(10)]
+    assert all(bytes(m.data) == b"\x05" for m in beats)
+    assert b.drv.counters()["heartbeats_sent"] == 10
+    assert b.target.valve.consumer.heartbeats == 10 and not b.target.valve.faulted
+    # at 250 Hz the instants k x 100 ms fall on cycles 25 k; a late cycle sends the one it
+    # missed once, a skipped instant is not sent twice
+    drv = RigDrivers(can.Bus(interface="ehs_loopback", channel="hb-grid"), devices)
+    for stamp in (0.0, 0.004, 0.1, 0.104, 0.35, 0.36, 0.4):
+        drv.begin_cycle(stamp)
+    assert drv.heartbeats_sent == 4  # at 0.0, 0.1, 0.35 (for 0.3; 0.2 is skipped), 0.4
+    drv.bus.shutdown()
+
+
+def test_a_silent_master_faults_the_enabled_valve_within_the_consumer_time(devices, bench):
+    b = bench(devices, no_master_heartbeat(devices))
+    valve = b.target.valve
+    seen = []
+    for k in range(700):
+        if k <= 200 and k % 100 == 0:
+            master_beat(b)  # at t = 0, 0.1, 0.2 s, then the master goes silent
+        b.cycle(5.0)
+        seen.append((round(b.t - b.dt, 3), valve.state, valve.current_ma))
+    # CiA 301: no heartbeat within the consumer time (0.3 s after the last, at 0.2 s) is an
+    # event: at the check at t = 0.5 s, not one SYNC earlier
+    before = [(t, s, i) for t, s, i in seen if t < 0.5]
+    assert all(s is S.ACTIVE and i == pytest.approx(5.0, abs=2e-3) for _, s, i in before)
+    after = [(t, s, i) for t, s, i in seen if t >= 0.5]
+    assert after[0][1] is S.FAULT_REACTION and all(i == 0.0 for _, _, i in after)
+    assert all(s is S.FAULT_HOLD for _, s, _ in after[1:])  # ACTIVE setpoints ignored
+    emcy = b.drv.valve.last_emcy
+    assert (emcy.code, emcy.reason, emcy.time) == (0x8130, 0x03, 0.5)
+    assert emcy.register == 0x11  # generic + communication
+    assert b.drv.valve.emcy_count == 1 and b.drv.valve.faulted
+    statuses = [m for m in b.rx() if m.arbitration_id == 0x181]
+    state_at = {round(m.timestamp, 3): p.valve_state(m.data[0] | m.data[1] << 8) for m in statuses}
+    assert state_at[0.5] is S.ACTIVE and state_at[0.501] is S.FAULT_REACTION
+    assert state_at[0.502] is S.FAULT_HOLD
+
+
+def test_a_silent_master_with_the_valve_disabled_is_no_fault_and_a_new_beat_rearms(devices, bench):
+    b = bench(devices, no_master_heartbeat(devices))
+    valve = b.target.valve
+    master_beat(b)
+    for _ in range(1000):  # the end of a run: DISABLED, then the bench goes silent
+        b.cycle(0.0, int(CW_DISABLED))
+    assert valve.state is S.DISABLED and valve.consumer.events == 1
+    assert valve.outbox == [] and b.drv.valve.emcy_count == 0 and not b.drv.valve.faulted
+    for _ in range(1000):  # a consumer that has fired waits for the next heartbeat
+        b.cycle(3.0)
+    assert valve.state is S.ACTIVE and valve.consumer.events == 1
+    master_beat(b)  # the next run's first heartbeat, at t = 2.0 s, re-arms the monitoring
+    for _ in range(300):
+        b.cycle(3.0)
+    assert valve.state is S.ACTIVE
+    b.cycle(3.0)
+    assert valve.state is S.FAULT_REACTION and valve.current_ma == 0.0
+    assert b.drv.valve.last_emcy.code == 0x8130
+    b.target.reset()  # sim-serve's restart after a silence: a fresh amplifier
+    assert valve.state is S.DISABLED and not valve.faulted
+
+
+def test_an_nmt_reset_stops_the_heartbeat_monitoring(devices, bench):
+    b = bench(devices, no_master_heartbeat(devices))
+    master_beat(b)
+    b.cycle(2.0)
+    b.drv.nmt(NmtCommand.RESET_COMMUNICATION, devices.valve.node_id)
+    b.drv.nmt(NmtCommand.START, devices.valve.node_id)
+    for _ in range(600):
+        b.cycle(2.0)
+    assert b.target.valve.state is S.ACTIVE and b.target.valve.consumer.events == 0
+
+
+def test_the_amplifier_saturates_at_its_rated_current(devices):
+    tw = twin(devices)
+    rated = devices.valve.rated_current_ma  # 20 mA at setpoint 16384; INT16 reaches 2x
+    for raw, applied in ((32767, rated), (-32768, -rated), (20000, rated), (16384, rated)):
+        tw.on_setpoint(p.encode_setpoint(D | H | A, raw))
+        assert tw.current_ma == applied
+        assert p.decode_valve_status(tw.status_frame(0.0).data)[1] == (16384 if raw > 0 else -16384)
+    assert tw.saturations == 3
+    tw.on_setpoint(p.encode_setpoint(D | H | A, -8192))
+    assert tw.current_ma == -rated / 2
+
+
+@pytest.mark.parametrize("interface", ["ehs_loopback", "virtual"])
+def test_the_bench_counts_frames_on_its_own_ids_from_another_node(devices, interface):
+    channel = f"foreign-{next(_channels)}"
+    bench_bus = can.Bus(interface=interface, channel=channel)
+    other = can.Bus(interface=interface, channel=channel)
+    try:
+        drv = RigDrivers(bench_bus, devices)
+        for k in range(300):  # its own heartbeats, SYNCs, setpoints and NMT are not echoed
+            drv.begin_cycle(k * 1e-3)
+            drv.write(1.0, int(CW_ACTIVE), k * 1e-3)
+            if k == 0:
+                drv.nmt(NmtCommand.START)
+        drv.drain()
+        assert drv.foreign_frames == 0 and drv.unexpected_frames == 0
+        for cob, data in [
+            (0x201, b"\x07\x00\xff\x7f"),
+            (0x080, b"\x01"),
+            (0x000, b"\x01\x00"),
+            (0x77F, b"\x05"),
+            (0x201, b"\x07\x00\x00\x00"),
+        ]:
+            other.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+        time.sleep(0.05)
+        drv.begin_cycle(0.3)
+        assert drv.foreign_frames == 5 and drv.late_frames == 0
+        assert drv.foreign_by_id == {0x201: 2, 0x080: 1, 0x000: 1, 0x77F: 1}
+        assert drv.unexpected_frames == 0 and drv.counters()["foreign_frames"] == 5
+        assert drv.foreign_summary().startswith("2 frames on 0x201 (valve setpoint), 1 frame on")
+    finally:
+        bench_bus.shutdown()
+        other.shutdown()
