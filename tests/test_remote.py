@@ -8,14 +8,19 @@ they check that the path works and counts what it must, not how fast it is.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import can
 import pytest
 import yaml
+
+from drivers.protocol import FAULT_STATES, ValveState, decode_emcy, decode_valve_status
 
 from .conftest import LENIENT_STALE, QUICKSTART, RIG_A
 
@@ -46,7 +51,7 @@ def sim_server(tmp_path):
     """Start `ehs-bench sim-serve` for a rig variant; yields its port."""
     procs = []
 
-    def start(changes: dict | None = None) -> int:
+    def start(changes: dict | None = None, args: tuple[str, ...] = ()) -> int:
         port = free_port()
         rig = write(
             tmp_path / f"served-{port}.yaml",
@@ -63,6 +68,7 @@ def sim_server(tmp_path):
                 str(port),
                 "--rate",
                 str(RATE),
+                *args,
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -98,27 +104,28 @@ def bench_rig(tmp_path: Path, port: int) -> Path:
     )
 
 
-def run_bench(tmp_path: Path, rig: Path, duration: float = 1.0):
+def bench_command(tmp_path: Path, rig: Path, duration: float) -> list[str]:
     exp = write(
         tmp_path / "exp.yaml",
         {**yaml.safe_load(QUICKSTART.read_text()), "rig": str(rig), "rate_hz": RATE},
     )
+    return [
+        sys.executable,
+        "-c",
+        BENCH,
+        "run",
+        str(exp),
+        "--duration",
+        str(duration),
+        "--out",
+        str(tmp_path / "logs"),
+        "--json",
+    ]
+
+
+def run_bench(tmp_path: Path, rig: Path, duration: float = 1.0):
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            BENCH,
-            "run",
-            str(exp),
-            "--duration",
-            str(duration),
-            "--out",
-            str(tmp_path / "logs"),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+        bench_command(tmp_path, rig, duration), capture_output=True, text=True, timeout=120
     )
     imported = json.loads(proc.stderr.strip().splitlines()[-1])["sim_target_imported"]
     return proc, imported
@@ -137,6 +144,84 @@ def test_a_rig_without_simulation_runs_realtime_with_drivers_only(tmp_path, sim_
     assert lvdt["malformed"] == 0 and lvdt["frames"] >= 0.5 * s["n_cycles"]
     # the plant moved: the LVDT saw the piston follow the 15 mm sine (error far below 15 mm)
     assert s["metrics"]["max_abs_error_m"] < 0.015
+    # python-can-remote does not echo the bench's own frames back to it; its heartbeat went
+    # out every 100 ms of the wall clock (about 10 in the run, more with the pre-flight)
+    assert s["counters"]["foreign_frames"] == 0 and s["counters"]["unexpected_frames"] == 0
+    assert s["counters"]["heartbeats_sent"] >= 8
+
+
+def test_a_killed_bench_leaves_the_amplifier_faulted_at_0ma_within_the_consumer_time(
+    tmp_path, sim_server
+):
+    """Issue 9, item 1: SIGKILL of the bench mid-run (its last setpoint ACTIVE); a third
+    client on the remote bus sees the amplifier's EMCY 0x8130 within the consumer time
+    (0.3 s from the bench's last heartbeat, at most 0.3 s after the kill; plus a margin for
+    this loaded machine) and, asking with a SYNC of its own, a fault state at 0 mA; after
+    sim-serve's --reset-after silence the next run starts from a fresh amplifier."""
+    port = sim_server(args=("--reset-after", "3"))
+    consumer_s = 0.3  # sim_rig_a.yaml: devices.valve.heartbeat_consumer_ms
+    rig = bench_rig(tmp_path, port)
+    bench = subprocess.Popen(
+        bench_command(tmp_path, rig, 60.0), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    observer = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+    try:
+        active_since = None
+        last_cw = None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # until the valve has been ACTIVE for 0.5 s
+            m = observer.recv(0.5)
+            assert bench.poll() is None, bench.stderr.read()
+            if m is None:
+                continue
+            if m.arbitration_id == 0x201:
+                last_cw = m.data[0] | m.data[1] << 8
+            elif m.arbitration_id == 0x181:
+                state = ValveState(m.data[1] & 0x0F)
+                if state is ValveState.ACTIVE:
+                    active_since = active_since or time.monotonic()
+                    if time.monotonic() - active_since > 0.5:
+                        break
+            assert m.arbitration_id != 0x081, "an EMCY before the kill"
+        else:
+            raise AssertionError("the bench never got the valve ACTIVE")
+        os.kill(bench.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        bench.wait(10)
+        emcy = None
+        while time.monotonic() - killed < 5.0:
+            m = observer.recv(0.1)
+            if m is not None and m.arbitration_id == 0x201:
+                last_cw = m.data[0] | m.data[1] << 8  # in flight at the kill
+            if m is not None and m.arbitration_id == 0x081:
+                emcy = (decode_emcy(m.data), time.monotonic() - killed)
+                break
+        assert last_cw == 0x0007  # the bench died with the valve ACTIVE (issue: "forever")
+        assert emcy is not None, "no EMCY from the amplifier after the bench died"
+        (code, register, reason), after_s = emcy
+        assert (code, reason) == (0x8130, 0x03) and register & 0x10  # heartbeat, communication
+        assert after_s < consumer_s + 0.7, after_s
+        # the observer's own SYNC: the amplifier answers with its state and actual current
+        observer.send(can.Message(arbitration_id=0x080, data=b"\x01", is_extended_id=False))
+        t0 = time.monotonic()
+        status = None
+        while status is None and time.monotonic() - t0 < 5.0:
+            m = observer.recv(0.5)
+            if m is not None and m.arbitration_id == 0x181:
+                status = decode_valve_status(m.data)
+        assert status is not None, "no status frame answered the observer's SYNC"
+        word, actual, _ = status
+        assert ValveState((word >> 8) & 0x0F) in FAULT_STATES and word & 0x80
+        assert actual == 0
+    finally:
+        observer.shutdown()
+        if bench.poll() is None:
+            bench.kill()
+            bench.wait(10)
+    time.sleep(3.5)  # sim-serve's --reset-after: the next run's first SYNC resets the rig
+    proc, _ = run_bench(tmp_path, rig, duration=0.5)
+    assert proc.returncode == 0, proc.stdout
+    assert json.loads(proc.stdout)["status"] == "completed"
 
 
 def test_preflight_names_the_device_that_never_answers(tmp_path, sim_server):
