@@ -23,16 +23,24 @@ safety:                     # limits and actions: warn (event), hold (valve HOLD
   controller_output: {cycles: 1, action: stop}
   overruns: {cycles: 10, action: stop}
   valve_fault: {cycles: 1, action: stop}
+  foreign_master: {cycles: 1, action: stop}    # a frame on the bench's own ids: a second master
   heartbeat_timeout_s: 0.35                   # devices beat every 100 ms
   stop_ramp_s: 0.05
 devices:
   sync_cob_id: 0x080
+  master:                      # the bench: NMT master, heartbeat producer (0x700 + 127 = 0x77F)
+    node_id: 127
+    heartbeat_ms: 100
   valve:
     node_id: 1
     setpoint_cob_id: 0x201     # RPDO1: control word + INT16 setpoint
     status_cob_id: 0x181       # TPDO1: status word + actual current + counter
     rated_current_ma: 20.0     # setpoint 16384 = 20 mA
     current_limit_ma: 20.0     # saturation after the controller
+    # CiA 301 0x1016: no master heartbeat for 300 ms (3 periods) and the amplifier, if enabled,
+    # faults to 0 mA (EMCY 0x8130). Two late or lost heartbeats (a stalled VM, a busy link:
+    # tens of ms) are tolerated; a dead bench's valve is off at most 0.3 s after its last beat.
+    heartbeat_consumer_ms: 300
   sensors:
     lvdt:            {node_id: 2, cob_id: 0x182, range_min: -0.030, range_max: 0.030, bits: 16}
     pressure_a:      {node_id: 3, cob_id: 0x183, range_min: 0.0, range_max: 2.5e7, bits: 16}
