@@ -227,7 +227,9 @@ class ValveAmplifierTwin:
 
     The output stage saturates at the rated current, as a real amplifier's does: a setpoint
     beyond it (INT16 reaches 2 x rated) applies, and reports as actual current, +-rated
-    (counted in `saturations`).
+    (counted in `saturations`). The configured input noise (simulation.noise.valve_current)
+    is added after the stage, as the dissertation adds its input noise to the saturated
+    current, so a noisy current may pass the rating by the noise alone.
 
     With `master_node_id` and the config's heartbeat_consumer_ms it consumes the master's
     heartbeat (`consumer`, CiA 301 0x1016): `on_master_heartbeat` as one arrives,
@@ -316,17 +318,17 @@ class ValveAmplifierTwin:
             return
         state = self.state = CONTROL_TARGET[cw & 0x7]
         if state is _ACTIVE:
-            current = sp * self._rated_ma / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
+            rated = self._rated_ma
+            current = sp * rated / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
+            if current > rated or current < -rated:  # the output stage saturates
+                current = rated if current > 0 else -rated
+                self.saturations += 1
             if self._noise is not None:
                 current += self._noise()  # input noise on the torque-motor current
             trip = self.trip_current_ma
             if trip is not None and (current > trip or current < -trip):
                 self.inject_fault(EMCY_OVER_CURRENT, FaultReason.OVER_CURRENT)
                 return
-            rated = self._rated_ma
-            if current > rated or current < -rated:  # the output stage saturates
-                current = rated if current > 0 else -rated
-                self.saturations += 1
             self.current_ma = current
         elif state is _HOLD:
             self.current_ma = self.hold_setpoint_ma

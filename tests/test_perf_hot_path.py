@@ -183,7 +183,8 @@ def test_valve_twin_and_client_convert_as_current_scale_does(devices) -> None:
         assert bytes(frame.data) == VALVE_SETPOINT_PDO.pack(int(CW_ACTIVE), raw)
         assert drv.valve.last_setpoint_ma == scale.to_ma(raw)
         twin.on_setpoint(frame.data)
-        assert twin.current_ma == scale.to_ma(raw)
+        rated = scale.rated_ma  # the amplifier's output saturates at its rated current
+        assert twin.current_ma == max(-rated, min(rated, scale.to_ma(raw)))
         status = twin.status_frame(0.0)
         assert VALVE_STATUS_PDO.unpack(status.data)[1] == scale.to_raw(twin.current_ma)
         drv.valve.begin_cycle()
@@ -257,7 +258,8 @@ def test_drain_routes_every_kind_of_frame_as_dispatch_does(devices) -> None:
     for f in frames:
         sim.send(f)
     drv.drain()
-    assert seen[1:] == [(f.arbitration_id, False) for f in frames]  # after the SYNC (tx)
+    # after the master heartbeat and the SYNC (tx)
+    assert seen[2:] == [(f.arbitration_id, False) for f in frames]
     assert drv.unexpected_frames == 3 and drv.late_frames == 0
     assert drv.nodes["lvdt"].heartbeats == 1 and drv.nodes["lvdt"].emcy_count == 1
     assert drv.sensors["lvdt"].frames == 2 and drv.sensors["lvdt"].duplicates == 1
