@@ -70,7 +70,7 @@ Transitions:
 - out of the fault states, each RPDO's D/H/A bits set the state: D|H|A -> ACTIVE (from
   DISABLED through HOLD in the one step), D|H -> HOLD, anything else -> DISABLED; so dropping A
   goes ACTIVE -> HOLD, dropping H (or D) goes to DISABLED. The setpoint is honoured only in
-  ACTIVE.
+  ACTIVE, and saturates at +-rated (the output stage; INT16 reaches 2 x rated).
 - a fault (injected, or the amplifier's own over-current trip) in any other state ->
   FAULT_REACTION, output 0 mA at once, one EMCY sent; after the next SYNC's status frame (which
   reports FAULT_REACTION) -> FAULT_HOLD if the fault came in HOLD or ACTIVE (the spool is held
