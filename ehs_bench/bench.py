@@ -132,6 +132,17 @@ def plan_run(
             f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
+    devices = rig.config.devices
+    consumer_ms = devices.valve.heartbeat_consumer_ms
+    gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
+    if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
+        where = "--rate" if rate_flag else f"{experiment_path}: rate_hz"
+        raise ConfigError(
+            f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
+            f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
+            f"not less than the valve's consumer time ({rig.path}: "
+            f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
+        )
     faults = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(

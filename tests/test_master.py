@@ -1,6 +1,7 @@
-"""A second producer on the bench's own ids (issue 9, item 3) and the bench's own heartbeat in
-the log: a foreign setpoint trips the run and the amplifier never applies more than its rated
-current; a second master present before arming refuses the run; bad config is named."""
+"""The bench as the bus's one master: a second producer on its own ids (issue 9, item 3) trips
+the run and the amplifier never applies more than its rated current; a second master present
+before arming refuses the run; its own heartbeat is in the log at its period; bad master and
+consumer settings are named."""
 
 from __future__ import annotations
 
@@ -117,3 +118,15 @@ def test_the_consumer_may_be_off_without_a_master_heartbeat(write_rig):
     off = {"master": {"heartbeat_ms": 0}, "valve": {"heartbeat_consumer_ms": 0}}
     rig = load_rig(write_rig({"devices": off}))
     assert rig.config.devices.master.heartbeat_ms == 0
+
+
+def test_a_realtime_rate_too_slow_for_the_consumer_time_is_refused(write_rig, write_experiment):
+    # a heartbeat goes out at the start of a cycle: at 5 Hz two can be 100 + 200 ms apart,
+    # which the valve's 300 ms consumer time does not allow
+    exp_path = write_experiment(write_rig(), {"mode": "realtime", "rate_hz": 5.0})
+    exp, rig_path = load_experiment(exp_path)
+    with pytest.raises(ConfigError, match="rate_hz: at 5 Hz .* 300 ms apart") as e:
+        plan_run(exp, exp_path, load_rig(rig_path))
+    assert "heartbeat_consumer_ms 300" in str(e.value)
+    plan_run(exp.model_copy(update={"rate_hz": 10.0}), exp_path, load_rig(rig_path))
+    plan_run(exp.model_copy(update={"mode": "lockstep"}), exp_path, load_rig(rig_path))
