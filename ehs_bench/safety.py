@@ -390,7 +390,13 @@ class Supervisor:
                     f"a second master on the bus: {drivers.foreign_summary()} the bench did "
                     "not send",
                     cfg.foreign_master.action,
-                    {"foreign_frames": foreign},
+                    {
+                        "foreign_frames": foreign,
+                        "by_id": {
+                            f"0x{cob:03X}": n
+                            for cob, n in getattr(drivers, "foreign_by_id", {}).items()
+                        },
+                    },
                 )
             )
         timeout = cfg.heartbeat_timeout_s

@@ -59,6 +59,7 @@ def test_a_foreign_setpoint_mid_run_trips_it_and_the_valve_stays_within_its_rati
     assert "second master" in trip["reason"] and "0x201 (valve setpoint)" in trip["reason"]
     # the frame came after cycle 249's setpoint; the bench sees it in cycle 250 and stops there
     assert trip["cycle"] == 250 and s["n_cycles"] == 251
+    assert trip["values"] == {"foreign_frames": 1, "by_id": {"0x201": 1}}
     assert s["counters"]["foreign_frames"] == 1
     cycles = decoded(path, "/bench/cycle")
     u_plant = np.array([c["plant"]["u_ma"] for c in cycles])  # what drives the torque motor
@@ -130,3 +131,32 @@ def test_a_realtime_rate_too_slow_for_the_consumer_time_is_refused(write_rig, wr
     assert "heartbeat_consumer_ms 300" in str(e.value)
     plan_run(exp.model_copy(update={"rate_hz": 10.0}), exp_path, load_rig(rig_path))
     plan_run(exp.model_copy(update={"mode": "lockstep"}), exp_path, load_rig(rig_path))
+
+
+def test_the_foreign_master_rule_counts_consecutive_cycles_with_foreign_frames():
+    from types import SimpleNamespace
+
+    from ehs_bench.controllers import Measurement
+    from ehs_bench.safety import SafetyConfig, Supervisor
+
+    lvdt = SimpleNamespace(
+        fresh=True, counter=0, raw=30000, status=0, faults=0, stale_cycles=0, scale=None
+    )
+    drv = SimpleNamespace(
+        sensors={"lvdt": lvdt},
+        valve=SimpleNamespace(fresh=True, faulted=False, status_word=0x407, stale_cycles=0),
+        foreign_frames=0,
+        foreign_by_id={},
+        foreign_summary=lambda: "1 frame on 0x080 (SYNC)",
+    )
+    s = Supervisor(SafetyConfig(foreign_master={"cycles": 2}), 1e-3, 20.0, ("lvdt",))
+    m = Measurement(0.0, 1e7, 1e7, 0.0, 2.1e7, 0.0, 0.0)
+    fired = []
+    # foreign frames in cycles 1, 3, 4: only 3-4 are two consecutive cycles
+    for k, total in enumerate([0, 1, 1, 2, 3, 3]):
+        lvdt.counter = k
+        drv.foreign_frames = total
+        v = s.step(k, k * 1e-3, m, 0.0, 1.0, drv, False, 0.0)
+        fired += [(k, t.limit) for t in v.new]
+    assert fired == [(4, "foreign_master")] and v.end_run
+    assert "second master" in s.trips[0].reason and "0x080 (SYNC)" in s.trips[0].reason
