@@ -387,8 +387,9 @@ class SimTarget:
 
     def reset(self) -> None:
         """Back to the initial state (plant at rest, valve powered up afresh: DISABLED, output
-        off, no fault), as a fresh rig. The NMT states are kept: the bench that caused the
-        reset by a SYNC after a silence has sent its NMT start already."""
+        off, no fault, a heartbeat-loss fault included), as a fresh rig. The NMT states and
+        the valve's heartbeat monitoring are kept: the bench that caused the reset by a SYNC
+        after a silence has sent its NMT start and its first heartbeat already."""
         self.x, self.t, self._k, self._synced = self._x0, 0.0, 0, False
         self.valve.power_on()
         if self.faults is not None:
