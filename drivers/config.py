@@ -58,7 +58,10 @@ class SensorConfig(Strict):
     @model_validator(mode="after")
     def _range(self) -> SensorConfig:
         if not self.range_max > self.range_min:
-            raise ValueError("range_max: must be greater than range_min")
+            raise ValueError(
+                f"range_max: must be greater than range_min (got range_min {self.range_min:g}, "
+                f"range_max {self.range_max:g})"
+            )
         return self
 
     @property

@@ -307,6 +307,57 @@ class RigConfig(Strict):
         "absent for a real rig",
     )
 
+    @model_validator(mode="after")
+    def _limits_fit_the_sensors(self) -> RigConfig:
+        """Every configured limit reads a sensor the rig has, and lies inside that sensor's
+        range: a transducer clips at its ADC rail, so a limit at or beyond the rail could
+        never be passed (it would never fire)."""
+        from ehs_bench.safety import RULE_SENSORS
+
+        safety, present = self.safety, self.devices.sensors.present()
+        for key, _, inputs in RULE_SENSORS:
+            if getattr(safety, key) is None:
+                continue
+            for name in inputs:
+                if name not in present:
+                    raise ValueError(
+                        f"safety.{key}: the limit reads {name}, which devices.sensors does not "
+                        "have (add the sensor, or remove the limit)"
+                    )
+        s = safety.stroke
+        if s is not None:
+            lvdt = present["lvdt"]
+            for bound, value in (("min_m", s.min_m), ("max_m", s.max_m)):
+                if not lvdt.range_min < value < lvdt.range_max:
+                    raise ValueError(
+                        f"safety.stroke.{bound}: {value:g} m is not inside the LVDT's range "
+                        f"({lvdt.range_min:g}, {lvdt.range_max:g}) m (devices.sensors.lvdt): "
+                        "the reading clips at its rail, so the soft limit could never be passed"
+                    )
+        checks = []  # (key, threshold, sensor, the side of its range the threshold faces)
+        if safety.pressure_max_pa is not None:
+            checks += [
+                ("pressure_max_pa.max", safety.pressure_max_pa.max, n, "max")
+                for n in ("pressure_a", "pressure_b")
+            ]
+        if safety.supply_min_pa is not None:
+            checks.append(("supply_min_pa.max", safety.supply_min_pa.max, "pressure_supply", "min"))
+        if safety.force_max_n is not None:
+            lim = safety.force_max_n.max
+            checks += [
+                ("force_max_n.max", lim, "load_cell", "max"),
+                ("force_max_n.max", -lim, "load_cell", "min"),
+            ]
+        for key, value, name, side in checks:
+            sc = present[name]
+            if not sc.range_min < value < sc.range_max:
+                raise ValueError(
+                    f"safety.{key}: {abs(value):g} is not inside {name}'s range "
+                    f"({sc.range_min:g}, {sc.range_max:g}) (devices.sensors.{name}): the "
+                    f"transducer clips at its range_{side}, so the limit could never fire"
+                )
+        return self
+
 
 @dataclass(frozen=True)
 class Rig:
@@ -335,7 +386,7 @@ class Rig:
 RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83 imaginary)
 
 
-def _check_simulation(sim: Any, path: Path) -> None:
+def _check_simulation(sim: Any, path: Path, soft_stroke: Any = None) -> None:
     """What the simulated target would refuse when the run starts, refused at load instead."""
     from sim_target.config import build_load
 
@@ -349,6 +400,25 @@ def _check_simulation(sim: Any, path: Path) -> None:
             f"{path}: simulation.initial_position_m: {sim.initial_position_m} is outside the "
             f"stroke [{plant.stroke_min_m}, {plant.stroke_max_m}]"
         )
+    stroke = soft_stroke
+    if stroke is not None:
+        for bound, value, end in (
+            ("min_m", stroke.min_m, plant.stroke_min_m),
+            ("max_m", stroke.max_m, plant.stroke_max_m),
+        ):
+            if not plant.stroke_min_m < value < plant.stroke_max_m:
+                raise ConfigError(
+                    f"{path}: safety.stroke.{bound}: {value:g} m is not inside the simulated "
+                    f"plant's end stops ({plant.stroke_min_m:g}, {plant.stroke_max_m:g}) m "
+                    f"(simulation.plant.stroke_{bound}): the piston stops at {end:g} m, so "
+                    "the soft limit could never be passed"
+                )
+        if not stroke.min_m <= sim.initial_position_m <= stroke.max_m:
+            raise ConfigError(
+                f"{path}: simulation.initial_position_m: {sim.initial_position_m:g} m is outside "
+                f"the soft stroke limits safety.stroke [{stroke.min_m:g}, {stroke.max_m:g}] m: "
+                "the pre-flight would refuse to arm the valve"
+            )
     rate = sim.fastest_rate()
     if rate * sim.max_step_s > RK4_STABLE:
         raise ConfigError(
@@ -411,7 +481,7 @@ def load_rig(path: Path | str) -> Rig:
         for name in sim.noise.model_fields_set & sensor_fields:
             if getattr(cfg.devices.sensors, name) is None and getattr(sim.noise, name) > 0:
                 raise ConfigError(f"{path}: simulation.noise.{name}: no such sensor in devices")
-        _check_simulation(sim, path)
+        _check_simulation(sim, path, cfg.safety.stroke)
     elif cfg.bus.interface in ("ehs_loopback", "virtual"):
         raise ConfigError(
             f"{path}: bus.interface: '{cfg.bus.interface}' is an in-process bus, but the rig has "

@@ -6,6 +6,11 @@ current; the loop keeps reading until the run ends) or `stop` (the valve DISABLE
 ends). The first trip's action is applied in the very cycle it is detected: the setpoint the
 runner sends after `Supervisor.step` already carries it. Everything here is a pure block with
 explicit state and no clock; the runner passes t and what the drivers saw.
+
+A limit never passes on a value it cannot trust: every sensor a configured limit reads is a
+needed sensor (its stale, frozen and broken-wire rules apply), and while that input is invalid
+the limit fires its own action, with a reason naming the input, unless the input's own rule
+already took an action at least as strong.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from dataclasses import dataclass, field
 from math import isfinite
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from drivers.protocol import CW_ACTIVE, CW_DISABLED, CW_HOLD
 from ehs_bench.estimators import TustinDifferentiator
@@ -34,11 +39,38 @@ FIELD_SENSORS = {
 }
 
 
-def needed_sensors(needs: tuple[str, ...], present: list[str]) -> tuple[str, ...]:
-    """The rig's sensors whose loss must trip the run, for a controller's `needs`."""
+# which transducers each limit reads: (SafetyConfig field, the rule's trip name, sensors)
+RULE_SENSORS = (
+    ("stroke", "stroke", ("lvdt",)),
+    ("pressure_max_pa", "pressure", ("pressure_a", "pressure_b")),
+    ("load_pressure_max_pa", "load_pressure", ("pressure_a", "pressure_b")),
+    ("supply_min_pa", "supply", ("pressure_supply",)),
+    ("force_max_n", "force", ("load_cell",)),
+    ("velocity_max_mps", "velocity", ("lvdt",)),
+    ("tracking_error_max_m", "tracking_error", ("lvdt",)),
+    ("jump_max_mps", "jump", ("lvdt",)),
+)
+
+
+def rule_sensors(cfg: SafetyConfig) -> tuple[str, ...]:
+    """The sensors the configured (non-None) limits of `cfg` read, in RULE_SENSORS order."""
+    out: list[str] = []
+    for key, _, sensors in RULE_SENSORS:
+        if getattr(cfg, key) is not None:
+            out += [n for n in sensors if n not in out]
+    return tuple(out)
+
+
+def needed_sensors(
+    needs: tuple[str, ...], present: list[str], safety: SafetyConfig | None = None
+) -> tuple[str, ...]:
+    """The rig's sensors whose loss must trip the run: those the controller's `needs` rest on
+    (the LVDT always) and, with `safety`, those its configured limits read."""
     names = {"lvdt"}
     for f in needs:
         names.update(FIELD_SENSORS.get(f, ()))
+    if safety is not None:
+        names.update(rule_sensors(safety))
     return tuple(n for n in present if n in names)
 
 
@@ -66,6 +98,21 @@ class StrokeLimit(Strict):
         "driving toward it is scaled down linearly to zero at the limit [m]",
     )
     action: Action = Field(default="stop", description="when a soft limit is passed")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> StrokeLimit:
+        if not self.max_m > self.min_m:
+            raise ValueError(
+                f"max_m: must be greater than min_m (got min_m {self.min_m:g} m, "
+                f"max_m {self.max_m:g} m)"
+            )
+        half = (self.max_m - self.min_m) / 2
+        if not self.braking_zone_m < half:
+            raise ValueError(
+                f"braking_zone_m: {self.braking_zone_m:g} m is not less than half the soft "
+                f"range ({half:g} m): the two braking zones would overlap"
+            )
+        return self
 
 
 class CountLimit(Strict):
@@ -104,15 +151,19 @@ class SafetyConfig(Strict):
     )
     stale: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=3),
-        description="a needed sensor (or the valve) without a valid frame this many cycles",
+        description="a needed sensor (one the controller or a configured limit reads) or the "
+        "valve without a valid frame this many cycles; a limit whose input is stale fires its "
+        "own action if that is stronger than this one",
     )
     frozen: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=10),
-        description="a sensor's rolling counter unchanged this many cycles",
+        description="a needed sensor's rolling counter unchanged this many cycles (a limit "
+        "reading it then fires as for `stale`)",
     )
     broken_wire: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
-        description="a needed sensor at its ADC rail (0 or full count, flagged out of range)",
+        description="a needed sensor at its ADC rail (0 or full count, flagged out of range; a "
+        "limit reading it then fires as for `stale`)",
     )
     controller_output: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
@@ -200,7 +251,8 @@ class Supervisor:
         self.dt_s = dt_s
         self.limit = current_limit_ma
         self.du_max = cfg.slew_ma_per_s * dt_s
-        self.needs = needs  # sensor names whose loss must stop the run
+        # sensor names whose loss must trip the run: the controller's and the limits' inputs
+        self.needs = needs + tuple(n for n in rule_sensors(cfg) if n not in needs)
         self._velocity = TustinDifferentiator(dt_s, cfg.velocity_cutoff_hz)
         self.reset()
 
@@ -220,6 +272,13 @@ class Supervisor:
         )
         # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
         self._need_keys = tuple((n, f"stale:{n}", f"wire:{n}") for n in self.needs)
+        # (trip name, action, sensors, what it checks) of each configured limit with inputs:
+        # a limit whose input is invalid is checked by `_blind`, not on the held value
+        self._rule_inputs = tuple(
+            (name, getattr(cfg, key).action, sensors, key)
+            for key, name, sensors in RULE_SENSORS
+            if getattr(cfg, key) is not None
+        )
         self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
         self._u_last = 0.0
         self._x_last = math.nan
@@ -296,6 +355,7 @@ class Supervisor:
         # sensors: freshness, frozen counters, broken wires
         sensors = drivers.sensors
         frozen = self._frozen
+        invalid = None  # sensor -> (what is wrong, the action that rule took), when any
         for name, stale_key, wire_key in self._need_keys:
             c = sensors.get(name)
             if c is None:
@@ -303,6 +363,8 @@ class Supervisor:
             fresh = c.fresh
             n = counts[stale_key] = 0 if fresh else counts[stale_key] + 1
             if n >= n_stale:
+                invalid = invalid or {}
+                invalid[name] = (f"stale for {n} cycles", cfg.stale.action)
                 fire(
                     (
                         stale_key,
@@ -317,6 +379,8 @@ class Supervisor:
             same = same + 1 if fresh and counter == prev else 0
             frozen[name] = (counter, same)
             if same >= n_frozen:
+                invalid = invalid or {}
+                invalid.setdefault(name, (f"frozen for {same} cycles", cfg.frozen.action))
                 fire(
                     (
                         f"frozen:{name}",
@@ -328,6 +392,8 @@ class Supervisor:
             rail = fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
             n = counts[wire_key] = counts[wire_key] + 1 if rail else 0
             if n >= n_wire:
+                invalid = invalid or {}
+                invalid.setdefault(name, (f"at its ADC rail (raw {c.raw})", cfg.broken_wire.action))
                 fire(
                     (
                         f"broken_wire:{name}",
@@ -337,6 +403,8 @@ class Supervisor:
                         {"raw": c.raw, "status": c.status},
                     )
                 )
+        if invalid is not None:
+            self._blind(fire, invalid)
         valve = drivers.valve
         n = counts["stale:valve"] = 0 if valve.fresh else counts["stale:valve"] + 1
         if n >= n_stale:
@@ -480,6 +548,25 @@ class Supervisor:
     @property
     def mode_action(self) -> str:
         return {"active": "warn", "hold": "hold", "stopped": "stop"}[self.mode]
+
+    def _blind(self, fire: Any, invalid: dict[str, tuple[str, Action]]) -> None:
+        """The limits whose input sensor is invalid this cycle (stale, frozen or at its rail, as
+        those rules count it) cannot be checked on the held value: each fires its own action,
+        unless the invalid input's own rule already took one at least as strong (then nothing
+        passes unchecked: the valve is already as safe as the limit would make it)."""
+        for name, action, inputs, key in self._rule_inputs:
+            for sensor in inputs:
+                bad = invalid.get(sensor)
+                if bad is not None and _RANK[action] > _RANK[bad[1]]:
+                    fire(
+                        (
+                            name,
+                            f"{key}: cannot be checked: its input {sensor} is {bad[0]}",
+                            action,
+                            {"input": sensor, "invalid": bad[0]},
+                        )
+                    )
+                    break
 
     def _upper(self, fire: Any, name: str, lim: Limit, value: float, what: str, unit: str) -> None:
         """An upper limit's rule: fire once `value > lim.max` has held `lim.cycles` cycles; a

@@ -291,3 +291,88 @@ def test_yaml_presets_are_the_plants_the_integration_tests_check() -> None:
     b = load_rig(ROOT / "configs" / "rigs" / "sim_rig_b.yaml").simulation.plant.params()
     assert not b.valve_dynamics
     assert dataclasses.replace(b, wn=0.0, zeta=0.0) == rig_b_params()
+
+
+# -- every min/max pair, and the soft limits inside what the rig can measure (issue 9, item 4) --
+STROKE = "stroke: {min_m: -0.024, max_m: 0.024, braking_zone_m: 0.002"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        # the issue's case: inverted soft limits
+        (STROKE, "stroke: {min_m: 0.024, max_m: -0.024, braking_zone_m: 0.002", "max_m: must be"),
+        (STROKE, "stroke: {min_m: 0.01, max_m: 0.01, braking_zone_m: 0.002", "max_m: must be"),
+        # braking zones that overlap: 2 x 25 mm in a 48 mm range
+        (STROKE, "stroke: {min_m: -0.024, max_m: 0.024, braking_zone_m: 0.025", "braking_zone_m"),
+        # past the plant's end stops (26 mm): never reached
+        (STROKE, "stroke: {min_m: -0.024, max_m: 0.027, braking_zone_m: 0.002", "max_m: 0.027 m"),
+        (STROKE, "stroke: {min_m: -0.026, max_m: 0.024, braking_zone_m: 0.002", "min_m: -0.026"),
+        # past the LVDT's range (30 mm, beyond the end stops too): the reading clips first
+        (STROKE, "stroke: {min_m: -0.031, max_m: 0.024, braking_zone_m: 0.002", "min_m: -0.031"),
+    ],
+)
+def test_soft_stroke_limits_are_checked_on_load(
+    tmp_path: Path, old: str, new: str, key: str
+) -> None:
+    path = _rig_variant(tmp_path, old, new)
+    assert _error(load_rig, path).startswith(f"{path}: safety.stroke.{key}")
+
+
+def test_soft_limits_inside_the_lvdt_range_before_the_end_stops(tmp_path: Path) -> None:
+    """An LVDT narrower than the stroke: the soft limit beyond its range is named as such."""
+    path = _rig_variant(
+        tmp_path,
+        "range_min: -0.030, range_max: 0.030",
+        "range_min: -0.020, range_max: 0.020",
+    )
+    message = _error(load_rig, path)
+    assert message.startswith(f"{path}: safety.stroke.min_m: -0.024 m is not inside the LVDT's")
+
+
+def test_start_outside_the_soft_limits_is_refused_on_load(tmp_path: Path) -> None:
+    path = _rig_variant(tmp_path, "initial_position_m: 0.0", "initial_position_m: 0.025")
+    message = _error(load_rig, path)
+    assert message.startswith(f"{path}: simulation.initial_position_m: 0.025 m is outside the soft")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        ("range_min: -0.030, range_max: 0.030", "range_min: 0.030, range_max: -0.030", "lvdt"),
+        ("range_min: 0.0, range_max: 2.5e7", "range_min: 2.5e7, range_max: 2.5e7", "pressure_a"),
+    ],
+)
+def test_sensor_ranges_are_ordered(tmp_path: Path, old: str, new: str, key: str) -> None:
+    path = _rig_variant(tmp_path, old, new)
+    message = _error(load_rig, path)
+    assert message.startswith(f"{path}: devices.sensors.{key}.range_max: must be greater than")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        ("pressure_max_pa: {max: 2.3e+07", "pressure_max_pa: {max: 2.6e+07", "pressure_max_pa"),
+        ("force_max_n: {max: 1.2e+4", "force_max_n: {max: 2.0e+4", "force_max_n"),
+        ("supply_min_pa: {max: 1.5e+07", "supply_min_pa: {max: 2.5e+07", "supply_min_pa"),
+    ],
+)
+def test_limits_beyond_their_sensors_range_are_refused(
+    tmp_path: Path, old: str, new: str, key: str
+) -> None:
+    """A transducer clips at its rail: a threshold at or past it could never be passed."""
+    path = _rig_variant(tmp_path, old, new)
+    assert _error(load_rig, path).startswith(f"{path}: safety.{key}.max: ")
+
+
+def test_a_limit_on_a_sensor_the_rig_lacks_is_refused(tmp_path: Path) -> None:
+    path = _rig_variant(
+        tmp_path,
+        "    load_cell:       {node_id: 6, cob_id: 0x186, range_min: -2.0e4, range_max: 2.0e4, "
+        "bits: 16}\n",
+        "",
+    )
+    text = path.read_text().replace("    load_cell: 1.0\n", "")
+    path.write_text(text)
+    message = _error(load_rig, path)
+    assert message.startswith(f"{path}: safety.force_max_n: the limit reads load_cell")

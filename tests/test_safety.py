@@ -204,3 +204,77 @@ def test_preflight_keys_name_each_problem_apart_from_its_values():
         "supply",
         "valve_fault",
     ]
+
+
+# -- a limit's input is a needed sensor (issue 9, item 2) -------------------------------------
+def drivers5(**sensors):
+    """drivers() with the supply transducer and the load cell too."""
+    d = drivers(**sensors)
+    for n in ("pressure_supply", "load_cell"):
+        d.sensors[n] = sensors.get(n, sensor())
+    return d
+
+
+def test_needed_sensors_include_what_the_configured_limits_read():
+    present = ["lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell"]
+    assert needed_sensors(("position_m",), present, SafetyConfig()) == ("lvdt",)
+    cfg = SafetyConfig(supply_min_pa={"max": 1.5e7}, force_max_n={"max": 1e4})
+    assert needed_sensors(("position_m",), present, cfg) == ("lvdt", "pressure_supply", "load_cell")
+    cfg = SafetyConfig(load_pressure_max_pa={"max": 1e7})
+    assert needed_sensors(("position_m",), present, cfg) == ("lvdt", "pressure_a", "pressure_b")
+
+
+def test_a_stale_limit_input_trips_its_stale_rule():
+    """The issue's case: the controller reads position only, the supply transducer goes silent;
+    its stale rule stops the run (before: the supply limit passed on the held 21 MPa)."""
+    s = sup(supply_min_pa={"max": 1.5e7, "cycles": 5, "action": "stop"})
+    d = drivers5(pressure_supply=sensor(fresh=False))
+    verdicts = [s.step(k, k * DT, meas(ps=2.1e7), 0.0, 1.0, d, False, 0.0) for k in range(3)]
+    assert [v.end_run for v in verdicts] == [False, False, True]
+    # the stale rule's stop is as strong as the supply limit's: one trip, naming the sensor
+    assert [t.limit for t in s.trips] == ["stale:pressure_supply"]
+
+
+@pytest.mark.parametrize(
+    ("rule", "broken", "expect"),
+    [
+        ("stale", {"fresh": False}, "stale for 3 cycles"),
+        ("frozen", {"counter": 9}, "frozen for 3 cycles"),
+        ("broken_wire", {"raw": 0, "status": 0x02}, "at its ADC rail"),
+    ],
+)
+def test_a_limit_on_an_invalid_input_fires_its_own_stronger_action(rule, broken, expect):
+    """With the input's own rule only a warning, the supply limit (stop) must not go on
+    checking the held value: it fires, and says why."""
+    cfg = {"stale": {"cycles": 3, "action": "warn"}, "frozen": {"cycles": 3, "action": "warn"}}
+    cfg["broken_wire"] = {"cycles": 3, "action": "warn"}
+    s = sup(supply_min_pa={"max": 1.5e7, "cycles": 5, "action": "stop"}, **cfg)
+    d = drivers5(pressure_supply=sensor(**broken))
+    ends = []
+    for k in range(6):
+        v = s.step(k, k * DT, meas(ps=2.1e7), 0.0, 1.0, d, False, 0.0)
+        ends.append(v.end_run)
+        if v.end_run:
+            break
+    first = 3 if rule == "frozen" else 2  # a frozen counter needs one sample to compare with
+    assert ends.index(True) == first
+    (trip,) = s.trips  # the warning is not a trip
+    assert trip.limit == "supply" and trip.action == "stop" and trip.cycle == first
+    assert "pressure_supply" in trip.reason and expect in trip.reason
+    assert trip.values["input"] == "pressure_supply"
+
+
+def test_an_invalid_input_fires_a_hold_limit_and_the_lvdt_limits():
+    s = sup(
+        stale={"cycles": 2, "action": "warn"},
+        force_max_n={"max": 1e4, "action": "hold"},
+        stroke={"min_m": -0.02, "max_m": 0.02},
+    )
+    d = drivers5(load_cell=sensor(fresh=False))
+    v = [s.step(k, k * DT, meas(), 0.0, 1.0, d, False, 0.0) for k in range(2)][-1]
+    assert v.control_word == CW_HOLD and [t.limit for t in s.trips] == ["force"]
+    s.reset()
+    d = drivers5(lvdt=sensor(fresh=False))
+    v = [s.step(k, k * DT, meas(), 0.0, 1.0, d, False, 0.0) for k in range(2)][-1]
+    assert v.end_run and [t.limit for t in s.trips] == ["stroke"]
+    assert "lvdt" in s.trips[0].reason
