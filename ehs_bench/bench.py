@@ -41,6 +41,7 @@ class Plan:
     name: str
     force_gains: bool = False  # run although a necessary gain condition fails (logged)
     faults: tuple[Any, ...] = ()  # sim_target.faults specs: the experiment's and --inject's
+    fault_labels: tuple[str, ...] = ()  # where each fault came from: FILE: faults.I, --inject T
 
     @property
     def period_s(self) -> float:
@@ -71,6 +72,29 @@ def whole_cycles(duration_s: float, rate_hz: float, where: str) -> int:
             "expected a whole number of cycles, at least one"
         )
     return round(n)
+
+
+def check_length(
+    duration_s: float,
+    rate_hz: float,
+    where: str,
+    faults: tuple[Any, ...] = (),
+    labels: tuple[str, ...] = (),
+) -> int:
+    """The run's cycles (`whole_cycles`), and every fault inside the run: a fault starts at
+    the first SYNC at or after its at_s, so one whose at_s is after the last cycle's time
+    (n - 1) / rate would never happen; ConfigError naming the fault (its label) and the run's
+    length (from `where`). A fault whose duration_s outlasts the run simply lasts to its end."""
+    n = whole_cycles(duration_s, rate_hz, where)
+    last = (n - 1) / rate_hz
+    for spec, label in zip(faults, labels, strict=True):
+        if spec.at_s > last + 1e-9:  # sim_target.faults.EPS_S: SYNC times are k / rate
+            raise ConfigError(
+                f"{label}: at_s: {spec.at_s:g} s is not inside the run: {where} makes it "
+                f"{duration_s:g} s ({n} cycles at {rate_hz:g} Hz, the last at t = {last:g} s), "
+                "so the fault would never happen"
+            )
+    return n
 
 
 def plan_run(
@@ -132,7 +156,7 @@ def plan_run(
             f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
-    faults = _faults(experiment, experiment_path, rig, inject)
+    faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
         experiment,
@@ -145,6 +169,7 @@ def plan_run(
         name,
         force_gains,
         faults,
+        fault_labels,
     )
     failed = plan.failed_checks()
     if failed and not force_gains:
@@ -159,10 +184,11 @@ def plan_run(
 
 def _faults(
     experiment: ExperimentConfig, path: Path, rig: Rig, inject: tuple[str, ...]
-) -> tuple[Any, ...]:
-    """The faults to inject, validated against the rig; only a simulated rig takes any."""
+) -> tuple[tuple[Any, ...], tuple[str, ...]]:
+    """The faults to inject, validated against the rig, and where each came from (for
+    messages); only a simulated rig takes any."""
     if not experiment.faults and not inject:
-        return ()
+        return (), ()
     if not rig.simulated:
         where = "--inject" if inject else f"{path}: faults"
         raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
@@ -185,7 +211,7 @@ def _faults(
         check_faults(specs, rig.config.devices, rig.simulation.true_params(), labels)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    return tuple(specs)
+    return tuple(specs), tuple(labels)
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:

@@ -271,19 +271,30 @@ def _load_plan(args: argparse.Namespace) -> Any:
     return plan
 
 
+def _run_length(args: argparse.Namespace, plan: Any) -> float:
+    """The run's length in s (--duration or the file's), checked with the rate and the faults
+    (`bench.check_length`; shared by `run` and `check`)."""
+    from ehs_bench.bench import check_length
+    from ehs_bench.config import ConfigError
+
+    exp = plan.experiment
+    flag = getattr(args, "duration", None)
+    duration = exp.duration_s if flag is None else flag
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
+    where = [f for f, v in (("--duration", flag), ("--rate", args.rate)) if v]
+    if flag is None:  # the length comes from the file
+        where.append(f"{args.experiment}: duration_s")
+    check_length(duration, exp.rate_hz, " with ".join(where), plan.faults, plan.fault_labels)
+    return duration
+
+
 def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
-    from ehs_bench.bench import whole_cycles
     from ehs_bench.config import ConfigError
 
     plan = _load_plan(args)
     exp = plan.experiment
-    duration = exp.duration_s if args.duration is None else args.duration
-    if not (duration > 0 and math.isfinite(duration)):
-        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
-    where = [f for f, v in (("--duration", args.duration), ("--rate", args.rate)) if v]
-    if args.duration is None:  # the length comes from the file
-        where.append(f"{args.experiment}: duration_s")
-    whole_cycles(duration, exp.rate_hz, " with ".join(where))
+    duration = _run_length(args, plan)
     seed = exp.seed if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
@@ -389,6 +400,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     plan = _load_plan(args)
+    _run_length(args, plan)  # what `run` would refuse, `check` refuses too
     checks = plan.checks()
     ok = all(c.holds or not c.necessary for c in checks)
     if args.json:

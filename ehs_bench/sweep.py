@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from ehs_bench.bench import Plan, execute, finite, plan_run, summary, whole_cycles
+from ehs_bench.bench import Plan, check_length, execute, finite, plan_run, summary
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, describe
 from ehs_bench.metrics import tracking_metrics
 
@@ -270,10 +270,11 @@ def plan_sweep(
     where_duration = "--duration" if duration_s is not None else f"{experiment_path}: duration_s"
     for rate in grid.get("rate_hz", (experiment.rate_hz,)):
         if "rate_hz" in grid:
-            whole_cycles(duration, rate, f"--grid rate_hz={_short(rate)} with {where_duration}")
+            where = f"--grid rate_hz={_short(rate)} with {where_duration}"
         else:
             flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
-            whole_cycles(duration, rate, " with ".join(flags) or where_duration)
+            where = " with ".join(flags) or where_duration
+        check_length(duration, rate, where, base.faults, base.fault_labels)
 
     points: list[Point] = []
     keys = list(grid)
