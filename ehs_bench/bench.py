@@ -23,7 +23,7 @@ from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
-from ehs_bench.references import build_reference
+from ehs_bench.references import build_reference, rate_problem
 from ehs_bench.safety import Supervisor, needed_sensors
 
 
@@ -42,6 +42,7 @@ class Plan:
     force_gains: bool = False  # run although a necessary gain condition fails (logged)
     faults: tuple[Any, ...] = ()  # sim_target.faults specs: the experiment's and --inject's
     fault_labels: tuple[str, ...] = ()  # where each fault came from: FILE: faults.I, --inject T
+    warnings: tuple[str, ...] = ()  # what may spoil the run but does not stop it (e.g. the rate)
 
     @property
     def period_s(self) -> float:
@@ -109,11 +110,13 @@ def plan_run(
     force_gains: bool = False,
     inject: tuple[str, ...] = (),
     gain_overrides: dict[str, Any] | None = None,
+    rate_where: str | None = None,
 ) -> Plan:
     """Check that the pieces fit together; ConfigError names the file and key if not.
 
     `gain_overrides` (the CLI's `--set`) replace the experiment's gains for this run; an
-    override that does not validate is named as `--set KEY`."""
+    override that does not validate is named as `--set KEY`. `rate_where` names where the rate
+    came from in messages (default: --rate with `rate_flag`, else the file's rate_hz)."""
     ctl_name = controller or experiment.controller.name
     try:
         cls = lookup(ctl_name)
@@ -150,12 +153,18 @@ def plan_run(
         raise ConfigError(
             f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
+    where = rate_where or ("--rate" if rate_flag else f"{experiment_path}: rate_hz")
     if experiment.rate_hz > rig.config.max_rate_hz:
-        where = "--rate" if rate_flag else f"{experiment_path}: rate_hz"
         raise ConfigError(
             f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
         )
+    warnings = []
+    problem = rate_problem(experiment.reference, experiment.rate_hz)
+    if problem is not None:
+        if problem[0] == "refuse":
+            raise ConfigError(f"{where}: {problem[1]}")
+        warnings.append(f"{where}: {problem[1]}")
     faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
@@ -170,6 +179,7 @@ def plan_run(
         force_gains,
         faults,
         fault_labels,
+        tuple(warnings),
     )
     failed = plan.failed_checks()
     if failed and not force_gains:
@@ -389,6 +399,9 @@ def execute(
                     f"{c.name}: {'holds' if c.holds else 'fails'}{note}",
                     {"detail": c.detail, "necessary": c.necessary},
                 )
+            for text in plan.warnings:  # the plan's own (the control rate), as one event each
+                stamp = 0 if not realtime else time.time_ns()
+                recorder.event(stamp, 0.0, 0, "warning", text, {"check": "rate"})
             if on_runner is not None:
                 on_runner(runner)
             if realtime and target is not None:
@@ -440,6 +453,8 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
         out["metrics_true"] = result.metrics_true
     out["timing"] = result.timing
     out["trips"] = result.trips
+    if plan.warnings:
+        out["warnings"] = list(plan.warnings)
     if result.stop_reason:
         out["stop_reason"] = result.stop_reason
     out["counters"] = result.counters

@@ -193,6 +193,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _warn(messages: Any) -> None:
+    """Each warning as one line on stderr (stdout stays the result's, e.g. the JSON)."""
+    for message in dict.fromkeys(messages):  # once each, in order
+        print(f"ehs-bench: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
 def _fail(code: int, message: str) -> int:
     one_line = " ".join(str(message).split())  # the contract: one line on stderr
     print(f"ehs-bench: error: {one_line}", file=sys.stderr)
@@ -342,6 +348,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ehs_bench.bench import execute, summary
 
     plan, duration, seed = _plan(args)
+    _warn(plan.warnings)
     stop: list[str] = []  # a stop asked for before the runner exists still counts
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -401,6 +408,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     plan = _load_plan(args)
     _run_length(args, plan)  # what `run` would refuse, `check` refuses too
+    _warn(plan.warnings)
     checks = plan.checks()
     ok = all(c.holds or not c.necessary for c in checks)
     if args.json:
@@ -410,6 +418,7 @@ def cmd_check(args: argparse.Namespace) -> int:
                     "controller": plan.controller_cls.name,
                     "rig": plan.rig.config.name,
                     "ok": ok,
+                    "warnings": list(plan.warnings),
                     "checks": [
                         {
                             "name": c.name,
@@ -473,6 +482,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     jobs = sw.default_jobs(sweep, args.jobs, rig)
     n = len(sweep.points)
+    _warn(w for p in sweep.points for w in p.plan.warnings)
 
     def on_done(o: Any, done: int, total: int) -> None:
         if args.json:

@@ -249,6 +249,15 @@ class NearRectangular:
 
 
 # --------------------------------------------------------------------------------------------
+# Bandwidth: the highest frequency of interest, against which the control rate is checked
+
+RISE_TIME_BANDWIDTH = 0.35  # f = 0.35 / t_r(10-90 %): the rise-time rule of a first-order lag
+# smoothstep7's 10-90 % rise, as a fraction of the transition: s(0.278602) = 0.1, s = 0.9 at
+# 1 - 0.278602 (symmetric); tests/test_references.py finds it by bisection
+SMOOTHSTEP7_RISE = 0.4427959
+LINEAR_RISE = 0.8  # a linear ramp's 10-90 % rise, as a fraction of its duration
+
+# --------------------------------------------------------------------------------------------
 # Config (the experiment YAML's ``reference:`` block)
 
 
@@ -262,6 +271,10 @@ class SineConfig(Strict):
     phase_rad: float = Field(
         default=0.0, allow_inf_nan=False, description="phase at t = 0 [rad]; 0 starts at offset"
     )
+
+    def bandwidth(self) -> tuple[float, str]:
+        """The highest frequency of interest [Hz], and what it is."""
+        return self.frequency_hz, "the sine's frequency"
 
 
 class StepConfig(Strict):
@@ -281,6 +294,16 @@ class StepConfig(Strict):
         allow_inf_nan=False,
         description="if set, move as a ramp at this speed [m/s] instead of jumping",
     )
+
+    def bandwidth(self) -> tuple[float, str] | None:
+        """A ramp's corner 0.35 / t_r from its 10-90 % rise time t_r = 0.8 |final - initial| /
+        rate_limit [Hz]; None for a jump (its spectrum has no highest frequency: a step tests
+        the loop, it is not a signal to sample) or no move."""
+        move = abs(self.final_m - self.initial_m)
+        if self.rate_limit_mps is None or move == 0.0:
+            return None
+        t_r = LINEAR_RISE * move / self.rate_limit_mps
+        return RISE_TIME_BANDWIDTH / t_r, f"the ramp's corner (10-90 % rise {t_r:.3g} s)"
 
 
 class NearRectangularConfig(Strict):
@@ -305,10 +328,45 @@ class NearRectangularConfig(Strict):
             raise ValueError("transition_s must be <= period_s / 2")
         return self
 
+    def bandwidth(self) -> tuple[float, str]:
+        """The transitions' corner 0.35 / t_r [Hz], t_r their 10-90 % rise time (0.443
+        transition_s for the septic smoothstep)."""
+        t_r = SMOOTHSTEP7_RISE * self.transition_s
+        return RISE_TIME_BANDWIDTH / t_r, f"the transitions' corner (10-90 % rise {t_r:.3g} s)"
+
 
 ReferenceConfig = Annotated[
     SineConfig | StepConfig | NearRectangularConfig, Field(discriminator="kind")
 ]
+
+
+# the rate rule: at or below NYQUIST x bandwidth a run is refused, below WARN_SAMPLES x it is warned
+NYQUIST = 2.0
+WARN_SAMPLES = 20.0  # the ZOH's half-period delay lags f by 180 f / rate degrees: 9 deg at 20 f
+
+
+def rate_problem(cfg: ReferenceConfig, rate_hz: float) -> tuple[str, str] | None:
+    """('refuse' | 'warn', why) when `rate_hz` is too slow for the reference's bandwidth:
+    refused at or below NYQUIST x bandwidth (the samples cannot represent it), warned below
+    WARN_SAMPLES x (sampling alone costs a large part of the tracking; README, Safety)."""
+    bw = cfg.bandwidth()
+    if bw is None:
+        return None
+    f, what = bw
+    if rate_hz <= NYQUIST * f:
+        return "refuse", (
+            f"{rate_hz:g} Hz is not above {NYQUIST:g} x the reference's bandwidth ({f:.3g} Hz, "
+            f"{what}): its samples cannot represent it (Nyquist); use more than "
+            f"{NYQUIST * f:.3g} Hz"
+        )
+    if rate_hz < WARN_SAMPLES * f:
+        lag = 180.0 * f / rate_hz
+        return "warn", (
+            f"{rate_hz:g} Hz is below {WARN_SAMPLES:g} x the reference's bandwidth ({f:.3g} Hz, "
+            f"{what}): the zero-order hold alone lags it by {lag:.3g} deg; "
+            f"{WARN_SAMPLES * f:.3g} Hz or more is advised"
+        )
+    return None
 
 
 def build_reference(cfg: ReferenceConfig) -> Reference:

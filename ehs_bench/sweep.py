@@ -252,6 +252,7 @@ def plan_sweep(
         rate_flag=rate_flag,
         force_gains=True,
         gain_overrides=sets or None,
+        rate_where=f"--grid rate_hz={_short(grid['rate_hz'][0])}" if "rate_hz" in grid else None,
     )
     cls = base.controller_cls
     ctl = cls.name
@@ -285,6 +286,7 @@ def plan_sweep(
         if "rate_hz" in values:
             exp = exp.model_copy(update={"rate_hz": float(values["rate_hz"])})
         label = _label(values)
+        rate_where = f"--grid rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
         if gains:  # the combination, in case the Gains check keys against each other
             merged = raw_gains | gains
             try:
@@ -299,11 +301,16 @@ def plan_sweep(
                 rig,
                 controller=controller,
                 out_dir=out_dir,
+                rate_flag=rate_flag,
                 force_gains=True,
                 gain_overrides=(sets | gains) or None,
+                rate_where=rate_where,
             )
         except ConfigError as exc:
-            raise ConfigError(f"--grid {label}: {exc}") from None
+            text = str(exc)  # a message about the swept rate names its point already
+            raise ConfigError(
+                text if text.startswith("--grid ") else f"--grid {label}: {text}"
+            ) from None
         failed = tuple(c.name for c in plan.failed_checks())
         # one log name per point: parallel runs never race for the same file name
         plan = dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)

@@ -407,3 +407,44 @@ def test_step_ramp_never_passes_final(ramp):
     t_end = t_step + abs(final - initial) / rate
     for t in (math.nextafter(t_end, 0.0), math.nextafter(math.nextafter(t_end, 0.0), 0.0)):
         assert min(initial, final) <= ref.sample(t).x <= max(initial, final)
+
+
+# -- bandwidth and the rate rule (issue 9, item 16) -------------------------------------------
+def _rise_10_90(x: np.ndarray, t: np.ndarray) -> float:
+    """The 10-90 % rise time of a monotone move from x[0] to x[-1], by interpolation."""
+    lo, hi = x[0] + 0.1 * (x[-1] - x[0]), x[0] + 0.9 * (x[-1] - x[0])
+    return float(np.interp(hi, x, t) - np.interp(lo, x, t))
+
+
+def test_bandwidth_of_each_reference_kind():
+    from ehs_bench.references import RISE_TIME_BANDWIDTH
+
+    adapter = TypeAdapter(ReferenceConfig)
+    sine = adapter.validate_python({"kind": "sine", "amplitude_m": 0.01, "frequency_hz": 3.0})
+    assert sine.bandwidth()[0] == 3.0
+    assert adapter.validate_python({"kind": "step", "final_m": 0.005}).bandwidth() is None
+    # the ramp's and the smooth transition's corners from their 10-90 % rise, measured here
+    t = np.linspace(0.0, 1.0, 200001)
+    ramp_cfg = {"kind": "step", "final_m": 0.005, "t_step_s": 0.2, "rate_limit_mps": 0.01}
+    ramp = adapter.validate_python(ramp_cfg)
+    x = np.array([build_reference(ramp).sample(ti).x for ti in t])
+    assert ramp.bandwidth()[0] == pytest.approx(RISE_TIME_BANDWIDTH / _rise_10_90(x, t), rel=1e-4)
+    rect_cfg = {"kind": "near_rectangular", "amplitude_m": 0.01, "period_s": 4.0}
+    rect = adapter.validate_python(rect_cfg | {"transition_s": 0.5})
+    t = np.linspace(0.0, 0.5, 200001)
+    x = np.array([build_reference(rect).sample(ti).x for ti in t])
+    assert rect.bandwidth()[0] == pytest.approx(RISE_TIME_BANDWIDTH / _rise_10_90(x, t), rel=1e-4)
+
+
+def test_rate_rule_refuses_at_nyquist_and_warns_below_twenty_samples():
+    from ehs_bench.references import rate_problem
+
+    sine = SineConfig(kind="sine", amplitude_m=0.01, frequency_hz=1.0)
+    # at 2 Hz a 1 Hz sine from phase 0 is sampled as zeros: sin(pi k) = 0
+    assert all(abs(Sine(0.01, 1.0).sample(k / 2.0).x) < 1e-15 for k in range(10))
+    assert rate_problem(sine, 1.0)[0] == "refuse"
+    assert rate_problem(sine, 2.0)[0] == "refuse"
+    kind, why = rate_problem(sine, 10.0)
+    assert kind == "warn" and "18 deg" in why  # ZOH: 180 f / rate
+    assert rate_problem(sine, 20.0) is None
+    assert rate_problem(StepConfig(kind="step", final_m=0.01), 0.5) is None  # a step: no rule

@@ -134,3 +134,55 @@ def test_a_fault_at_the_last_cycle_runs_and_one_outlasting_the_run_is_fine(
     assert code == cli.EXIT_OK, s
     faults = [e for e in decoded(s["log"], "/bench/events") if e["kind"] == "fault"]
     assert faults and faults[0]["cycle"] == 199
+
+
+# -- item 16: the control rate against the reference -------------------------------------------
+def test_a_rate_that_cannot_represent_the_reference_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The issue's case: --rate 1 on the quickstart's 1 Hz sine ran it sampled as zero."""
+    needles = ["--rate: 1 Hz is not above 2 x the reference's bandwidth (1 Hz", "Nyquist"]
+    _refused(capsys, tmp_path / "out", ["run", str(QUICKSTART), "--rate", "1"], *needles)
+    code = cli.main(["check", str(QUICKSTART), "--rate", "1"])
+    assert code == cli.EXIT_CONFIG and needles[0] in capsys.readouterr().err
+    sweep = ["sweep", str(QUICKSTART), "--grid", "rate_hz=100,2", "--duration", "0.5"]
+    _refused(capsys, tmp_path / "out", sweep, "--grid rate_hz=2: 2 Hz is not above 2 x")
+
+
+def test_a_slow_rate_is_warned_on_stderr_in_the_log_and_in_the_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", str(QUICKSTART), "--rate", "10", "--duration", "1", "--json"]
+    code = cli.main([*argv, "--out", str(tmp_path)])
+    captured = capsys.readouterr()
+    assert code == cli.EXIT_OK, captured.err
+    (line,) = captured.err.splitlines()
+    assert line.startswith("ehs-bench: warning: --rate: 10 Hz is below 20 x the reference's")
+    s = json.loads(captured.out)
+    assert s["warnings"] == [line.removeprefix("ehs-bench: warning: ")]
+    events = [e for e in decoded(s["log"], "/bench/events") if e["kind"] == "warning"]
+    assert [e["message"] for e in events] == s["warnings"]
+    assert cli.main(["check", str(QUICKSTART), "--rate", "10", "--json"]) == cli.EXIT_OK
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["warnings"] == s["warnings"]
+    assert captured.err.startswith("ehs-bench: warning: --rate: 10 Hz")
+    # at the file's 1 kHz: nothing to say
+    assert cli.main(["check", str(QUICKSTART), "--json"]) == cli.EXIT_OK
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["warnings"] == [] and captured.err == ""
+
+
+def test_the_rig_integrates_in_steps_no_longer_than_the_period_or_max_step():
+    """The rule for the rig's integration step: each period is split into ceil(period /
+    max_step_s) RK4 steps, so the step never exceeds the period (nor max_step_s, which the
+    rig's load checks for RK4 stability): no rate needs a warning for it."""
+    from ehs_bench.config import load_rig
+
+    from .conftest import RIG_A, RIG_B
+
+    for path in (RIG_A, RIG_B):
+        sim = load_rig(path).simulation
+        for rate in (1.0, 7.0, 333.3, 1000.0, 3000.0, 4000.0, 7000.0, 10000.0):
+            period = 1.0 / rate
+            h = period / sim.substeps(period)
+            assert h <= period and h <= sim.max_step_s * (1 + 1e-8), (path, rate, h)
