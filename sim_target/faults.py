@@ -72,12 +72,19 @@ _SEED_TAG = 0xFA17  # spawn-key tag: fault streams never coincide with the twins
 # -- the config models ---------------------------------------------------------------------
 class _Fault(Strict):
     kind: str
-    at_s: float = Field(ge=0, description="start time in the run's time t = cycle / rate_hz [s]")
+    at_s: float = Field(
+        ge=0,
+        description="start time in the run's time t = cycle / rate_hz [s]; after the run's "
+        "last cycle it is refused (the fault would never happen)",
+    )
 
 
 class _LastingFault(_Fault):
     duration_s: float | None = Field(
-        default=None, gt=0, description="how long it lasts [s]; null: until the run ends"
+        default=None,
+        gt=0,
+        description="how long it lasts [s]; null (or longer than the rest of the run): until "
+        "the run ends",
     )
 
 
