@@ -74,6 +74,10 @@ def needed_sensors(
     return tuple(n for n in present if n in names)
 
 
+# chamber transducers: a chamber vented to tank really is at 0 Pa, so without a live zero
+# (range_min >= 0 Pa) their low rail is a valid reading, not a broken wire
+VENTED_ZERO = frozenset(("pressure_a", "pressure_b"))
+
 _RANK = {"warn": 0, "hold": 1, "stop": 2}
 _CW_ACTIVE, _CW_HOLD, _CW_DISABLED = int(CW_ACTIVE), int(CW_HOLD), int(CW_DISABLED)
 
@@ -271,7 +275,9 @@ class Supervisor:
             cfg.overruns.cycles,
         )
         # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
-        self._need_keys = tuple((n, f"stale:{n}", f"wire:{n}") for n in self.needs)
+        self._need_keys = tuple(
+            (n, f"stale:{n}", f"wire:{n}", n in VENTED_ZERO) for n in self.needs
+        )
         # (trip name, action, sensors, what it checks) of each configured limit with inputs:
         # a limit whose input is invalid is checked by `_blind`, not on the held value
         self._rule_inputs = tuple(
@@ -356,7 +362,7 @@ class Supervisor:
         sensors = drivers.sensors
         frozen = self._frozen
         invalid = None  # sensor -> (what is wrong, the action that rule took), when any
-        for name, stale_key, wire_key in self._need_keys:
+        for name, stale_key, wire_key, vented in self._need_keys:
             c = sensors.get(name)
             if c is None:
                 continue
@@ -389,7 +395,13 @@ class Supervisor:
                         {"counter": counter},
                     )
                 )
-            rail = fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
+            rail = (
+                fresh
+                and c.status & 0x03
+                and (
+                    c.raw == c.scale.max_count or (c.raw == 0 and not (vented and c.scale.lo >= 0))
+                )
+            )
             n = counts[wire_key] = counts[wire_key] + 1 if rail else 0
             if n >= n_wire:
                 invalid = invalid or {}

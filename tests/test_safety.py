@@ -278,3 +278,30 @@ def test_an_invalid_input_fires_a_hold_limit_and_the_lvdt_limits():
     v = [s.step(k, k * DT, meas(), 0.0, 1.0, d, False, 0.0) for k in range(2)][-1]
     assert v.end_run and [t.limit for t in s.trips] == ["stroke"]
     assert "lvdt" in s.trips[0].reason
+
+
+def test_a_vented_chamber_at_0_pa_is_not_a_broken_wire_unless_the_transducer_has_a_live_zero():
+    """A chamber vented to tank is at 0 Pa: a 0..25 MPa transducer reads its low rail, flagged
+    under range, and that is a valid reading (the end_stop_contact fault drives chamber A
+    there); with a live zero (range_min below 0 Pa) count 0 is below any real pressure, and
+    the top rail is above the limit on either: both are broken wires."""
+    s = sup(pressure_max_pa={"max": 2.3e7, "action": "stop"})
+
+    def chamber(raw: int, lo: float):
+        c = sensor(raw=raw, status=0x02 if raw == 0 else 0x01)
+        c.scale.lo = lo
+        return c
+
+    for k in range(5):
+        v = s.step(
+            k, k * DT, meas(pa=0.0), 0.0, 1.0, drivers5(pressure_a=chamber(0, 0.0)), False, 0
+        )
+    assert not v.end_run and not s.trips
+    s.reset()
+    d = drivers5(pressure_a=chamber(0, -6.25e6))
+    assert s.step(0, 0.0, meas(pa=-6.25e6), 0.0, 1.0, d, False, 0.0).end_run
+    assert s.trips[0].limit == "broken_wire:pressure_a"
+    s.reset()
+    d = drivers5(pressure_b=chamber(65535, 0.0))
+    assert s.step(0, 0.0, meas(pb=2.5e7), 0.0, 1.0, d, False, 0.0).end_run
+    assert s.trips[0].limit == "broken_wire:pressure_b"
