@@ -167,7 +167,8 @@ class SafetyConfig(Strict):
     broken_wire: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
         description="a needed sensor at its ADC rail (0 or full count, flagged out of range; a "
-        "limit reading it then fires as for `stale`)",
+        "limit reading it then fires as for `stale`); a chamber transducer's count 0 is one "
+        "only with a live zero (range_min below 0 Pa)",
     )
     controller_output: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
