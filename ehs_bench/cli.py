@@ -554,6 +554,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_TRIPPED
 
 
+def _check_reproduce_rates(rates: list[float], chapters: tuple[str, ...]) -> None:
+    """Refuse, before any case runs, a rate too slow for a case's reference (the rule that
+    `plan_run` applies to each run: `references.rate_problem`)."""
+    from ehs_bench.config import ConfigError, load_experiment
+    from ehs_bench.references import rate_problem
+    from ehs_bench.reproduce import CASES, CASES_DIR
+
+    for ch in chapters:
+        for case in CASES[ch]:
+            exp, _ = load_experiment(CASES_DIR / case.file)
+            for rate in rates:
+                problem = rate_problem(exp.reference, rate)
+                if problem is not None and problem[0] == "refuse":
+                    raise ConfigError(f"--rate: {problem[1]} ({case.id}, {case.file})")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ehs_bench.config import ConfigError
     from ehs_bench.reproduce import (
@@ -576,6 +592,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise ConfigError(f"--rate: rates must be positive, got {args.rate!r}")
     _check_out_dir(args.out, "--out")
     chapters = CHAPTERS if args.chapter == "all" else (args.chapter,)
+    _check_reproduce_rates(rates, chapters)
     report: dict[str, Any] = {"rates_hz": rates, "results": []}
     verdicts: dict[tuple[str, str], dict[float, bool | None]] = {}
     for rate in rates:

@@ -249,6 +249,7 @@ def run_case(
         out_dir=out_dir,
         force_gains=True,
         gain_overrides=overrides,
+        rate_where="--rate",  # the rate is reproduce's, not the case file's
     )
     failed = [f"{c.name}: {c.detail}" for c in plan.failed_checks()]
     result, log_path = execute(plan, seed=exp.seed, duration_s=exp.duration_s)

@@ -186,3 +186,30 @@ def test_the_rig_integrates_in_steps_no_longer_than_the_period_or_max_step():
             period = 1.0 / rate
             h = period / sim.substeps(period)
             assert h <= period and h <= sim.max_step_s * (1 + 1e-8), (path, rate, h)
+
+
+def test_the_dissertations_cases_and_the_quickstart_plan_without_warnings():
+    """The rate rule is quiet on the shipped experiments at reproduce's rates (their references
+    are at most 3 Hz, or transitions of 0.5 s: 300 samples and more per bandwidth period)."""
+    from ehs_bench.bench import plan_run
+    from ehs_bench.config import load_experiment, load_rig
+
+    from .conftest import CONFIGS
+
+    files = [*sorted((CONFIGS / "cases").glob("ch*/case*.yaml")), QUICKSTART]
+    assert len(files) == 15
+    for path in files:
+        exp, rig_path = load_experiment(path)
+        rig = load_rig(rig_path)
+        for rate in (1000.0, 2000.0, 5000.0):
+            plan = plan_run(exp.model_copy(update={"rate_hz": rate}), path, rig, force_gains=True)
+            assert plan.warnings == (), (path, rate, plan.warnings)
+
+
+def test_reproduce_at_a_rate_below_nyquist_names_the_flag(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = cli.main(["reproduce", "ch3", "--rate", "4", "--no-figures", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_CONFIG and err.count("\n") == 1, err
+    assert "--rate: 4 Hz is not above 2 x the reference's bandwidth (3 Hz" in err, err
