@@ -276,8 +276,11 @@ class Supervisor:
             cfg.overruns.cycles,
         )
         # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
-        self._need_keys = tuple(
-            (n, f"stale:{n}", f"wire:{n}", n in VENTED_ZERO) for n in self.needs
+        # per needed sensor: its name, its stale trip's name, its mutable state [stale count,
+        # rail count, last rolling counter (-1: none yet), cycles unchanged], whether a count
+        # 0 may be a vented chamber; lists, so a cycle updates them without allocating
+        self._need_state = tuple(
+            (n, f"stale:{n}", [0, 0, -1, 0], n in VENTED_ZERO) for n in self.needs
         )
         # (trip name, action, sensors, what it checks) of each configured limit with inputs:
         # a limit whose input is invalid is checked by `_blind`, not on the held value
@@ -286,7 +289,6 @@ class Supervisor:
             for key, name, sensors in RULE_SENSORS
             if getattr(cfg, key) is not None
         )
-        self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
         self._u_last = 0.0
         self._x_last = math.nan
         self._velocity.reset()
@@ -361,61 +363,68 @@ class Supervisor:
         n_stale, n_frozen, n_wire, n_valve, n_output, n_overruns = self._cycles
         # sensors: freshness, frozen counters, broken wires
         sensors = drivers.sensors
-        frozen = self._frozen
         invalid = None  # sensor -> (what is wrong, the action that rule took), when any
-        for name, stale_key, wire_key, vented in self._need_keys:
+        for name, stale_key, st, vented in self._need_state:
             c = sensors.get(name)
             if c is None:
                 continue
-            fresh = c.fresh
-            n = counts[stale_key] = 0 if fresh else counts[stale_key] + 1
-            if n >= n_stale:
-                invalid = invalid or {}
-                invalid[name] = (f"stale for {n} cycles", cfg.stale.action)
-                fire(
-                    (
-                        stale_key,
-                        f"{name}: no valid frame for {c.stale_cycles} cycles "
-                        f"(limit {cfg.stale.cycles})",
-                        cfg.stale.action,
-                        {"stale_cycles": c.stale_cycles, "faults": c.faults},
-                    )
-                )
+            # st: this sensor's [stale count, rail count, last counter, cycles unchanged]
             counter = c.counter
-            prev, same = frozen.get(name, (-1, 0))
-            same = same + 1 if fresh and counter == prev else 0
-            frozen[name] = (counter, same)
-            if same >= n_frozen:
-                invalid = invalid or {}
-                invalid.setdefault(name, (f"frozen for {same} cycles", cfg.frozen.action))
-                fire(
-                    (
-                        f"frozen:{name}",
-                        f"{name}: rolling counter frozen at {counter} for {same} cycles",
-                        cfg.frozen.action,
-                        {"counter": counter},
+            if not c.fresh:
+                st[1] = st[3] = 0
+                st[2] = counter
+                n = st[0] = st[0] + 1
+                if n >= n_stale:
+                    invalid = invalid or {}
+                    invalid[name] = (f"stale for {n} cycles", cfg.stale.action)
+                    fire(
+                        (
+                            stale_key,
+                            f"{name}: no valid frame for {c.stale_cycles} cycles "
+                            f"(limit {cfg.stale.cycles})",
+                            cfg.stale.action,
+                            {"stale_cycles": c.stale_cycles, "faults": c.faults},
+                        )
                     )
-                )
-            rail = (
-                fresh
-                and c.status & 0x03
-                and (
-                    c.raw == c.scale.max_count or (c.raw == 0 and not (vented and c.scale.lo >= 0))
-                )
-            )
-            n = counts[wire_key] = counts[wire_key] + 1 if rail else 0
-            if n >= n_wire:
-                invalid = invalid or {}
-                invalid.setdefault(name, (f"at its ADC rail (raw {c.raw})", cfg.broken_wire.action))
-                fire(
-                    (
-                        f"broken_wire:{name}",
-                        f"{name}: reads its ADC rail (raw {c.raw}, "
-                        f"status 0x{c.status:02X}): broken wire or sensor out of range",
-                        cfg.broken_wire.action,
-                        {"raw": c.raw, "status": c.status},
+                continue
+            st[0] = 0
+            if counter == st[2]:
+                same = st[3] = st[3] + 1
+                if same >= n_frozen:
+                    invalid = invalid or {}
+                    invalid[name] = (f"frozen for {same} cycles", cfg.frozen.action)
+                    fire(
+                        (
+                            f"frozen:{name}",
+                            f"{name}: rolling counter frozen at {counter} for {same} cycles",
+                            cfg.frozen.action,
+                            {"counter": counter},
+                        )
                     )
-                )
+            else:
+                st[2] = counter
+                st[3] = 0
+            raw = c.raw
+            if c.status & 0x03 and (
+                raw == c.scale.max_count or (raw == 0 and not (vented and c.scale.lo >= 0))
+            ):
+                n = st[1] = st[1] + 1
+                if n >= n_wire:
+                    invalid = invalid or {}
+                    invalid.setdefault(
+                        name, (f"at its ADC rail (raw {raw})", cfg.broken_wire.action)
+                    )
+                    fire(
+                        (
+                            f"broken_wire:{name}",
+                            f"{name}: reads its ADC rail (raw {raw}, "
+                            f"status 0x{c.status:02X}): broken wire or sensor out of range",
+                            cfg.broken_wire.action,
+                            {"raw": raw, "status": c.status},
+                        )
+                    )
+            else:
+                st[1] = 0
         if invalid is not None:
             self._blind(fire, invalid)
         valve = drivers.valve
