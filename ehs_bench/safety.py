@@ -275,7 +275,6 @@ class Supervisor:
             cfg.controller_output.cycles,
             cfg.overruns.cycles,
         )
-        # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
         # per needed sensor: its name, its stale trip's name, its mutable state [stale count,
         # rail count, last rolling counter (-1: none yet), cycles unchanged], whether a count
         # 0 may be a vented chamber; lists, so a cycle updates them without allocating

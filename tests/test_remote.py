@@ -140,9 +140,13 @@ def test_a_rig_without_simulation_runs_realtime_with_drivers_only(tmp_path, sim_
 
 
 def test_preflight_names_the_device_that_never_answers(tmp_path, sim_server):
-    # the served rig has no load cell; the bench's rig expects one
+    # the served rig has no load cell (nor the limit on it); the bench's rig expects one
     port = sim_server(
-        {"devices": {"sensors": {"load_cell": None}}, "simulation": {"noise": {"load_cell": None}}}
+        {
+            "devices": {"sensors": {"load_cell": None}},
+            "simulation": {"noise": {"load_cell": None}},
+            "safety": {"force_max_n": None},
+        }
     )
     proc, _ = run_bench(tmp_path, bench_rig(tmp_path, port), duration=0.5)
     assert proc.returncode == 3, proc.stderr

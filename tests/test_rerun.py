@@ -122,15 +122,19 @@ class Probe(Controller):
 
 
 def test_rerun_rebuilds_measurements_stale_flags_and_references_exactly(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, write_rig
 ) -> None:
     monkeypatch.setitem(REGISTRY, "probe", Probe)
     # frames of two pressure transducers lost at random: their values are held, and they are
-    # stale in some cycles, alone or together (the probe needs the position only)
+    # stale in some cycles, alone or together (the probe needs the position only, and with the
+    # chamber pressure limit off nothing else reads them: three losses in a row do not trip)
+    rig = write_rig({"safety": {"pressure_max_pa": None}})
     path = make_log(
         tmp_path,
         QUICKSTART,
         "probe",
+        "--rig",
+        str(rig),
         "--inject",
         "frame_loss@0.02:p=0.3,sensor=pressure_a",
         "--inject",
