@@ -22,7 +22,7 @@ from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
-from ehs_bench.references import build_reference
+from ehs_bench.references import build_reference, rate_problem
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
 
@@ -41,6 +41,8 @@ class Plan:
     name: str
     force_gains: bool = False  # run although a necessary gain condition fails (logged)
     faults: tuple[Any, ...] = ()  # sim_target.faults specs: the experiment's and --inject's
+    fault_labels: tuple[str, ...] = ()  # where each fault came from: FILE: faults.I, --inject T
+    warnings: tuple[str, ...] = ()  # what may spoil the run but does not stop it (e.g. the rate)
 
     @property
     def period_s(self) -> float:
@@ -73,6 +75,29 @@ def whole_cycles(duration_s: float, rate_hz: float, where: str) -> int:
     return round(n)
 
 
+def check_length(
+    duration_s: float,
+    rate_hz: float,
+    where: str,
+    faults: tuple[Any, ...] = (),
+    labels: tuple[str, ...] = (),
+) -> int:
+    """The run's cycles (`whole_cycles`), and every fault inside the run: a fault starts at
+    the first SYNC at or after its at_s, so one whose at_s is after the last cycle's time
+    (n - 1) / rate would never happen; ConfigError naming the fault (its label) and the run's
+    length (from `where`). A fault whose duration_s outlasts the run simply lasts to its end."""
+    n = whole_cycles(duration_s, rate_hz, where)
+    last = (n - 1) / rate_hz
+    for spec, label in zip(faults, labels, strict=True):
+        if spec.at_s > last + 1e-9:  # sim_target.faults.EPS_S: SYNC times are k / rate
+            raise ConfigError(
+                f"{label}: at_s: {spec.at_s:g} s is not inside the run: {where} makes it "
+                f"{duration_s:g} s ({n} cycles at {rate_hz:g} Hz, the last at t = {last:g} s), "
+                "so the fault would never happen"
+            )
+    return n
+
+
 def plan_run(
     experiment: ExperimentConfig,
     experiment_path: Path,
@@ -85,11 +110,13 @@ def plan_run(
     force_gains: bool = False,
     inject: tuple[str, ...] = (),
     gain_overrides: dict[str, Any] | None = None,
+    rate_where: str | None = None,
 ) -> Plan:
     """Check that the pieces fit together; ConfigError names the file and key if not.
 
     `gain_overrides` (the CLI's `--set`) replace the experiment's gains for this run; an
-    override that does not validate is named as `--set KEY`."""
+    override that does not validate is named as `--set KEY`. `rate_where` names where the rate
+    came from in messages (default: --rate with `rate_flag`, else the file's rate_hz)."""
     ctl_name = controller or experiment.controller.name
     try:
         cls = lookup(ctl_name)
@@ -126,8 +153,8 @@ def plan_run(
         raise ConfigError(
             f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
+    where = rate_where or ("--rate" if rate_flag else f"{experiment_path}: rate_hz")
     if experiment.rate_hz > rig.config.max_rate_hz:
-        where = "--rate" if rate_flag else f"{experiment_path}: rate_hz"
         raise ConfigError(
             f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
             f"{rig.config.max_rate_hz} ({rig.path})"
@@ -136,14 +163,19 @@ def plan_run(
     consumer_ms = devices.valve.heartbeat_consumer_ms
     gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
     if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
-        where = "--rate" if rate_flag else f"{experiment_path}: rate_hz"
         raise ConfigError(
             f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
             f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
             f"not less than the valve's consumer time ({rig.path}: "
             f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
         )
-    faults = _faults(experiment, experiment_path, rig, inject)
+    warnings = []
+    problem = rate_problem(experiment.reference, experiment.rate_hz)
+    if problem is not None:
+        if problem[0] == "refuse":
+            raise ConfigError(f"{where}: {problem[1]}")
+        warnings.append(f"{where}: {problem[1]}")
+    faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
         experiment,
@@ -156,6 +188,8 @@ def plan_run(
         name,
         force_gains,
         faults,
+        fault_labels,
+        tuple(warnings),
     )
     failed = plan.failed_checks()
     if failed and not force_gains:
@@ -170,10 +204,11 @@ def plan_run(
 
 def _faults(
     experiment: ExperimentConfig, path: Path, rig: Rig, inject: tuple[str, ...]
-) -> tuple[Any, ...]:
-    """The faults to inject, validated against the rig; only a simulated rig takes any."""
+) -> tuple[tuple[Any, ...], tuple[str, ...]]:
+    """The faults to inject, validated against the rig, and where each came from (for
+    messages); only a simulated rig takes any."""
     if not experiment.faults and not inject:
-        return ()
+        return (), ()
     if not rig.simulated:
         where = "--inject" if inject else f"{path}: faults"
         raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
@@ -196,7 +231,7 @@ def _faults(
         check_faults(specs, rig.config.devices, rig.simulation.true_params(), labels)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    return tuple(specs)
+    return tuple(specs), tuple(labels)
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:
@@ -362,6 +397,9 @@ def execute(
                     f"{c.name}: {'holds' if c.holds else 'fails'}{note}",
                     {"detail": c.detail, "necessary": c.necessary},
                 )
+            for text in plan.warnings:  # the plan's own (the control rate), as one event each
+                stamp = 0 if not realtime else time.time_ns()
+                recorder.event(stamp, 0.0, 0, "warning", text, {"check": "rate"})
             if on_runner is not None:
                 on_runner(runner)
             if realtime and target is not None:
@@ -410,6 +448,8 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
         out["metrics_true"] = result.metrics_true
     out["timing"] = result.timing
     out["trips"] = result.trips
+    if plan.warnings:
+        out["warnings"] = list(plan.warnings)
     if result.stop_reason:
         out["stop_reason"] = result.stop_reason
     out["counters"] = result.counters

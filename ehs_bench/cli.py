@@ -208,6 +208,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _warn(messages: Any) -> None:
+    """Each warning as one line on stderr (stdout stays the result's, e.g. the JSON)."""
+    for message in dict.fromkeys(messages):  # once each, in order
+        print(f"ehs-bench: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
 def _fail(code: int, message: str) -> int:
     one_line = " ".join(str(message).split())  # the contract: one line on stderr
     if len(one_line) > MAX_ERROR_CHARS:  # a value quoted whole would flood the terminal
@@ -288,19 +294,30 @@ def _load_plan(args: argparse.Namespace) -> Any:
     return plan
 
 
+def _run_length(args: argparse.Namespace, plan: Any) -> float:
+    """The run's length in s (--duration or the file's), checked with the rate and the faults
+    (`bench.check_length`; shared by `run` and `check`)."""
+    from ehs_bench.bench import check_length
+    from ehs_bench.config import ConfigError
+
+    exp = plan.experiment
+    flag = getattr(args, "duration", None)
+    duration = exp.duration_s if flag is None else flag
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
+    where = [f for f, v in (("--duration", flag), ("--rate", args.rate)) if v]
+    if flag is None:  # the length comes from the file
+        where.append(f"{args.experiment}: duration_s")
+    check_length(duration, exp.rate_hz, " with ".join(where), plan.faults, plan.fault_labels)
+    return duration
+
+
 def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
-    from ehs_bench.bench import whole_cycles
     from ehs_bench.config import ConfigError
 
     plan = _load_plan(args)
     exp = plan.experiment
-    duration = exp.duration_s if args.duration is None else args.duration
-    if not (duration > 0 and math.isfinite(duration)):
-        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
-    where = [f for f, v in (("--duration", args.duration), ("--rate", args.rate)) if v]
-    if args.duration is None:  # the length comes from the file
-        where.append(f"{args.experiment}: duration_s")
-    whole_cycles(duration, exp.rate_hz, " with ".join(where))
+    duration = _run_length(args, plan)
     seed = exp.seed if args.seed is None else args.seed
     if seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
@@ -363,6 +380,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ehs_bench.bench import execute, summary
 
     plan, duration, seed = _plan(args)
+    _warn(plan.warnings)
     stop: list[str] = []  # a stop asked for before the runner exists still counts
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -421,6 +439,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     plan = _load_plan(args)
+    _run_length(args, plan)  # what `run` would refuse, `check` refuses too
+    _warn(plan.warnings)
     checks = plan.checks()
     ok = all(c.holds or not c.necessary for c in checks)
     if args.json:
@@ -430,6 +450,7 @@ def cmd_check(args: argparse.Namespace) -> int:
                     "controller": plan.controller_cls.name,
                     "rig": plan.rig.config.name,
                     "ok": ok,
+                    "warnings": list(plan.warnings),
                     "checks": [
                         {
                             "name": c.name,
@@ -493,6 +514,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     jobs = sw.default_jobs(sweep, args.jobs, rig)
     n = len(sweep.points)
+    _warn(w for p in sweep.points for w in p.plan.warnings)
 
     def on_done(o: Any, done: int, total: int) -> None:
         if args.json:
@@ -564,6 +586,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_TRIPPED
 
 
+def _check_reproduce_rates(rates: list[float], chapters: tuple[str, ...]) -> None:
+    """Refuse, before any case runs, a rate too slow for a case's reference (the rule that
+    `plan_run` applies to each run: `references.rate_problem`)."""
+    from ehs_bench.config import ConfigError, load_experiment
+    from ehs_bench.references import rate_problem
+    from ehs_bench.reproduce import CASES, CASES_DIR
+
+    for ch in chapters:
+        for case in CASES[ch]:
+            exp, _ = load_experiment(CASES_DIR / case.file)
+            for rate in rates:
+                problem = rate_problem(exp.reference, rate)
+                if problem is not None and problem[0] == "refuse":
+                    raise ConfigError(f"--rate: {problem[1]} ({case.id}, {case.file})")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ehs_bench.config import ConfigError
     from ehs_bench.reproduce import (
@@ -586,6 +624,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise ConfigError(f"--rate: rates must be positive, got {args.rate!r}")
     _check_out_dir(args.out, "--out")
     chapters = CHAPTERS if args.chapter == "all" else (args.chapter,)
+    _check_reproduce_rates(rates, chapters)
     report: dict[str, Any] = {"rates_hz": rates, "results": []}
     verdicts: dict[tuple[str, str], dict[float, bool | None]] = {}
     for rate in rates:

@@ -6,6 +6,11 @@ current; the loop keeps reading until the run ends) or `stop` (the valve DISABLE
 ends). The first trip's action is applied in the very cycle it is detected: the setpoint the
 runner sends after `Supervisor.step` already carries it. Everything here is a pure block with
 explicit state and no clock; the runner passes t and what the drivers saw.
+
+A limit never passes on a value it cannot trust: every sensor a configured limit reads is a
+needed sensor (its stale, frozen and broken-wire rules apply), and while that input is invalid
+the limit fires its own action, with a reason naming the input, unless the input's own rule
+already took an action at least as strong.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from dataclasses import dataclass, field
 from math import isfinite
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from drivers.protocol import CW_ACTIVE, CW_DISABLED, CW_HOLD
 from ehs_bench.estimators import TustinDifferentiator
@@ -35,13 +40,44 @@ FIELD_SENSORS = {
 }
 
 
-def needed_sensors(needs: tuple[str, ...], present: list[str]) -> tuple[str, ...]:
-    """The rig's sensors whose loss must trip the run, for a controller's `needs`."""
+# which transducers each limit reads: (SafetyConfig field, the rule's trip name, sensors)
+RULE_SENSORS = (
+    ("stroke", "stroke", ("lvdt",)),
+    ("pressure_max_pa", "pressure", ("pressure_a", "pressure_b")),
+    ("load_pressure_max_pa", "load_pressure", ("pressure_a", "pressure_b")),
+    ("supply_min_pa", "supply", ("pressure_supply",)),
+    ("force_max_n", "force", ("load_cell",)),
+    ("velocity_max_mps", "velocity", ("lvdt",)),
+    ("tracking_error_max_m", "tracking_error", ("lvdt",)),
+    ("jump_max_mps", "jump", ("lvdt",)),
+)
+
+
+def rule_sensors(cfg: SafetyConfig) -> tuple[str, ...]:
+    """The sensors the configured (non-None) limits of `cfg` read, in RULE_SENSORS order."""
+    out: list[str] = []
+    for key, _, sensors in RULE_SENSORS:
+        if getattr(cfg, key) is not None:
+            out += [n for n in sensors if n not in out]
+    return tuple(out)
+
+
+def needed_sensors(
+    needs: tuple[str, ...], present: list[str], safety: SafetyConfig | None = None
+) -> tuple[str, ...]:
+    """The rig's sensors whose loss must trip the run: those the controller's `needs` rest on
+    (the LVDT always) and, with `safety`, those its configured limits read."""
     names = {"lvdt"}
     for f in needs:
         names.update(FIELD_SENSORS.get(f, ()))
+    if safety is not None:
+        names.update(rule_sensors(safety))
     return tuple(n for n in present if n in names)
 
+
+# chamber transducers: a chamber vented to tank really is at 0 Pa, so without a live zero
+# (range_min >= 0 Pa) their low rail is a valid reading, not a broken wire
+VENTED_ZERO = frozenset(("pressure_a", "pressure_b"))
 
 _RANK = {"warn": 0, "hold": 1, "stop": 2}
 _CW_ACTIVE, _CW_HOLD, _CW_DISABLED = int(CW_ACTIVE), int(CW_HOLD), int(CW_DISABLED)
@@ -67,6 +103,21 @@ class StrokeLimit(Strict):
         "driving toward it is scaled down linearly to zero at the limit [m]",
     )
     action: Action = Field(default="stop", description="when a soft limit is passed")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> StrokeLimit:
+        if not self.max_m > self.min_m:
+            raise ValueError(
+                f"max_m: must be greater than min_m (got min_m {self.min_m:g} m, "
+                f"max_m {self.max_m:g} m)"
+            )
+        half = (self.max_m - self.min_m) / 2
+        if not self.braking_zone_m < half:
+            raise ValueError(
+                f"braking_zone_m: {self.braking_zone_m:g} m is not less than half the soft "
+                f"range ({half:g} m): the two braking zones would overlap"
+            )
+        return self
 
 
 class CountLimit(Strict):
@@ -105,15 +156,20 @@ class SafetyConfig(Strict):
     )
     stale: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=3),
-        description="a needed sensor (or the valve) without a valid frame this many cycles",
+        description="a needed sensor (one the controller or a configured limit reads) or the "
+        "valve without a valid frame this many cycles; a limit whose input is stale fires its "
+        "own action if that is stronger than this one",
     )
     frozen: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=10),
-        description="a sensor's rolling counter unchanged this many cycles",
+        description="a needed sensor's rolling counter unchanged this many cycles (a limit "
+        "reading it then fires as for `stale`)",
     )
     broken_wire: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
-        description="a needed sensor at its ADC rail (0 or full count, flagged out of range)",
+        description="a needed sensor at its ADC rail (0 or full count, flagged out of range; a "
+        "limit reading it then fires as for `stale`); a chamber transducer's count 0 is one "
+        "only with a live zero (range_min below 0 Pa)",
     )
     controller_output: CountLimit = Field(
         default_factory=lambda: CountLimit(cycles=1),
@@ -227,7 +283,8 @@ class Supervisor:
         self.dt_s = dt_s
         self.limit = current_limit_ma
         self.du_max = cfg.slew_ma_per_s * dt_s
-        self.needs = needs  # sensor names whose loss must stop the run
+        # sensor names whose loss must trip the run: the controller's and the limits' inputs
+        self.needs = needs + tuple(n for n in rule_sensors(cfg) if n not in needs)
         self._velocity = TustinDifferentiator(dt_s, cfg.velocity_cutoff_hz)
         self.reset()
 
@@ -245,9 +302,19 @@ class Supervisor:
             cfg.controller_output.cycles,
             cfg.overruns.cycles,
         )
-        # (sensor, its stale count's key, its broken-wire count's key), for each needed sensor
-        self._need_keys = tuple((n, f"stale:{n}", f"wire:{n}") for n in self.needs)
-        self._frozen: dict[str, tuple[int, int]] = {}  # name -> (counter, cycles unchanged)
+        # per needed sensor: its name, its stale trip's name, its mutable state [stale count,
+        # rail count, last rolling counter (-1: none yet), cycles unchanged], whether a count
+        # 0 may be a vented chamber; lists, so a cycle updates them without allocating
+        self._need_state = tuple(
+            (n, f"stale:{n}", [0, 0, -1, 0], n in VENTED_ZERO) for n in self.needs
+        )
+        # (trip name, action, sensors, what it checks) of each configured limit with inputs:
+        # a limit whose input is invalid is checked by `_blind`, not on the held value
+        self._rule_inputs = tuple(
+            (name, getattr(cfg, key).action, sensors, key)
+            for key, name, sensors in RULE_SENSORS
+            if getattr(cfg, key) is not None
+        )
         self._foreign_seen = 0  # the drivers' foreign_frames at the last cycle
         self._foreign_n = 0  # consecutive cycles in which foreign frames came
         self._u_last = 0.0
@@ -333,48 +400,70 @@ class Supervisor:
         n_stale, n_frozen, n_wire, n_valve, n_output, n_overruns = self._cycles
         # sensors: freshness, frozen counters, broken wires
         sensors = drivers.sensors
-        frozen = self._frozen
-        for name, stale_key, wire_key in self._need_keys:
+        invalid = None  # sensor -> (what is wrong, the action that rule took), when any
+        for name, stale_key, st, vented in self._need_state:
             c = sensors.get(name)
             if c is None:
                 continue
-            fresh = c.fresh
-            n = counts[stale_key] = 0 if fresh else counts[stale_key] + 1
-            if n >= n_stale:
-                fire(
-                    (
-                        stale_key,
-                        f"{name}: no valid frame for {c.stale_cycles} cycles "
-                        f"(limit {cfg.stale.cycles})",
-                        cfg.stale.action,
-                        {"stale_cycles": c.stale_cycles, "faults": c.faults},
-                    )
-                )
+            # st: this sensor's [stale count, rail count, last counter, cycles unchanged]
             counter = c.counter
-            prev, same = frozen.get(name, (-1, 0))
-            same = same + 1 if fresh and counter == prev else 0
-            frozen[name] = (counter, same)
-            if same >= n_frozen:
-                fire(
-                    (
-                        f"frozen:{name}",
-                        f"{name}: rolling counter frozen at {counter} for {same} cycles",
-                        cfg.frozen.action,
-                        {"counter": counter},
+            if not c.fresh:
+                st[1] = st[3] = 0
+                st[2] = counter
+                n = st[0] = st[0] + 1
+                if n >= n_stale:
+                    invalid = invalid or {}
+                    invalid[name] = (f"stale for {n} cycles", cfg.stale.action)
+                    fire(
+                        (
+                            stale_key,
+                            f"{name}: no valid frame for {c.stale_cycles} cycles "
+                            f"(limit {cfg.stale.cycles})",
+                            cfg.stale.action,
+                            {"stale_cycles": c.stale_cycles, "faults": c.faults},
+                        )
                     )
-                )
-            rail = fresh and c.status & 0x03 and c.raw in (0, c.scale.max_count)
-            n = counts[wire_key] = counts[wire_key] + 1 if rail else 0
-            if n >= n_wire:
-                fire(
-                    (
-                        f"broken_wire:{name}",
-                        f"{name}: reads its ADC rail (raw {c.raw}, "
-                        f"status 0x{c.status:02X}): broken wire or sensor out of range",
-                        cfg.broken_wire.action,
-                        {"raw": c.raw, "status": c.status},
+                continue
+            st[0] = 0
+            if counter == st[2]:
+                same = st[3] = st[3] + 1
+                if same >= n_frozen:
+                    invalid = invalid or {}
+                    invalid[name] = (f"frozen for {same} cycles", cfg.frozen.action)
+                    fire(
+                        (
+                            f"frozen:{name}",
+                            f"{name}: rolling counter frozen at {counter} for {same} cycles",
+                            cfg.frozen.action,
+                            {"counter": counter},
+                        )
                     )
-                )
+            else:
+                st[2] = counter
+                st[3] = 0
+            raw = c.raw
+            if c.status & 0x03 and (
+                raw == c.scale.max_count or (raw == 0 and not (vented and c.scale.lo >= 0))
+            ):
+                n = st[1] = st[1] + 1
+                if n >= n_wire:
+                    invalid = invalid or {}
+                    invalid.setdefault(
+                        name, (f"at its ADC rail (raw {raw})", cfg.broken_wire.action)
+                    )
+                    fire(
+                        (
+                            f"broken_wire:{name}",
+                            f"{name}: reads its ADC rail (raw {raw}, "
+                            f"status 0x{c.status:02X}): broken wire or sensor out of range",
+                            cfg.broken_wire.action,
+                            {"raw": raw, "status": c.status},
+                        )
+                    )
+            else:
+                st[1] = 0
+        if invalid is not None:
+            self._blind(fire, invalid)
         valve = drivers.valve
         n = counts["stale:valve"] = 0 if valve.fresh else counts["stale:valve"] + 1
         if n >= n_stale:
@@ -541,6 +630,25 @@ class Supervisor:
     @property
     def mode_action(self) -> str:
         return {"active": "warn", "hold": "hold", "stopped": "stop"}[self.mode]
+
+    def _blind(self, fire: Any, invalid: dict[str, tuple[str, Action]]) -> None:
+        """The limits whose input sensor is invalid this cycle (stale, frozen or at its rail, as
+        those rules count it) cannot be checked on the held value: each fires its own action,
+        unless the invalid input's own rule already took one at least as strong (then nothing
+        passes unchecked: the valve is already as safe as the limit would make it)."""
+        for name, action, inputs, key in self._rule_inputs:
+            for sensor in inputs:
+                bad = invalid.get(sensor)
+                if bad is not None and _RANK[action] > _RANK[bad[1]]:
+                    fire(
+                        (
+                            name,
+                            f"{key}: cannot be checked: its input {sensor} is {bad[0]}",
+                            action,
+                            {"input": sensor, "invalid": bad[0]},
+                        )
+                    )
+                    break
 
     def _upper(self, fire: Any, name: str, lim: Limit, value: float, what: str, unit: str) -> None:
         """An upper limit's rule: fire once `value > lim.max` has held `lim.cycles` cycles; a

@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from ehs_bench.bench import Plan, execute, finite, plan_run, summary, whole_cycles
+from ehs_bench.bench import Plan, check_length, execute, finite, plan_run, summary
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, clip, describe
 from ehs_bench.metrics import tracking_metrics
 
@@ -255,6 +255,7 @@ def plan_sweep(
         rate_flag=rate_flag,
         force_gains=True,
         gain_overrides=sets or None,
+        rate_where=f"--grid rate_hz={_short(grid['rate_hz'][0])}" if "rate_hz" in grid else None,
     )
     cls = base.controller_cls
     ctl = cls.name
@@ -273,10 +274,11 @@ def plan_sweep(
     where_duration = "--duration" if duration_s is not None else f"{experiment_path}: duration_s"
     for rate in grid.get("rate_hz", (experiment.rate_hz,)):
         if "rate_hz" in grid:
-            whole_cycles(duration, rate, f"--grid rate_hz={_short(rate)} with {where_duration}")
+            where = f"--grid rate_hz={_short(rate)} with {where_duration}"
         else:
             flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
-            whole_cycles(duration, rate, " with ".join(flags) or where_duration)
+            where = " with ".join(flags) or where_duration
+        check_length(duration, rate, where, base.faults, base.fault_labels)
 
     points: list[Point] = []
     keys = list(grid)
@@ -287,6 +289,7 @@ def plan_sweep(
         if "rate_hz" in values:
             exp = exp.model_copy(update={"rate_hz": float(values["rate_hz"])})
         label = _label(values)
+        rate_where = f"--grid rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
         if gains:  # the combination, in case the Gains check keys against each other
             merged = raw_gains | gains
             try:
@@ -301,11 +304,16 @@ def plan_sweep(
                 rig,
                 controller=controller,
                 out_dir=out_dir,
+                rate_flag=rate_flag,
                 force_gains=True,
                 gain_overrides=(sets | gains) or None,
+                rate_where=rate_where,
             )
         except ConfigError as exc:
-            raise ConfigError(f"--grid {label}: {exc}") from None
+            text = str(exc)  # a message about the swept rate names its point already
+            raise ConfigError(
+                text if text.startswith("--grid ") else f"--grid {label}: {text}"
+            ) from None
         failed = tuple(c.name for c in plan.failed_checks())
         # one log name per point: parallel runs never race for the same file name
         plan = dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)
