@@ -17,7 +17,7 @@ import can
 from pydantic import ValidationError
 
 from drivers.rig import RigDrivers
-from ehs_bench import __version__
+from ehs_bench import __version__, rt
 from ehs_bench.config import ConfigError, ExperimentConfig, Rig, describe, validate
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
@@ -365,11 +365,21 @@ def execute(
                 )
             if on_runner is not None:
                 on_runner(runner)
+            granted = None
+            if realtime:  # before the twin's thread starts: it inherits priority and CPUs
+                granted = rt.apply(rig.config.realtime)
+                recorder.event(
+                    time.time_ns(), 0.0, 0, "realtime", rt.describe(granted), granted.report
+                )
+                recorder.add_metadata("realtime", granted.report)
             if realtime and target is not None:
                 target.start()
             try:
                 result = runner.run()
+                if granted is not None:
+                    result.realtime = granted.report
             finally:
+                rt.restore(granted)
                 if realtime and target is not None:
                     time.sleep(0.01)  # let the twin take the final DISABLED setpoint
                     target.stop()
@@ -413,6 +423,8 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
     if result.metrics_true is not None:
         out["metrics_true"] = result.metrics_true
     out["timing"] = result.timing
+    if result.realtime is not None:
+        out["realtime"] = result.realtime
     out["trips"] = result.trips
     if result.stop_reason:
         out["stop_reason"] = result.stop_reason

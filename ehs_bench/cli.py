@@ -319,6 +319,16 @@ def _human(s: dict[str, Any]) -> str:
         f"us, max {_num(c['max'], fmt='.1f')} us, overruns {tm['overruns']}, skipped "
         f"{tm.get('skipped_cycles', 0)}"
     )
+    if "lateness_us" in tm:  # realtime: how close the run came to its deadline
+        lt = tm["lateness_us"]
+        lines.append(
+            f"  deadline: lateness p50 {_num(lt['p50'], fmt='.1f')} us, p99 "
+            f"{_num(lt['p99'], fmt='.1f')} us, max {_num(lt['max'], fmt='.1f')} us, longest "
+            f"stall {_num(tm['longest_stall_us'], 1e-3, '.2f')} ms (period "
+            f"{1e3 / s['rate_hz']:g} ms)"
+        )
+    if s.get("realtime"):
+        lines.append("  realtime: " + "; ".join(f"{k} {v}" for k, v in s["realtime"].items()))
     for trip in s["trips"]:
         lines.append(f"  trip: {trip}")
     if s.get("stop_reason"):
@@ -347,24 +357,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             r.request_stop(stop[0])
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    progress_ctx = None
     progress = None
-    if (
-        not args.json
-        and sys.stderr.isatty()
-        and duration * (1.0 if plan.mode == "realtime" else 0.05) > 3.0
-    ):
-        from rich.progress import Progress
+    if not args.json and sys.stderr.isatty():  # a bar only if the run is expected to be long
+        from ehs_bench.progress import ProgressBar
 
-        progress_ctx = Progress(transient=True)
-        task = progress_ctx.add_task(
-            f"{plan.name} ({plan.mode})", total=round(duration * plan.experiment.rate_hz)
+        progress = ProgressBar(
+            f"{plan.name} ({plan.mode})",
+            plan.mode == "realtime",
+            duration,
+            round(duration * plan.experiment.rate_hz),
         )
-
-        def progress(done: int, total: int) -> None:
-            progress_ctx.update(task, completed=done)
-
-        progress_ctx.start()
     try:
         result, path = execute(
             plan,
@@ -375,8 +377,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             stop_file=args.stop_file,
         )
     finally:
-        if progress_ctx is not None:
-            progress_ctx.stop()
+        if progress is not None:
+            progress.stop()
         for s, h in old.items():
             signal.signal(s, h)
     s = summary(plan, result, path)

@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from drivers.config import BusConfig, DevicesConfig
 from ehs_bench.model import PlantConfig, PlantParams
 from ehs_bench.references import ReferenceConfig
+from ehs_bench.rt import RealtimeConfig
 from ehs_bench.safety import SafetyConfig
 from ehs_bench.schema import Strict
 
@@ -295,6 +296,11 @@ class RigConfig(Strict):
     max_rate_hz: float = Field(default=10000.0, gt=0, description="fastest control rate allowed")
     safety: SafetyConfig = Field(
         default_factory=SafetyConfig, description="limits and their actions (warn/hold/stop)"
+    )
+    realtime: RealtimeConfig = Field(
+        default_factory=RealtimeConfig,
+        description="real-time hygiene of the bench PC for realtime runs (priority, CPUs, "
+        "memory locking); what the OS granted is in the log and the summary",
     )
     model: PlantConfig | None = Field(
         default=None,

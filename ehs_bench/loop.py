@@ -15,12 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
-
 from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
-from ehs_bench.metrics import timing_summary, tracking_metrics
+from ehs_bench.metrics import BLOCK, TimingStats, TrackingStats
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import CycleLayout, Recorder
 from ehs_bench.references import Reference
@@ -64,6 +62,7 @@ class RunResult:
     timing: dict[str, Any]
     counters: dict[str, Any]
     trips: list[dict[str, Any]] = field(default_factory=list)
+    realtime: dict[str, str] | None = None  # realtime hygiene: what the OS granted (ehs_bench.rt)
 
 
 def cycle_layout(
@@ -193,11 +192,25 @@ class Runner:
         nan = float("nan")
         limit, dt = self.limit, self.period_s
         cw_active = int(CW_ACTIVE)
+        # per-cycle figures, buffered for at most BLOCK cycles, then folded into the statistics
+        # (nothing of a cycle is kept beyond its block: an endurance run stays flat in memory)
         e_meas: list[float] = []
         e_true: list[float] = []
         u_applied: list[float] = []
         saturated: list[bool] = []
         compute_us: list[float] = []
+        late_us: list[float] = []  # realtime only, as are the cycle starts
+        starts_ns: list[int] = []  # slot x period + lateness, from the pacer's origin
+        track, track_true, timing = TrackingStats(), TrackingStats(), TimingStats()
+
+        def fold() -> None:
+            track.add(e_meas, u_applied, saturated)
+            if truth is not None:
+                track_true.add(e_true, u_applied, saturated)
+            timing.add(compute_us, late_us, starts_ns)
+            for buf in (e_meas, e_true, u_applied, saturated, compute_us, late_us, starts_ns):
+                buf.clear()
+
         overruns = 0
         skipped = 0  # realtime slots passed over after a stall
         n = 0
@@ -212,6 +225,7 @@ class Runner:
         ramp_from = 0.0
         target_events = getattr(target, "take_events", None) if target is not None else None
         realtime = pacer.realtime
+        period_ns = getattr(pacer, "period_ns", 0)
         n_slots = self.n_slots
         progress = self.progress
         stop_file = self.stop_file
@@ -303,6 +317,10 @@ class Runner:
                 saturated.append(sat)
                 c_us = (t1 - t0) * 1e-3
                 compute_us.append(c_us)
+                l_us = late_ns * 1e-3
+                if realtime:
+                    late_us.append(l_us)
+                    starts_ns.append(slot * period_ns + late_ns)
                 if rec is not None:
                     log_ns = self._log_time_ns(t)
                     rec.cycle(
@@ -331,9 +349,11 @@ class Runner:
                             *x_true,
                         ),
                     )
-                    rec.timing(log_ns, (t, n, c_us, late_ns * 1e-3, overruns, skipped))
+                    rec.timing(log_ns, (t, n, c_us, l_us, overruns, skipped))
                 n += 1
                 slot += 1
+                if len(compute_us) == BLOCK:
+                    fold()
                 if progress is not None and n % 250 == 0:
                     progress(slot, n_slots)
                 if verdict.end_run:
@@ -369,12 +389,9 @@ class Runner:
                     message, data = f"run ended: {self.stop_reason or status}", {"status": status}
                 rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data | {"cycles": n})
                 rec.flush()
-        metrics = tracking_metrics(np.asarray(e_meas), np.asarray(u_applied), np.asarray(saturated))
-        metrics_true = (
-            tracking_metrics(np.asarray(e_true), np.asarray(u_applied), np.asarray(saturated))
-            if truth is not None
-            else None
-        )
+        fold()
+        metrics = track.result()
+        metrics_true = track_true.result() if truth is not None else None
         return RunResult(
             status=status,
             n_cycles=n,
@@ -384,7 +401,7 @@ class Runner:
             stop_reason=self.stop_reason,
             metrics=metrics,
             metrics_true=metrics_true,
-            timing=timing_summary(np.asarray(compute_us), overruns) | {"skipped_cycles": skipped},
+            timing=timing.result(overruns, skipped, realtime),
             counters=drv.counters(),
             trips=[t.as_dict() for t in sup.trips],
         )

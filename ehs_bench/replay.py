@@ -19,7 +19,7 @@ import numpy as np
 
 from ehs_bench.bench import finite
 from ehs_bench.logread import LogError, RunLog, read_log
-from ehs_bench.metrics import timing_summary, tracking_metrics
+from ehs_bench.metrics import timing_stats, tracking_metrics
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -81,9 +81,14 @@ def summarize(log: RunLog) -> dict[str, Any]:
     if simulated:
         truth = c.get("plant.x1", _empty())
         out["metrics_true"] = tracking_metrics(truth - xd, applied, saturated)
-    out["timing"] = timing_summary(tm.get("compute_us", _empty()), overruns) | {
-        "skipped_cycles": skipped
-    }
+    realtime = run.get("mode") == "realtime"
+    compute = tm.get("compute_us", _empty())
+    late_us = tm.get("lateness_us", _empty()) if realtime else _empty()
+    starts_ns = _empty().astype(np.int64)
+    if realtime and len(late_us):  # the runner's cycle starts: slot x period + lateness [ns]
+        slots = np.rint(tm["t"] * rate).astype(np.int64)
+        starts_ns = slots * round(1.0 / rate * 1e9) + np.rint(late_us * 1e3).astype(np.int64)
+    out["timing"] = timing_stats(compute, late_us, starts_ns).result(overruns, skipped, realtime)
     out["trips"] = log.trips
     message = (stop or {}).get("message", "")
     reason = message.removeprefix("run ended: ")
