@@ -161,5 +161,6 @@ def test_realtime_summary_says_how_close_the_deadline_came(write_rig, write_expe
     assert tm["longest_stall_us"] >= period_us * (1 - 1e-9)
     if tm["skipped_cycles"]:
         assert tm["longest_stall_us"] >= 2 * period_us
+    assert s["realtime"]["freeze_gc"].startswith("granted")  # the default hygiene, reported
     r = _replay_json(s["log"], capsys)
     assert r["timing"] == tm
