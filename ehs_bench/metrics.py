@@ -20,7 +20,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-BLOCK = 1024  # cycles folded at a time (the runner's only per-cycle buffer)
+# cycles folded at a time: the runner's only per-cycle buffer; a fold (tens of us on an idle
+# machine) then fits in the slack of a 1 kHz cycle
+BLOCK = 256
 
 _SUB = 128  # bins per octave
 _EMIN, _EMAX = -3, 25  # frexp exponents covered: values in [2^-4, 2^24) us get their own bin
