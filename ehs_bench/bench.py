@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import subprocess
 import time
@@ -22,7 +23,7 @@ from ehs_bench.config import ConfigError, ExperimentConfig, Rig, describe, valid
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
-from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder
+from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, RecorderError
 from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
 
@@ -269,14 +270,21 @@ def run_metadata(plan: Plan, seed: int, duration_s: float) -> dict[str, dict[str
 
 
 def log_path(plan: Plan, seed: int) -> Path:
+    """A new log file's name, `<name>-<controller>-<time>-s<seed>[-N].mcap`, created empty
+    and exclusively (O_EXCL), so two runs started together never pick the same one.
+    ConfigError naming the file if it cannot be created."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = f"{plan.name}-{plan.controller_cls.name}-{stamp}-s{seed}"
-    path = plan.out_dir / f"{base}.mcap"
-    i = 1
-    while path.exists():
-        path = plan.out_dir / f"{base}-{i}.mcap"
-        i += 1
-    return path
+    for i in range(10**6):
+        path = plan.out_dir / (f"{base}.mcap" if not i else f"{base}-{i}.mcap")
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot create the log: {exc.strerror or exc}") from None
+        return path
+    raise ConfigError(f"{plan.out_dir}: no free log name for {base}")
 
 
 def execute(
@@ -318,17 +326,27 @@ def execute(
             truth_keys = TRUTH_KEYS
         sensor_names = list(rig.config.devices.sensors.present())
         layout = cycle_layout(sensor_names, controller, truth_keys)
-        plan.out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            plan.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(
+                f"{plan.out_dir}: cannot create the log folder: {exc.strerror or exc}"
+            ) from None
         path = log_path(plan, seed)
-        recorder = Recorder(
-            path,
-            layout,
-            run_metadata(plan, seed, duration_s),
-            compression=exp.log.compression,
-            chunk_size=exp.log.chunk_kib * 1024,
-            record_frames=exp.log.frames,
-            flush_every=FLUSH_EVERY_REALTIME if realtime else FLUSH_EVERY,
-        )
+        try:
+            recorder = Recorder(
+                path,
+                layout,
+                run_metadata(plan, seed, duration_s),
+                compression=exp.log.compression,
+                chunk_size=exp.log.chunk_kib * 1024,
+                record_frames=exp.log.frames,
+                flush_every=FLUSH_EVERY_REALTIME if realtime else FLUSH_EVERY,
+            )
+        except RecorderError as exc:  # e.g. a full disk: nothing has run
+            if path.exists() and not path.stat().st_size:
+                path.unlink()
+            raise ConfigError(f"log: {exc}") from None
         try:
             drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
             pacer = RealtimePacer(period) if realtime else LockstepPacer()
@@ -376,6 +394,8 @@ def execute(
             recorder.add_metadata("summary", {"json": json.dumps(summary(plan, result, path))})
         finally:
             recorder.close()
+        if recorder.failed:  # what was written stays readable; the summary says why not all
+            result.log_error = recorder.failed
     finally:
         for b in (bus, target_bus):
             if b is not None:
@@ -418,4 +438,6 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
         out["stop_reason"] = result.stop_reason
     out["counters"] = result.counters
     out["log"] = str(path)
+    if result.log_error:
+        out["log_error"] = result.log_error
     return finite(out)

@@ -384,6 +384,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps(s, allow_nan=False))
     else:
         print(_human(s))
+    if s.get("log_error"):  # the run was stopped for it, or its end could not be logged
+        return _fail(EXIT_TRIPPED, f"{s['log_error']} (what was written is kept readable)")
     return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
 
 

@@ -35,6 +35,15 @@ MAGIC = b"\x89MCAP0\r\n"
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX = 1, 2, 3, 4, 5, 6, 7
 _METADATA, _DATA_END = 0x0C, 0x0F
 _KNOWN_OPS = frozenset(range(1, 0x10))
+_OP_NAMES = {
+    _HEADER: "header",
+    _SCHEMA: "schema",
+    _CHANNEL: "channel",
+    _MESSAGE: "message",
+    _CHUNK: "chunk",
+    _MESSAGE_INDEX: "message index",
+    _METADATA: "metadata",
+}
 _UNFINISHED = (1 << 64) - 1  # the length a streaming writer leaves in a chunk it never closed
 _MESSAGE_HEAD = 22  # channel id u16, sequence u32, log time u64, publish time u64
 _WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS)
@@ -283,6 +292,8 @@ class _Walk:
         self.topics: dict[int, str] = {}  # channel id -> topic
         self.chunks = 0
         self.read_to = len(MAGIC)  # the file is read up to here (complete records)
+        self.last_op = _HEADER  # the last whole record read (its opcode)
+        self.cut_op: int | None = None  # the opcode of a record the file ends inside
         self._zstd = None
 
     # records
@@ -423,11 +434,14 @@ def _summary_counts(f: BinaryIO, size: int) -> tuple[dict[str, int] | None, str]
 def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
     """Walk the data section once. Returns (how it ended, damage):
 
-    complete    the data-end record (or the footer) was reached
-    boundary    the file ends between two records (a writer stopped between them)
-    unfinished  it ends inside a record the writer never finished: a chunk still open (its
-                length not yet written) or a small record half written (a killed writer)
-    damaged     (salvage only) a finished chunk cut short, a corrupted chunk or record; the
+    complete    the data-end record (or the footer) was reached: the data section is whole
+    open        it ends in a chunk whose length was never written: a writer that never
+                finished (a finished file has no such chunk, so a cut copy never looks so)
+    boundary    the file ends between two records, or
+    unfinished  inside a record other than a chunk (`w.cut_op`): its writer stopped there, or
+                the file was cut there; the bytes cannot tell which
+    damaged     (salvage only) a finished chunk cut short (only a cut does that: a writer
+                writes a chunk's length after its bytes), a corrupted chunk or record; the
                 damage in words
     """
     f, size, path = w.f, w.size, w.path
@@ -454,12 +468,13 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                     break
                 if len(head) < 9:
                     end = "unfinished"
+                    w.cut_op = head[0]
                     break
                 op, length = _U8.unpack(head)
                 if pos == len(MAGIC) and op != _HEADER:
                     raise LogError(f"{path}: not an MCAP log (no header record after the magic)")
                 if op == _CHUNK and length == _UNFINISHED:
-                    end = "unfinished"
+                    end = "open"
                     break
                 if pos + 9 + length > size:
                     if op == _CHUNK:
@@ -472,7 +487,8 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                         raise _Damaged(
                             f"corrupted: an unknown record (opcode {op:#x}) at byte {pos}"
                         )
-                    end = "unfinished"  # a small record the writer was still writing
+                    end = "unfinished"  # a small record written in part, or cut
+                    w.cut_op = op
                     break
                 if op == _MESSAGE_INDEX:
                     body = f.read(length)
@@ -481,6 +497,7 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                         indexes[cid] = body[6 : 6 + n]
                         at_end[pending[1]] = pos + 9 + length
                     pos += 9 + length
+                    w.last_op = op
                     continue
                 flush()
                 if op == _CHUNK:
@@ -500,6 +517,7 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                 else:
                     f.seek(length, os.SEEK_CUR)
                 pos += 9 + length
+                w.last_op = op
                 if pending is None:
                     w.read_to = pos
         except (struct.error, UnicodeDecodeError, IndexError, KeyError) as exc:
@@ -563,6 +581,7 @@ def read_log(
         walk.events,
     )
     complete = end == "complete" and counts is not None
+    data_whole = end == "complete" or (end == "unfinished" and walk.cut_op == _DATA_END)
     if complete and t_range is None:
         for topic, table in walk.tables.items():
             if table.n != counts.get(topic, 0):
@@ -570,15 +589,32 @@ def read_log(
                     f"{path}: corrupted: {table.n} {topic} messages read, its summary says "
                     f"{counts.get(topic, 0)}"
                 )
-    skipped = 0 if complete else size - walk.read_to
+    skipped = 0 if complete or data_whole else size - walk.read_to
     notes = []
     if not complete:
+        error = walk.metadata.get("log_error", {}).get("error")
+        if error:  # the writer's own record of why it stopped (a full disk, an I/O error)
+            notes.append(f"the log writer failed ({error}) and ended the file early")
         if damage:
             notes.append(f"{damage}; read what precedes it")
-        elif end == "unfinished":
-            notes.append("the writer did not finish the file (was the run killed?)")
-        elif end == "boundary":
-            notes.append("the file ends before its data-end record (was the run killed?)")
+        elif data_whole:
+            notes.append("the data section is whole")
+        elif end == "open":
+            notes.append(
+                "the writer did not finish the file: it ends in the chunk the writer had open "
+                "(was the run killed?)"
+            )
+        elif not error:
+            where = (
+                f"inside a {_OP_NAMES.get(walk.cut_op or 0, 'record')} record"
+                if end == "unfinished"
+                else f"after a {_OP_NAMES.get(walk.last_op, 'record')} record"
+            )
+            notes.append(
+                f"the file ends {where}, before its data-end record: either its writer "
+                "stopped there (the run killed) or the file was cut short there (e.g. an "
+                "interrupted copy); the bytes cannot tell which"
+            )
         notes.append(
             "the summary section was missing"
             if counts is None

@@ -64,6 +64,7 @@ class RunResult:
     timing: dict[str, Any]
     counters: dict[str, Any]
     trips: list[dict[str, Any]] = field(default_factory=list)
+    log_error: str = ""  # the log could not be written (the run was stopped for it)
 
 
 def cycle_layout(
@@ -122,6 +123,8 @@ class Runner:
         self.ramp_cycles = max(1, math.ceil(ramp_s / period_s)) if ramp_s > 0 else 0
         self.stop_reason = ""  # set (e.g. by a signal handler) to end the run early
         self.stop_file = stop_file  # an operator stop: this file appearing ends the run
+        if recorder is not None:  # a log that cannot be written stops the run as an operator
+            recorder.on_failure = self.request_stop  # stop does (seen at a batch hand-off)
 
     def request_stop(self, reason: str) -> None:
         self.stop_reason = reason

@@ -10,12 +10,20 @@ dies, the writer sees the pipe close and still finalises the file.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
+import logging
 import math
 import multiprocessing as mp
+import os
 import signal
+import struct
+import termios
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +40,11 @@ FLUSH_EVERY_REALTIME = 10  # small batches: pickling one costs the loop ~50 us, 
 _PIPE_BYTES = 1 << 20  # room for many batches, so a realtime loop rarely waits on the writer
 
 READY_TIMEOUT_S = 30.0
+STUCK_WRITER_S = 10.0  # a writer that takes no batch for this long is given up on (the loop
+# never waits on it longer; the run stops as on a write error)
+_F_GETPIPE_SZ, _F_SETPIPE_SZ = 1032, 1031  # fcntl, Linux only
+# A test hook: the writer treats its file as on a full disk beyond this many bytes (None: off).
+LOG_BYTES_LIMIT: int | None = None
 
 
 class RecorderError(RuntimeError):
@@ -195,6 +208,116 @@ def _payloads(layout: CycleLayout) -> dict[str, Any]:
     return {"frame": frame, "cycle": cycle, "timing": timing, "event": event}
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_FOOTER, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x02, 0x06, 0x0C, 0x0F
+_OPEN_CHUNK = (1 << 64) - 1  # the length of a chunk the writer has not closed yet
+
+
+class _LogFile:
+    """The MCAP writer's file: positioned writes on a raw descriptor, keeping the first write
+    error (ENOSPC, EIO, ...). The MCAP writer only logs an error and fails every later write,
+    so the writer process reads it here, reports it once and ends the file itself."""
+
+    def __init__(self, path: str, limit: int | None = None) -> None:
+        # the loop side created the file (exclusively, empty); a direct Recorder may not have
+        self.fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        if os.fstat(self.fd).st_size:
+            os.close(self.fd)
+            raise FileExistsError(errno.EEXIST, "the file exists and is not empty", path)
+        self.pos = 0
+        self.limit = limit
+        self.error: OSError | None = None
+
+    def write(self, data: bytes) -> int:
+        if self.error is not None:
+            raise self.error
+        view = memoryview(data)
+        try:
+            while view:
+                n = len(view)
+                if self.limit is not None and self.pos + n > self.limit:  # the test hook
+                    n = max(0, self.limit - self.pos)
+                    if not n:
+                        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                written = os.pwrite(self.fd, view[:n], self.pos)
+                self.pos += written
+                view = view[written:]
+        except OSError as exc:
+            self.error = exc
+            # the MCAP writer logs every later message's failure; the loop is told once
+            logging.disable(logging.ERROR)
+            raise
+        return len(data)
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        if whence == os.SEEK_SET:
+            self.pos = offset
+        elif whence == os.SEEK_CUR:
+            self.pos += offset
+        else:
+            self.pos = os.fstat(self.fd).st_size + offset
+        return self.pos
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:
+        pass
+
+    def reason(self, path: str) -> str:
+        exc = self.error
+        return f"cannot write {path}: {exc.strerror or exc}" if exc is not None else ""
+
+
+def _complete_prefix(fd: int) -> int:
+    """The length of the file's part that is whole records (an open or cut chunk, or a record
+    cut short, ends it), stopping before a data-end record."""
+    size = os.fstat(fd).st_size
+    pos = len(_MAGIC)
+    if os.pread(fd, pos, 0) != _MAGIC:
+        return 0
+    while pos + 9 <= size:
+        op, length = struct.unpack("<BQ", os.pread(fd, 9, pos))
+        if op == _OP_DATA_END or (op == _OP_CHUNK and length == _OPEN_CHUNK):
+            break
+        if pos + 9 + length > size:
+            break
+        pos += 9 + length
+    return pos
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _end_damaged(out: _LogFile, reason: str) -> None:
+    """After a write error: cut the file back to its last whole record and end it there with
+    the error as a `log_error` metadata record, a data-end record and a footer without a
+    summary section, so the readers (and `ehs-bench replay`) open what was written. If even
+    that does not fit, the file ends at the last whole record (read as an unfinished log)."""
+    fd = out.fd
+    good = _complete_prefix(fd)
+    if good < len(_MAGIC):
+        return  # not even the header was written: nothing to keep
+    os.ftruncate(fd, good)
+    key, value = b"error", reason.encode()
+    pairs = struct.pack("<I", len(key)) + key + struct.pack("<I", len(value)) + value
+    name = b"log_error"
+    meta = struct.pack("<I", len(name)) + name + struct.pack("<I", len(pairs)) + pairs
+    tail = (
+        _record(_OP_METADATA, meta)
+        + _record(_OP_DATA_END, struct.pack("<I", 0))  # 0: no CRC
+        + _record(_OP_FOOTER, struct.pack("<QQI", 0, 0, 0))  # no summary section
+        + _MAGIC
+    )
+    try:
+        if os.pwrite(fd, tail, good) != len(tail):
+            raise OSError(errno.ENOSPC, "short write")
+        os.fsync(fd)
+    except OSError:
+        os.ftruncate(fd, good)
+
+
 def _writer_main(
     path: str,
     layout: CycleLayout,
@@ -203,8 +326,13 @@ def _writer_main(
     chunk_size: int,
     inbox: Any,
     outbox: Any,
+    limit: int | None = None,
 ) -> None:
     """The writer process: receive batches until 'close' or the pipe closes, then finalise.
+
+    A write error (a full disk, an I/O error) is sent to the loop once as ("failed", reason);
+    the writer then writes nothing more but keeps reading the pipe (so the loop never waits
+    on it), and at the end keeps what was written readable (`_end_damaged`).
 
     Writes through the Foxglove SDK's MCAP writer (Rust): about 1 us a message against 3.4 us
     for the pure-Python mcap writer, which made the log the bench's bottleneck
@@ -225,10 +353,17 @@ def _writer_main(
         chunk_size=chunk_size,
         profile="ehs-bench",
     )
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: an error, not death
     try:
-        writer = foxglove.open_mcap(path, context=ctx, writer_options=options)
+        out = _LogFile(path, limit)
+    except OSError as exc:
+        outbox.send(("error", f"cannot create {path}: {exc.strerror or exc}"))
+        return
+    try:
+        writer = foxglove.open_mcap(out, context=ctx, writer_options=options)
     except Exception as exc:  # noqa: BLE001 - reported to the loop, which names the path
-        outbox.send(("error", f"cannot create {path}: {exc}"))
+        outbox.send(("error", out.reason(path) or f"cannot create {path}: {exc}"))
+        os.close(out.fd)
         return
 
     def channel(topic: str, schema: dict) -> Any:
@@ -251,9 +386,15 @@ def _writer_main(
     cycle_ch = channel(TOPIC_CYCLE, layout.json_schema())
     timing_ch = channel(TOPIC_TIMING, TIMING_SCHEMA)
     events_ch = channel(TOPIC_EVENTS, EVENT_SCHEMA)
-    writer.write_metadata("writer", {"library": f"ehs-bench {ehs_bench.__version__}"})
-    for name, data in metadata.items():
-        writer.write_metadata(name, data)
+    try:
+        writer.write_metadata("writer", {"library": f"ehs-bench {ehs_bench.__version__}"})
+        for name, data in metadata.items():
+            writer.write_metadata(name, data)
+    except Exception as exc:  # noqa: BLE001 - a full disk from the start: nothing is run
+        outbox.send(("error", out.reason(path) or f"cannot write {path}: {exc}"))
+        _end_damaged(out, out.reason(path) or str(exc))
+        os.close(out.fd)
+        return
     enc = _payloads(layout)
     counts = dict.fromkeys((TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
 
@@ -272,6 +413,17 @@ def _writer_main(
         counts[TOPIC_TIMING] += len(timings)
         counts[TOPIC_EVENTS] += len(events)
 
+    reported = False
+
+    def report() -> None:  # the first write error, once
+        nonlocal reported
+        if out.error is not None and not reported:
+            reported = True
+            try:
+                outbox.send(("failed", out.reason(path)))
+            except OSError:
+                pass
+
     outbox.send(("ready",))
     try:
         while True:
@@ -279,14 +431,29 @@ def _writer_main(
                 msg = inbox.recv()
             except (EOFError, OSError):
                 break  # the loop's process is gone: finalise what we have
-            if msg[0] == "batch":
-                write_batch(*msg[1:])
-            elif msg[0] == "metadata":
-                writer.write_metadata(msg[1], msg[2])
-            elif msg[0] == "close":
+            if msg[0] == "close":
                 break
+            if reported:
+                continue  # keep draining the pipe, write nothing
+            try:
+                if msg[0] == "batch":
+                    write_batch(*msg[1:])
+                elif msg[0] == "metadata":
+                    writer.write_metadata(msg[1], msg[2])
+            except Exception:
+                if out.error is None:
+                    raise
+            report()
     finally:
-        writer.close()
+        try:
+            writer.close()
+        except Exception:
+            if out.error is None:
+                raise
+        report()
+        if out.error is not None:
+            _end_damaged(out, out.reason(path))
+        os.close(out.fd)
     try:
         outbox.send(("done", counts))
     except OSError:
@@ -295,7 +462,12 @@ def _writer_main(
 
 @dataclass
 class Recorder:
-    """The loop's handle on the log: cheap appends, batches shipped every FLUSH_EVERY cycles."""
+    """The loop's handle on the log: cheap appends, batches shipped every FLUSH_EVERY cycles.
+
+    A write error in the writer, a writer that died or one that takes nothing for
+    STUCK_WRITER_S is seen at a batch hand-off: `failed` says why (one line, naming the file),
+    `on_failure` (the runner's stop request) is called once, and nothing more is shipped.
+    """
 
     path: Path
     layout: CycleLayout
@@ -304,6 +476,7 @@ class Recorder:
     chunk_size: int = 1 << 20
     record_frames: bool = True
     flush_every: int = FLUSH_EVERY
+    on_failure: Callable[[str], None] | None = None
     _frames: list = field(default_factory=list)
     _cycles: list = field(default_factory=list)
     _timings: list = field(default_factory=list)
@@ -312,13 +485,18 @@ class Recorder:
     def __post_init__(self) -> None:
         ctx = mp.get_context("spawn")
         # two one-way OS pipes: batches out (enlarged, so a realtime loop rarely waits on it),
-        # replies back (ready, done, errors)
+        # replies back (ready, failed, done, errors)
         inbox, self._conn = ctx.Pipe(duplex=False)
         self._replies, outbox = ctx.Pipe(duplex=False)
+        self.failed = ""
         try:
-            fcntl.fcntl(self._conn.fileno(), 1031, _PIPE_BYTES)  # F_SETPIPE_SZ (Linux only)
+            fcntl.fcntl(self._conn.fileno(), _F_SETPIPE_SZ, _PIPE_BYTES)
         except OSError:
             pass
+        try:  # what the pipe holds: a batch is sent only when it fits (see _fits)
+            self._pipe_bytes = fcntl.fcntl(self._conn.fileno(), _F_GETPIPE_SZ)
+        except OSError:
+            self._pipe_bytes = 0  # not Linux: plain blocking sends
         self._proc = ctx.Process(
             target=_writer_main,
             args=(
@@ -329,6 +507,7 @@ class Recorder:
                 self.chunk_size,
                 inbox,
                 outbox,
+                LOG_BYTES_LIMIT,
             ),
             name="ehs-bench-log-writer",
             daemon=False,
@@ -383,35 +562,99 @@ class Recorder:
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self.flush()
-        self._conn.send(("metadata", name, data))
+        self._send(("metadata", name, data))
 
     def flush(self) -> None:
         if self._frames or self._cycles or self._timings or self._events:
-            self._conn.send(("batch", self._frames, self._cycles, self._timings, self._events))
+            batch = ("batch", self._frames, self._cycles, self._timings, self._events)
             self._frames, self._cycles, self._timings, self._events = [], [], [], []
+            self._send(batch)
+
+    def _fail(self, reason: str) -> None:
+        if not self.failed:
+            self.failed = f"log: {reason}"
+            if self.on_failure is not None:
+                self.on_failure(self.failed)
+
+    def _reply(self) -> tuple | None:
+        """The writer's next reply if one is waiting; a failure it reports is taken here."""
+        try:
+            if not self._replies.poll():
+                return None
+            reply = self._replies.recv()
+        except (EOFError, OSError):
+            self._proc.join(1)
+            self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")
+            return None
+        if reply[0] == "failed":
+            self._fail(reply[1])
+        return reply
+
+    def _send(self, msg: tuple) -> None:
+        """Ship to the writer, unless it has failed; never wait on it beyond STUCK_WRITER_S."""
+        self._reply()
+        if self.failed:
+            return
+        buf = ForkingPickler.dumps(msg)
+        if not self._fits(len(buf)):
+            self._fail(f"the writer of {self.path} took nothing for {STUCK_WRITER_S:g} s")
+            return
+        try:
+            self._conn.send_bytes(buf)
+        except OSError:
+            self._proc.join(1)
+            self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")
+
+    def _fits(self, n: int) -> bool:
+        """Wait (sleeping) until `n` bytes fit in the pipe, so the send cannot block; False if
+        the writer takes nothing for STUCK_WRITER_S. A message larger than the pipe waits for
+        it to empty, then blocks while the writer reads it."""
+        cap = self._pipe_bytes
+        if not cap:
+            return True
+        fd, size = self._conn.fileno(), bytearray(4)
+        deadline = 0.0
+        while True:
+            fcntl.ioctl(fd, termios.FIONREAD, size)
+            unread = int.from_bytes(size, "little")
+            if unread + n <= cap or (n > cap and not unread):
+                return True
+            now = time.monotonic()
+            if not deadline:
+                deadline = now + STUCK_WRITER_S
+            elif now > deadline:
+                return False
+            if not self._proc.is_alive():
+                return True  # the send fails at once and says so
+            time.sleep(0.0005)
 
     def close(self, timeout: float = 120.0) -> None:
-        """Ship what is left, have the writer finalise the file, wait for it."""
+        """Ship what is left, have the writer finalise the file, wait for it. A writer that
+        failed (see `failed`) is not an error here; one that exits badly otherwise is."""
         if self._closed:
             return
         self._closed = True
         try:
             self.flush()
-            self._conn.send(("close",))
-            if self._replies.poll(timeout):
-                reply = self._replies.recv()
-                if reply[0] == "done":
-                    self.written = reply[1]
+            stuck = self.failed.endswith(f"took nothing for {STUCK_WRITER_S:g} s")
+            if not stuck and self._proc.is_alive():
+                self._conn.send(("close",))
+                deadline = time.monotonic() + timeout
+                while self._replies.poll(max(0.0, deadline - time.monotonic())):
+                    reply = self._reply()
+                    if reply is None or reply[0] == "done":
+                        self.written = reply[1] if reply is not None else {}
+                        break
         except (OSError, EOFError):
             pass
         finally:
             self._conn.close()
             self._replies.close()
-        self._proc.join(timeout)
+        self._proc.join(5 if self.failed else timeout)
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(5)
-        if self._proc.exitcode != 0:
+        if self._proc.exitcode != 0 and not self.failed:
             raise RecorderError(
                 f"log writer exited with code {self._proc.exitcode}; {self.path} may be incomplete"
             )

@@ -1,0 +1,158 @@
+"""A log that cannot be written stops the run (issue 9 item 6), and log names are picked
+atomically (item 8)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_bench import cli, recorder
+from ehs_bench.bench import log_path, plan_run
+from ehs_bench.config import load_experiment, load_rig
+from ehs_bench.logread import read_log
+from ehs_bench.recorder import CycleLayout, Recorder
+
+from .conftest import LENIENT_STALE, QUICKSTART, ROOT
+from .logutil import decoded
+
+LIMIT = 150_000  # bytes: the quickstart's first chunk fits, its second (1 MiB raw) does not
+
+
+def _run_out_of_space(capsys, monkeypatch, exp: Path, out: Path) -> tuple[int, dict, str]:
+    monkeypatch.setattr(recorder, "LOG_BYTES_LIMIT", LIMIT)
+    code = cli.main(["run", str(exp), "--json", "--out", str(out)])
+    captured = capsys.readouterr()
+    return code, json.loads(captured.out), captured.err
+
+
+def _check_stopped_for_the_log(code: int, s: dict, err: str, out: Path) -> None:
+    (log,) = out.glob("*.mcap")
+    assert code == cli.EXIT_TRIPPED
+    assert s["status"] == "aborted" and s["log"] == str(log)
+    reason = f"log: cannot write {log}: No space left on device"
+    assert s["stop_reason"] == reason and s["log_error"] == reason
+    assert err.splitlines() == [f"ehs-bench: error: {reason} (what was written is kept readable)"]
+    assert log.stat().st_size <= LIMIT
+    # what was written reads back with a plain replay: whole chunks, cycles from 0, and the
+    # reason the log ends there
+    replayed = read_log(log)
+    n = len(replayed.cycles["cycle"])
+    assert n > 0 and np.array_equal(replayed.cycles["cycle"], np.arange(n))
+    assert replayed.metadata["log_error"] == {"error": reason.removeprefix("log: ")}
+    assert "No space left on device" in replayed.integrity.note
+
+
+def test_a_full_disk_in_lockstep_ramps_down_and_aborts(
+    tmp_path, monkeypatch, capsys, write_experiment
+):
+    exp = write_experiment(changes={"duration_s": 30.0})
+    out = tmp_path / "logs"
+    code, s, err = _run_out_of_space(capsys, monkeypatch, exp, out)
+    _check_stopped_for_the_log(code, s, err, out)
+    # the writer's failure is seen at a batch hand-off (100 cycles in lockstep) a few batches
+    # after it happened; then the operator-stop ramp (50 ms) runs: far short of 30 s
+    assert 100 < s["n_cycles"] < 5000
+    assert s["n_cycles"] % 100 == 50  # a hand-off, then the 50-cycle ramp
+
+
+def test_a_full_disk_in_realtime_ramps_down_and_aborts(
+    tmp_path, monkeypatch, capsys, write_rig, write_experiment
+):
+    rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})
+    exp = write_experiment(rig, {"mode": "realtime", "duration_s": 8.0})
+    out = tmp_path / "logs"
+    t0 = time.monotonic()
+    code, s, err = _run_out_of_space(capsys, monkeypatch, exp, out)
+    _check_stopped_for_the_log(code, s, err, out)
+    assert s["n_cycles"] < 8000 and time.monotonic() - t0 < 8.0
+
+
+def test_a_writer_that_dies_stops_the_run_and_never_blocks_the_loop(tmp_path):
+    """The writer killed mid-run: the next hand-off says so once, nothing more is sent, and
+    close() does not raise (the failure is the run's `log_error`)."""
+    stops: list[str] = []
+    rec = Recorder(tmp_path / "x.mcap", CycleLayout(()), {}, on_failure=stops.append)
+    rec._proc.kill()
+    rec._proc.join(5)
+    for i in range(20_000):  # far more than the pipe holds: a blocking send would hang here
+        rec.cycle(i, (0.0, i))
+        rec.timing(i, (0.0, i, 1.0, 0.0, 0, 0))
+    rec.close()
+    assert len(stops) == 1 and stops[0].startswith("log: the writer of") and "exited" in stops[0]
+    assert rec.failed == stops[0]
+
+
+def test_a_stuck_writer_is_given_up_on(tmp_path, monkeypatch):
+    monkeypatch.setattr(recorder, "STUCK_WRITER_S", 0.5)
+    stops: list[str] = []
+    rec = Recorder(tmp_path / "x.mcap", CycleLayout(()), {}, on_failure=stops.append)
+    os.kill(rec._proc.pid, 19)  # SIGSTOP: alive, reading nothing
+    try:
+        t0 = time.monotonic()
+        for i in range(50_000):
+            rec.cycle(i, (0.0, i))
+            rec.timing(i, (0.0, i, 1.0, 0.0, 0, 0))
+        assert time.monotonic() - t0 < 10
+        assert stops == [f"log: the writer of {rec.path} took nothing for 0.5 s"]
+    finally:
+        os.kill(rec._proc.pid, 18)  # SIGCONT
+        rec.close()
+
+
+def test_log_names_are_created_exclusively(tmp_path, monkeypatch):
+    """Many runs of one plan, seed and second pick distinct files, each created empty."""
+    exp, rig_path = load_experiment(QUICKSTART)
+    plan = plan_run(exp, QUICKSTART, load_rig(rig_path), out_dir=tmp_path)
+    monkeypatch.setattr(time, "strftime", lambda fmt: "20260101-000000")
+    picked: list[Path] = []
+    barrier = threading.Barrier(8)
+
+    def pick() -> None:
+        barrier.wait()
+        for _ in range(5):
+            picked.append(log_path(plan, 0))
+
+    threads = [threading.Thread(target=pick) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(set(picked)) == 40 and all(p.exists() for p in picked)
+    assert tmp_path / "quickstart-pi_ff-20260101-000000-s0.mcap" in picked
+    assert tmp_path / "quickstart-pi_ff-20260101-000000-s0-39.mcap" in picked
+
+
+def test_two_runs_started_together_both_log(tmp_path):
+    out = tmp_path / "logs"
+    args = [sys.executable, "-m", "ehs_bench.cli", "run", str(QUICKSTART), "--duration", "0.5"]
+    args += ["--seed", "3", "--out", str(out), "--json"]
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    for _ in range(2):
+        procs = [
+            subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+            for _ in range(2)
+        ]
+        results = [p.communicate(timeout=120) for p in procs]
+        for p, (_, err) in zip(procs, results, strict=True):
+            assert p.returncode == cli.EXIT_OK, err
+        logs = {json.loads(o)["log"] for o, _ in results}
+        assert len(logs) == 2
+        for log in logs:
+            assert len(decoded(Path(log), "/bench/cycle")) == 500
+
+
+@pytest.mark.parametrize("ok", [True])
+def test_a_direct_recorder_refuses_a_file_that_is_not_empty(tmp_path, ok):
+    path = tmp_path / "old.mcap"
+    path.write_bytes(b"precious")
+    with pytest.raises(recorder.RecorderError, match="exists"):
+        Recorder(path, CycleLayout(()), {})
+    assert path.read_bytes() == b"precious"
