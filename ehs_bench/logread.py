@@ -293,7 +293,6 @@ class _Walk:
         self.chunks = 0
         self.read_to = len(MAGIC)  # the file is read up to here (complete records)
         self.last_op = _HEADER  # the last whole record read (its opcode)
-        self.cut_op: int | None = None  # the opcode of a record the file ends inside
         self._zstd = None
 
     # records
@@ -434,14 +433,15 @@ def _summary_counts(f: BinaryIO, size: int) -> tuple[dict[str, int] | None, str]
 def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
     """Walk the data section once. Returns (how it ended, damage):
 
-    complete    the data-end record (or the footer) was reached: the data section is whole
+    complete    the data-end record (or the footer) was reached, or the file ends inside the
+                data-end record: the data section is whole
     open        it ends in a chunk whose length was never written: a writer that never
                 finished (a finished file has no such chunk, so a cut copy never looks so)
-    boundary    the file ends between two records, or
-    unfinished  inside a record other than a chunk (`w.cut_op`): its writer stopped there, or
-                the file was cut there; the bytes cannot tell which
-    damaged     (salvage only) a finished chunk cut short (only a cut does that: a writer
-                writes a chunk's length after its bytes), a corrupted chunk or record; the
+    boundary    the file ends between two records: a writer stopped there (ours reaches the
+                disk a record at a time), or a cut that fell exactly there
+    damaged     (salvage only) the file ends inside a record (a finished chunk, or any other:
+                only a cut does that, since the writer writes a chunk's length after its
+                bytes and every other record whole), a corrupted chunk or record; the
                 damage in words
     """
     f, size, path = w.f, w.size, w.path
@@ -467,9 +467,10 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                 if not head:
                     break
                 if len(head) < 9:
-                    end = "unfinished"
-                    w.cut_op = head[0]
-                    break
+                    if head[0] == _DATA_END:
+                        end = "complete"
+                        break
+                    raise _Damaged(_cut(head[0], pos))
                 op, length = _U8.unpack(head)
                 if pos == len(MAGIC) and op != _HEADER:
                     raise LogError(f"{path}: not an MCAP log (no header record after the magic)")
@@ -487,9 +488,10 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                         raise _Damaged(
                             f"corrupted: an unknown record (opcode {op:#x}) at byte {pos}"
                         )
-                    end = "unfinished"  # a small record written in part, or cut
-                    w.cut_op = op
-                    break
+                    if op == _DATA_END:
+                        end = "complete"
+                        break
+                    raise _Damaged(_cut(op, pos))
                 if op == _MESSAGE_INDEX:
                     body = f.read(length)
                     if pending is not None:
@@ -532,6 +534,14 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
             raise LogError(f"{path}: {exc}{_before(w)}") from None
         return "damaged", str(exc)
     return end, ""
+
+
+def _cut(op: int, pos: int) -> str:
+    return (
+        f"truncated: the file ends inside a {_OP_NAMES.get(op, 'record')} record at byte {pos}: "
+        "it was cut short after it was written (the writer puts every record but an open "
+        "chunk on the disk whole)"
+    )
 
 
 def _before(w: _Walk) -> str:
@@ -581,7 +591,7 @@ def read_log(
         walk.events,
     )
     complete = end == "complete" and counts is not None
-    data_whole = end == "complete" or (end == "unfinished" and walk.cut_op == _DATA_END)
+    data_whole = end == "complete"
     if complete and t_range is None:
         for topic, table in walk.tables.items():
             if table.n != counts.get(topic, 0):
@@ -605,15 +615,10 @@ def read_log(
                 "(was the run killed?)"
             )
         elif not error:
-            where = (
-                f"inside a {_OP_NAMES.get(walk.cut_op or 0, 'record')} record"
-                if end == "unfinished"
-                else f"after a {_OP_NAMES.get(walk.last_op, 'record')} record"
-            )
             notes.append(
-                f"the file ends {where}, before its data-end record: either its writer "
-                "stopped there (the run killed) or the file was cut short there (e.g. an "
-                "interrupted copy); the bytes cannot tell which"
+                f"the file ends after a {_OP_NAMES.get(walk.last_op, 'record')} record, before "
+                "its data-end record: its writer stopped between two records (was the run "
+                "killed?), or a cut fell exactly there"
             )
         notes.append(
             "the summary section was missing"

@@ -214,9 +214,17 @@ _OPEN_CHUNK = (1 << 64) - 1  # the length of a chunk the writer has not closed y
 
 
 class _LogFile:
-    """The MCAP writer's file: positioned writes on a raw descriptor, keeping the first write
-    error (ENOSPC, EIO, ...). The MCAP writer only logs an error and fails every later write,
-    so the writer process reads it here, reports it once and ends the file itself."""
+    """The MCAP writer's file: it reaches the disk a whole record at a time, and the first
+    write error (ENOSPC, EIO, ...) is kept.
+
+    Whole records: bytes appended at the end are held here until the record they belong to
+    is complete, except a chunk's, which stream to the disk while it is open (its length is
+    written last, over its header). So a writer killed at any moment leaves a file that ends
+    between two records or in its open chunk, never inside any other record: a file that
+    ends inside a record was cut short after it was written (ehs_bench.logread tells them
+    apart). The first error: the MCAP writer only logs one and fails every later write, so
+    the writer process reads it here, reports it once and ends the file itself.
+    """
 
     def __init__(self, path: str, limit: int | None = None) -> None:
         # the loop side created the file (exclusively, empty); a direct Recorder may not have
@@ -224,30 +232,84 @@ class _LogFile:
         if os.fstat(self.fd).st_size:
             os.close(self.fd)
             raise FileExistsError(errno.EEXIST, "the file exists and is not empty", path)
-        self.pos = 0
+        self.pos = 0  # where the next write goes, in the file as the MCAP writer sees it
+        self.disk = 0  # the bytes on the disk; `pending` follows them
+        self.pending = bytearray()
+        self.record: int | None = len(_MAGIC)  # where the next appended record starts
+        self.chunk: int | None = None  # the open chunk's start, while one is open
         self.limit = limit
         self.error: OSError | None = None
 
     def write(self, data: bytes) -> int:
         if self.error is not None:
             raise self.error
-        view = memoryview(data)
         try:
-            while view:
-                n = len(view)
-                if self.limit is not None and self.pos + n > self.limit:  # the test hook
-                    n = max(0, self.limit - self.pos)
-                    if not n:
-                        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-                written = os.pwrite(self.fd, view[:n], self.pos)
-                self.pos += written
-                view = view[written:]
+            n = len(data)
+            pos, view = self.pos, memoryview(data)
+            if pos < self.disk:  # over what is on the disk: a chunk's header, once closed
+                k = min(n, self.disk - pos)
+                self._pwrite(view[:k], pos)
+                if pos == self.chunk and k >= 9:
+                    op, length = struct.unpack_from("<BQ", data, 0)
+                    if op == _OP_CHUNK and length != _OPEN_CHUNK:
+                        self.record, self.chunk = pos + 9 + length, None
+                pos, view = pos + k, view[k:]
+            if view:
+                at = pos - self.disk
+                if at > len(self.pending):
+                    self.pending.extend(bytes(at - len(self.pending)))
+                self.pending[at : at + len(view)] = view
+            self.pos += n
+            self._drain()
         except OSError as exc:
             self.error = exc
             # the MCAP writer logs every later message's failure; the loop is told once
             logging.disable(logging.ERROR)
             raise
-        return len(data)
+        return n
+
+    def _drain(self) -> None:
+        """Write the pending bytes that are whole records (or the open chunk's) to the disk."""
+        buf = self.pending
+        while self.chunk is None and self.record is not None:
+            at = self.record - self.disk
+            if len(buf) - at < 9:
+                break
+            op, length = struct.unpack_from("<BQ", buf, at)
+            if op == _OP_CHUNK and length == _OPEN_CHUNK:
+                self.chunk, self.record = self.record, None
+            elif len(buf) - at >= 9 + length:
+                self.record += 9 + length
+                if op == _OP_FOOTER:
+                    self.record = None  # the closing magic follows: all of it goes out
+            else:
+                break
+        if self.chunk is not None or self.record is None:
+            cut = len(buf)
+        else:
+            cut = self.record - self.disk
+        if cut > 0:
+            self._pwrite(memoryview(buf)[:cut], self.disk)
+            self.disk += cut
+            del buf[:cut]
+
+    def _pwrite(self, view: memoryview, pos: int) -> None:
+        while view:
+            n = len(view)
+            if self.limit is not None and pos + n > self.limit:  # the test hook: a full disk
+                n = max(0, self.limit - pos)
+                if not n:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            written = os.pwrite(self.fd, view[:n], pos)
+            pos += written
+            view = view[written:]
+
+    def finish(self) -> None:
+        """Write whatever is still pending (the MCAP writer has closed the file)."""
+        if self.pending and self.error is None:
+            self._pwrite(memoryview(self.pending), self.disk)
+            self.disk += len(self.pending)
+            self.pending.clear()
 
     def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
         if whence == os.SEEK_SET:
@@ -255,14 +317,14 @@ class _LogFile:
         elif whence == os.SEEK_CUR:
             self.pos += offset
         else:
-            self.pos = os.fstat(self.fd).st_size + offset
+            self.pos = self.disk + len(self.pending) + offset
         return self.pos
 
     def tell(self) -> int:
         return self.pos
 
     def flush(self) -> None:
-        pass
+        pass  # only whole records reach the disk (see _drain)
 
     def reason(self, path: str) -> str:
         exc = self.error
@@ -447,6 +509,7 @@ def _writer_main(
     finally:
         try:
             writer.close()
+            out.finish()
         except Exception:
             if out.error is None:
                 raise
@@ -630,7 +693,7 @@ class Recorder:
 
     def close(self, timeout: float = 120.0) -> None:
         """Ship what is left, have the writer finalise the file, wait for it. A writer that
-        failed (see `failed`) is not an error here; one that exits badly otherwise is."""
+        failed or died is not raised here: `failed` says so (the run's `log_error`)."""
         if self._closed:
             return
         self._closed = True
@@ -654,7 +717,5 @@ class Recorder:
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(5)
-        if self._proc.exitcode != 0 and not self.failed:
-            raise RecorderError(
-                f"log writer exited with code {self._proc.exitcode}; {self.path} may be incomplete"
-            )
+        if self._proc.exitcode != 0:  # e.g. killed: the file ends where it stopped
+            self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")

@@ -105,8 +105,15 @@ def summarize(log: RunLog) -> dict[str, Any]:
             "skipped_bytes": integrity.skipped_bytes,
             "note": integrity.note,
         }
+    error = log.metadata.get("log_error", {}).get("error")
+    if error:  # the writer ended the file early, e.g. on a full disk
+        out["log_error"] = f"log: {error}"
     if stop is None:
-        out["note"] = "no stop event: the bench process ended without closing the run"
+        out["note"] = (
+            "no stop event: the log ends before the run did (its writer failed)"
+            if error
+            else "no stop event: the bench process ended without closing the run"
+        )
     out = finite(out)
     logged = log.summary
     out["logged_summary_agrees"] = (

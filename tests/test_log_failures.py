@@ -67,7 +67,8 @@ def test_a_full_disk_in_realtime_ramps_down_and_aborts(
     tmp_path, monkeypatch, capsys, write_rig, write_experiment
 ):
     rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})
-    exp = write_experiment(rig, {"mode": "realtime", "duration_s": 8.0})
+    # 64 KiB chunks: realtime data compresses less, and a 1 MiB chunk would not fit at all
+    exp = write_experiment(rig, {"mode": "realtime", "duration_s": 8.0, "log": {"chunk_kib": 64}})
     out = tmp_path / "logs"
     t0 = time.monotonic()
     code, s, err = _run_out_of_space(capsys, monkeypatch, exp, out)
@@ -149,8 +150,7 @@ def test_two_runs_started_together_both_log(tmp_path):
             assert len(decoded(Path(log), "/bench/cycle")) == 500
 
 
-@pytest.mark.parametrize("ok", [True])
-def test_a_direct_recorder_refuses_a_file_that_is_not_empty(tmp_path, ok):
+def test_a_direct_recorder_refuses_a_file_that_is_not_empty(tmp_path):
     path = tmp_path / "old.mcap"
     path.write_bytes(b"precious")
     with pytest.raises(recorder.RecorderError, match="exists"):

@@ -388,3 +388,125 @@ def test_cli_rerun_export_and_to_bus_on_a_quickstart_log(tmp_path, capsys):
     )
     played = json.loads(capsys.readouterr().out)
     assert played["sent"] == played["frames"] > 0
+
+
+def _layout(data: bytes) -> tuple[list[tuple[int, int, int]], int]:
+    """The records of a finished log up to its data-end record, and where that starts."""
+    recs = []
+    for op, pos, length in _records(data):
+        if op == 0x0F:
+            return recs, pos
+        recs.append((op, pos, pos + 9 + length))
+    raise AssertionError("no data-end record")
+
+
+def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, tmp_path):
+    """150 seeded cuts of a finished log. Inside any record of the data section: refused as
+    cut short (--salvage reads the chunks before it); exactly between two records: read, the
+    note saying the writer stopped there or a cut fell there; in the data-end record or the
+    summary section: every cycle read. Never 'unfinished' for a cut inside a record."""
+    _, path = runs["quickstart"]
+    data = path.read_bytes()
+    recs, data_end = _layout(data)
+    starts = {pos for _, pos, _ in recs}
+    rng = np.random.default_rng(17)
+    cuts = sorted(set(rng.integers(len(MAGIC), len(data), 150).tolist()))
+    cuts += [pos for op, pos, _ in recs if op == 6][1:3]  # two cuts exactly at a boundary
+    seen = set()
+    f = tmp_path / "cut.mcap"
+    for c in cuts:
+        f.write_bytes(data[:c])
+        if c >= data_end:
+            log = read_log(f)
+            seen.add("data whole")
+            assert len(log.cycles["cycle"]) == 1000 and log.stop["data"]["status"] == "completed"
+            assert "the data section is whole" in log.integrity.note, c
+        elif c in starts:
+            log = read_log(f)
+            seen.add("boundary")
+            assert "stopped between two records" in log.integrity.note, c
+            assert "or a cut fell exactly there" in log.integrity.note
+        else:
+            op, pos, _ = next(r for r in recs if r[1] < c < r[2])
+            seen.add(op)
+            with pytest.raises(LogError, match=rf"truncated: .* at byte {pos}.* cut short"):
+                read_log(f)
+            salvaged = read_log(f, salvage=True)
+            assert "truncated" in salvaged.integrity.note
+            assert "was the run killed" not in salvaged.integrity.note
+    assert {"data whole", "boundary", 6, 7} <= seen  # chunks and their message indexes
+
+
+def test_a_writer_killed_at_any_moment_is_read_as_unfinished_never_as_cut(tmp_path):
+    """The writer process SIGKILLed at seeded random moments while batches stream in (16 KiB
+    chunks, so it is often between a chunk and its message indexes): every file reads, as a
+    writer that stopped in its open chunk or between two records."""
+    from ehs_bench.recorder import CycleLayout, Recorder
+
+    rng = np.random.default_rng(5)
+    layout = CycleLayout((("g", (("a", "number"), ("b", "integer"))),))
+    verdicts = set()
+    for k in range(8):
+        path = tmp_path / f"k{k}.mcap"
+        rec = Recorder(path, layout, {"run": {"rate_hz": "1000.0"}}, chunk_size=16 << 10)
+        deadline = time.monotonic() + float(rng.uniform(0.2, 1.0))
+        i = 0
+        while time.monotonic() < deadline:
+            for _ in range(100):
+                rec.cycle(i, (i * 1e-3, i, 0.5, i))
+                rec.timing(i, (i * 1e-3, i, 1.0, 0.0, 0, 0))
+                i += 1
+        rec._proc.kill()
+        rec._proc.join(5)
+        rec.close()
+        log = read_log(path)  # never LogError
+        n = len(log.cycles["cycle"])
+        assert np.array_equal(log.cycles["cycle"], np.arange(n))
+        note = log.integrity.note
+        assert "the chunk the writer had open" in note or "between two records" in note, note
+        verdicts.add("open" if "had open" in note else "boundary")
+    assert "open" in verdicts
+
+
+def test_the_log_file_reaches_the_disk_a_whole_record_at_a_time(runs, tmp_path):
+    """The writer's file object fed a finished log's bytes as a streaming MCAP writer writes
+    them (a chunk's header with no length, its bytes, the header again over it, then the
+    message indexes; every write cut in random pieces): after every write, the disk holds
+    whole records, or ends in the open chunk. So a writer killed at any moment never leaves a
+    file the reader takes for a cut copy."""
+    from ehs_bench.recorder import _LogFile
+
+    _, path = runs["quickstart"]
+    data = path.read_bytes()
+    rng = np.random.default_rng(3)
+    out = _LogFile(str(tmp_path / "x.mcap"))
+    ends = {len(MAGIC)} | {pos + 9 + length for _, pos, length in _records(data)}
+
+    def write(b: bytes) -> None:
+        while b:
+            k = int(rng.integers(1, 5000))
+            out.write(b[:k])
+            b = b[k:]
+            disk = bytearray(os.pread(out.fd, out.disk + 1, 0))
+            assert len(disk) == out.disk
+            open_chunk = out.chunk is not None and out.disk > out.chunk
+            if open_chunk:  # its length is not written yet
+                assert disk[out.chunk + 1 : out.chunk + 9] == b"\xff" * 8
+                disk[out.chunk + 1 : out.chunk + 9] = data[out.chunk + 1 : out.chunk + 9]
+            assert disk == data[: len(disk)]
+            closing = out.disk >= len(data) - len(MAGIC)  # the magic after the footer
+            assert out.disk in ends or open_chunk or closing, out.disk
+
+    write(data[: len(MAGIC)])
+    for op, pos, length in _records(data):
+        record = data[pos : pos + 9 + length]
+        if op == 6:
+            write(record[:1] + struct.pack("<Q", (1 << 64) - 1) + record[9:])
+            out.seek(pos)
+            write(record[:9])
+            out.seek(0, os.SEEK_END)
+        else:
+            write(record)
+    write(data[len(data) - len(MAGIC) :])
+    out.finish()
+    assert os.pread(out.fd, len(data) + 1, 0) == data
