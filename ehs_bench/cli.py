@@ -165,6 +165,11 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("log", type=Path, help="the run's MCAP log")
     ex.add_argument("--format", required=True, choices=["asc", "blf", "csv"], help="file format")
     ex.add_argument("out", type=Path, help="the file to write")
+    ex.add_argument(
+        "--force",
+        action="store_true",
+        help="replace OUT even if it is not a file of this format",
+    )
     cp = sub.add_parser("compare", help="several runs' metrics side by side, errors overlaid")
     cp.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="two or more MCAP logs")
     cp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -752,7 +757,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from ehs_bench.logread import LogError
 
     try:
-        result = export(args.log, args.format, args.out)
+        result = export(args.log, args.format, args.out, force=args.force)
     except LogError as exc:
         return _fail(EXIT_CONFIG, str(exc))
     except OSError as exc:

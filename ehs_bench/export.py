@@ -23,9 +23,12 @@ on remote frames).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
+import os
+import tempfile
 import time
 from array import array
 from collections.abc import Iterator
@@ -216,43 +219,95 @@ def _start_measurement(writer: Any, fmt: str, t0: float) -> None:
             writer.log_event("Start of measurement", t0)
 
 
+_CSV_HEADER = b"timestamp,arbitration_id,extended,remote,error,dlc,data"
+
+
+def _is_kind(path: Path, key: str) -> bool:
+    """Whether `path` is empty or, by its first bytes, a file of this format (as python-can's
+    writers and the Vector tools write them): an output that may be replaced."""
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if not head:
+        return True
+    if key == "blf":
+        return head.startswith(b"LOGG")
+    if key == "csv":
+        return head.startswith(_CSV_HEADER)
+    first = head.lstrip().split(b"\n", 1)[0]  # asc: a text header
+    return first.startswith((b"date ", b"base ", b"//"))
+
+
+def _check_out(log: Path, out: Path, key: str, force: bool) -> None:
+    """Refuse an output that is the log itself (however linked), a folder, or an existing
+    file that is not of the export's kind unless `force`."""
+    if out.is_dir():
+        raise ConfigError(f"{out}: is a folder; expected the file to write")
+    same = out.resolve() == log.resolve()
+    if not same and out.exists():
+        with contextlib.suppress(OSError):
+            same = os.path.samefile(out, log)
+    if same:
+        raise ConfigError(f"{out}: is the log being exported ({log}); expected another file")
+    if out.exists() and not force and not _is_kind(out, key):
+        raise ConfigError(
+            f"{out}: exists and is not a {key.upper()} file; not overwritten (use --force to "
+            "replace it)"
+        )
+
+
 def export(
     log_path: Path | str,
     fmt: Format | str,
     out_path: Path | str,
     *,
     only_rx: bool = False,
+    force: bool = False,
 ) -> ExportResult:
     """Write the log's /can/frames to `out_path` as ASC, BLF or CSV with python-can's writers,
     in the order they were logged, every timestamp as logged (within the format's resolution).
 
-    `only_rx`: only the frames the rig sent. ConfigError for an unknown format or an output
-    that cannot be written; LogError for a log without frames (nothing is written then).
+    The file is written beside `out_path` under a temporary name and renamed over it when
+    complete, so a failed export leaves no half file and the old file as it was. `only_rx`:
+    only the frames the rig sent. ConfigError for an unknown format, an output that is the
+    log, a folder, an existing file of another kind (unless `force`) or one that cannot be
+    written; LogError for a log without frames (nothing is written then).
     """
     key = str(fmt).lower().lstrip(".")
     writer_cls = FORMATS.get(key)
     if writer_cls is None:
         raise ConfigError(f"--format: unknown format {fmt!r}; expected one of: asc, blf, csv")
     out = Path(out_path)
+    _check_out(Path(log_path), out, key, force)
     frames = _load(log_path, only_rx)
     n = len(frames)
     t = np.frombuffer(frames.t, dtype=np.float64) if n else np.zeros(0)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        writer = writer_cls(out)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        os.close(fd)
     except OSError as exc:
         raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    tmp = Path(tmp_name)
     rx = errors = 0
     try:
-        if n:
-            _start_measurement(writer, key, float(t.min()))
-        for i in range(n):
-            msg = frames.message(i)
-            writer.on_message_received(msg)
-            rx += msg.is_rx
-            errors += msg.is_error_frame
+        try:
+            writer = writer_cls(tmp)
+            try:
+                if n:
+                    _start_measurement(writer, key, float(t.min()))
+                for i in range(n):
+                    msg = frames.message(i)
+                    writer.on_message_received(msg)
+                    rx += msg.is_rx
+                    errors += msg.is_error_frame
+            finally:
+                writer.stop()
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
     finally:
-        writer.stop()
+        tmp.unlink(missing_ok=True)  # a failed export leaves nothing behind
     return ExportResult(
         path=out,
         format=key,
@@ -264,6 +319,12 @@ def export(
         end_timestamp=float(t.max()) if n else None,
         out_of_order=int(np.count_nonzero(np.diff(t) < 0)),
     )
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 # -- playback onto a bus -------------------------------------------------------------------

@@ -7,6 +7,7 @@ import contextlib
 import io
 import itertools
 import json
+import os
 import time
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import can
 import pytest
 
 from ehs_bench import cli
+from ehs_bench import export as export_mod
 from ehs_bench.config import ConfigError
 from ehs_bench.export import count_frames, export, iter_frames, parse_bus, to_bus
 from ehs_bench.logread import LogError
@@ -207,6 +209,76 @@ def test_export_refuses_bad_format_and_logs_without_frames(edge_log: Path, tmp_p
     assert not (tmp_path / "x.asc").exists()
     with pytest.raises(LogError, match="cannot open"):
         export(tmp_path / "missing.mcap", "asc", tmp_path / "y.asc")
+
+
+def _cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
+    code = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_export_never_overwrites_its_own_log(
+    edge_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`export L.mcap --format csv L.mcap` (issue 9 item 9), and the same through a symlink,
+    a hard link and a path spelled another way: exit 2, one line, the log as it was."""
+    log = tmp_path / "run.mcap"
+    log.write_bytes(edge_log.read_bytes())
+    before = log.read_bytes()
+    (tmp_path / "link.mcap").symlink_to(log)
+    os.link(log, tmp_path / "hard.mcap")
+    (tmp_path / "sub").mkdir()
+    for out in (log, tmp_path / "link.mcap", tmp_path / "hard.mcap", tmp_path / "sub/../run.mcap"):
+        for force in ([], ["--force"]):
+            code, stdout, err = _cli(capsys, "export", log, "--format", "csv", out, *force)
+            assert code == cli.EXIT_CONFIG and stdout == "" and len(err.splitlines()) == 1
+            assert f"{out}: is the log being exported ({log})" in err
+            assert log.read_bytes() == before
+
+
+def test_export_refuses_to_replace_a_file_of_another_kind_without_force(
+    edge_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = tmp_path / "other.mcap"
+    other.write_bytes(edge_log.read_bytes())
+    notes = tmp_path / "notes.csv"
+    notes.write_text("my notes, not frames\n")
+    blf = tmp_path / "old.blf"
+    assert export(edge_log, "blf", blf).frames == len(EDGE_FRAMES)
+    for out, fmt in ((other, "csv"), (notes, "csv"), (blf, "asc"), (other, "blf")):
+        before = out.read_bytes()
+        code, _, err = _cli(capsys, "export", edge_log, "--format", fmt, out)
+        assert code == cli.EXIT_CONFIG and len(err.splitlines()) == 1
+        assert f"{out}: exists and is not a {fmt.upper()} file" in err and "--force" in err
+        assert out.read_bytes() == before
+    # a file of the export's own kind (an earlier export) is replaced; --force replaces any
+    for fmt in ("asc", "blf", "csv"):
+        out = tmp_path / f"again.{fmt}"
+        for _ in range(2):
+            code, _, err = _cli(capsys, "export", edge_log, "--format", fmt, out)
+            assert code == cli.EXIT_OK, err
+    code, _, err = _cli(capsys, "export", edge_log, "--format", "csv", notes, "--force")
+    assert code == cli.EXIT_OK and notes.read_bytes().startswith(b"timestamp,")
+    assert len(list(can.CSVReader(str(notes)))) == len(EDGE_FRAMES)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_a_failed_export_leaves_the_old_file_and_no_half_file(
+    edge_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "frames.csv"
+    export(edge_log, "csv", out)
+    before = out.read_bytes()
+
+    class FullDisk(can.CSVWriter):
+        def on_message_received(self, msg: can.Message) -> None:
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setitem(export_mod.FORMATS, "csv", FullDisk)
+    with pytest.raises(ConfigError, match=f"{out}: cannot write: No space left on device"):
+        export(edge_log, "csv", out)
+    assert out.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["frames.csv"]
 
 
 # -- playback ------------------------------------------------------------------------------
