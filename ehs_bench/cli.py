@@ -205,7 +205,11 @@ def _fail(code: int, message: str) -> int:
 
 
 def _check_out_dir(out: Path, where: str) -> None:
-    """Refuse a log folder that cannot be made or written, before anything starts."""
+    """Make the output folder and try a file in it, before anything starts: a folder that
+    cannot be made or written (under /proc, a read-only mount, no permission; root passes
+    every os.access check) is one line naming the flag and the path."""
+    import tempfile
+
     from ehs_bench.config import ConfigError
 
     existing = out
@@ -216,6 +220,18 @@ def _check_out_dir(out: Path, where: str) -> None:
         raise ConfigError(f"{what} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} is not writable")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"{where}: {out}: cannot make the folder: {exc.strerror or exc}"
+            + (f" (in {existing})" if existing != out else "")
+        ) from None
+    try:
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{where}: {out}: cannot write in it: {exc.strerror or exc}") from None
 
 
 def cmd_controllers(_: argparse.Namespace) -> int:
@@ -670,9 +686,7 @@ def _figure_path(out: Path, where: str) -> Path:
 
     if out.is_dir():
         raise ConfigError(f"{where}: {out} is a folder; expected a file name such as run.png")
-    parent = out.parent
-    _check_out_dir(parent, where)
-    parent.mkdir(parents=True, exist_ok=True)
+    _check_out_dir(out.parent, f"{where} {out}")
     return out
 
 

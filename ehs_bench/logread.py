@@ -18,6 +18,7 @@ damage.
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import zlib
@@ -109,9 +110,29 @@ class RunLog:
         except KeyError:
             raise LogError(f"{self.path}: no `run` metadata (not an ehs-bench log?)") from None
 
+    def run_number(self, key: str, kind: type = float) -> Any:
+        """A field of the `run` metadata as a number (`kind`); LogError naming the field and
+        the file if it is missing or not a number (a foreign MCAP file)."""
+        run = self.run
+        if key not in run:
+            raise LogError(f"{self.path}: the `run` metadata has no {key} (not an ehs-bench log?)")
+        try:
+            value = kind(run[key])
+        except (TypeError, ValueError):
+            raise LogError(
+                f"{self.path}: the `run` metadata's {key} is {run[key]!r}, expected a number"
+            ) from None
+        return value
+
     @property
     def rate_hz(self) -> float:
-        return float(self.run["rate_hz"])
+        """The run's control rate; LogError unless the `run` metadata gives a positive one."""
+        rate = self.run_number("rate_hz")
+        if not (rate > 0 and math.isfinite(rate)):
+            raise LogError(
+                f"{self.path}: the `run` metadata's rate_hz is {rate:g}, expected a positive rate"
+            )
+        return rate
 
     @property
     def summary(self) -> dict[str, Any] | None:

@@ -50,14 +50,17 @@ def summarize(log: RunLog) -> dict[str, Any]:
     (NaN as None), what the log says about the run, and how complete the log was."""
     run = log.run
     c, tm = log.cycles, log.timing
-    rate = float(run["rate_hz"])
+    rate = log.rate_hz
     n = len(c.get("t", ()))
     x = c.get("measurement.position_m", _empty())
     xd = c.get("reference.x", _empty())
     applied = c.get("current.applied_ma", _empty())
     saturated = c.get("current.saturated", np.zeros(0, bool))
-    if n and not all(k in c for k in SUMMARY_SIGNALS[:2] + SUMMARY_SIGNALS[3:]):
-        raise LogError(f"{log.path}: /bench/cycle lacks the fields of an ehs-bench log")
+    missing = [k for k in ("t", *SUMMARY_SIGNALS[:2], *SUMMARY_SIGNALS[3:]) if k not in c]
+    if n and missing:
+        raise LogError(
+            f"{log.path}: /bench/cycle has no {', '.join(missing)} (not an ehs-bench log?)"
+        )
     simulated = "plant.x1" in c or (not n and log.rig.get("simulation") is not None)
     stop = log.stop
     stop_data = (stop or {}).get("data", {})
@@ -73,7 +76,7 @@ def summarize(log: RunLog) -> dict[str, Any]:
         "rig": run.get("rig"),
         "mode": run.get("mode"),
         "rate_hz": rate,
-        "seed": int(run["seed"]) if "seed" in run else None,
+        "seed": log.run_number("seed", int) if "seed" in run else None,
         "n_cycles": n,
         "duration_s": stop["t"] if stop else (float(c["t"][-1]) + 1.0 / rate if n else 0.0),
         "metrics": tracking_metrics(x - xd, applied, saturated),
@@ -335,8 +338,7 @@ def _title(log: RunLog) -> str:
     trips = ", ".join(str(t.get("limit")) for t in log.trips)
     return (
         f"{log.path.name}: {run.get('controller')} on {run.get('rig')} "
-        f"({run.get('mode')}, {float(run.get('rate_hz', 'nan')):g} Hz), {status}"
-        + (f" ({trips})" if trips else "")
+        f"({run.get('mode')}, {log.rate_hz:g} Hz), {status}" + (f" ({trips})" if trips else "")
     )
 
 

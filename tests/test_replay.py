@@ -510,3 +510,73 @@ def test_the_log_file_reaches_the_disk_a_whole_record_at_a_time(runs, tmp_path):
     write(data[len(data) - len(MAGIC) :])
     out.finish()
     assert os.pread(out.fd, len(data) + 1, 0) == data
+
+
+# -- user errors, not internal ones (issue 9 item 11) -------------------------------------
+@pytest.mark.parametrize(
+    "args, shown",
+    [
+        (["run", QUICKSTART, "--out", "/proc/nope/logs"], "--out: /proc/nope/logs"),
+        (["sweep", QUICKSTART, "--grid", "kp=1", "--out", "/proc/nope/s"], "--out: /proc/nope/s"),
+        (["reproduce", "ch3", "--out", "/proc/nope/r"], "--out: /proc/nope/r"),
+        (["replay", "LOG", "--plot", "/proc/nope/x.png"], "--plot /proc/nope/x.png: /proc/nope"),
+        (["replay", "LOG", "--report", "/proc/nope/rep"], "--report: /proc/nope/rep"),
+        (["compare", "LOG", "LOG", "--plot", "/proc/nope/x.png"], "--plot /proc/nope/x.png"),
+    ],
+)
+def test_an_output_folder_that_cannot_be_made_is_one_line_naming_the_flag(
+    runs, capsys, args, shown
+):
+    """Under /proc nothing can be made, though root passes os.access; nothing is started."""
+    _, log = runs["quickstart"]
+    code, out, err = _main(capsys, *[log if a == "LOG" else a for a in args])
+    assert code == cli.EXIT_CONFIG and out == "", err
+    assert len(err.splitlines()) == 1 and "internal error" not in err
+    assert shown in err and "cannot make the folder" in err
+
+
+def _foreign(path: Path, run: dict | None, topics=("/bench/cycle",), fields=None) -> Path:
+    """An MCAP file written with the mcap library, not by ehs-bench."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="other")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        chans = [w.register_channel(t, "json", sid) for t in topics]
+        if run is not None:
+            w.add_metadata("run", run)
+        for i in range(5):
+            msg = {"t": i * 1e-3, "cycle": i} | (fields or {})
+            for c in chans:
+                w.add_message(c, i, json.dumps(msg).encode(), i)
+        w.finish()
+    return path
+
+
+def test_foreign_mcap_files_are_one_line_naming_the_file_and_the_field(runs, tmp_path, capsys):
+    _, good = runs["quickstart"]
+    ok_cycle = {"reference": {"x": 0.0}, "measurement": {"position_m": 0.0}}
+    ok_cycle |= {"current": {"applied_ma": 0.0, "saturated": False}}
+    cases = {
+        _foreign(tmp_path / "no_rate.mcap", {"controller": "pi_ff"}): "the `run` metadata has no "
+        "rate_hz",
+        _foreign(tmp_path / "bad_rate.mcap", {"rate_hz": "fast"}): "rate_hz is 'fast', expected "
+        "a number",
+        _foreign(tmp_path / "zero_rate.mcap", {"rate_hz": "0"}): "rate_hz is 0, expected a "
+        "positive rate",
+        _foreign(tmp_path / "bad_seed.mcap", {"rate_hz": "1e3", "seed": "x"}, fields=ok_cycle): (
+            "the `run` metadata's seed is 'x', expected a number"
+        ),
+        _foreign(tmp_path / "no_run.mcap", None): "no `run` metadata",
+        _foreign(tmp_path / "other.mcap", None, topics=("/foo", "/bar")): "no `run` metadata",
+        _foreign(tmp_path / "fields.mcap", {"rate_hz": "1000.0"}): "/bench/cycle has no "
+        "reference.x, measurement.position_m, current.applied_ma, current.saturated",
+    }
+    for f, what in cases.items():
+        for extra in ([], ["--salvage"], ["--plot", tmp_path / "p.png"], ["--json"]):
+            code, out, err = _main(capsys, "replay", f, *extra)
+            assert code == cli.EXIT_CONFIG and out == "", (f, extra, err)
+            assert len(err.splitlines()) == 1 and f"{f}: " in err and what in err, err
+        code, out, err = _main(capsys, "compare", good, f)
+        assert code == cli.EXIT_CONFIG and f"{f}: " in err and what in err, err
