@@ -8,11 +8,12 @@ long log is held once, as arrays, and one chunk's JSON at a time; /can/frames is
 without being parsed.
 
 The same walk reads a log whose writer never finished it (the whole bench killed: no summary
-section, the last chunk unfinished): every complete chunk is read and `RunLog.integrity` says
-what was missing. A file cut short after it was written (a finished chunk whose bytes are not
-all there), a corrupted chunk (bad compression or CRC) or a file that is not MCAP raises
-`LogError` with one line naming the file, unless `salvage=True` asks for what precedes the
-damage.
+section; the file ends in the chunk the writer had open, or between two records): every
+complete chunk is read and `RunLog.integrity` says what was missing. The writer puts every
+record but its open chunk on the disk whole (ehs_bench.recorder._LogFile), so a file that ends
+inside any other record before the data-end record was cut short after it was written; that,
+a corrupted chunk (bad compression or CRC) or a file that is not MCAP raises `LogError` with
+one line naming the file, unless `salvage=True` asks for what precedes the damage.
 """
 
 from __future__ import annotations
