@@ -343,9 +343,8 @@ def execute(
                 record_frames=exp.log.frames,
                 flush_every=FLUSH_EVERY_REALTIME if realtime else FLUSH_EVERY,
             )
-        except RecorderError as exc:  # e.g. a full disk: nothing has run
-            if path.exists() and not path.stat().st_size:
-                path.unlink()
+        except RecorderError as exc:  # e.g. a full disk: nothing has run, no log is kept
+            path.unlink(missing_ok=True)  # (the file is this run's: created exclusively)
             raise ConfigError(f"log: {exc}") from None
         try:
             drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)

@@ -156,3 +156,16 @@ def test_a_direct_recorder_refuses_a_file_that_is_not_empty(tmp_path):
     with pytest.raises(recorder.RecorderError, match="exists"):
         Recorder(path, CycleLayout(()), {})
     assert path.read_bytes() == b"precious"
+
+
+def test_a_disk_full_before_the_run_starts_is_one_line_and_runs_nothing(
+    tmp_path, monkeypatch, capsys, write_experiment
+):
+    monkeypatch.setattr(recorder, "LOG_BYTES_LIMIT", 200)  # the header fits, the config not
+    out = tmp_path / "logs"
+    code = cli.main(["run", str(write_experiment()), "--json", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == cli.EXIT_CONFIG and captured.out == ""
+    (line,) = captured.err.splitlines()
+    assert "log writer did not start: cannot write" in line and "No space left on device" in line
+    assert list(out.iterdir()) == []
