@@ -205,9 +205,9 @@ def _fail(code: int, message: str) -> int:
 
 
 def _check_out_dir(out: Path, where: str) -> None:
-    """Make the output folder and try a file in it, before anything starts: a folder that
-    cannot be made or written (under /proc, a read-only mount, no permission; root passes
-    every os.access check) is one line naming the flag and the path."""
+    """Try making the output folder and a file in it, before anything starts (and leave
+    nothing behind): a folder that cannot be made or written (under /proc, a read-only mount,
+    no permission; root passes every os.access check) is one line naming the flag and path."""
     import tempfile
 
     from ehs_bench.config import ConfigError
@@ -220,18 +220,27 @@ def _check_out_dir(out: Path, where: str) -> None:
         raise ConfigError(f"{what} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} is not writable")
+    made: list[Path] = []  # the folders this check makes, removed again: nothing is left
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(
-            f"{where}: {out}: cannot make the folder: {exc.strerror or exc}"
-            + (f" (in {existing})" if existing != out else "")
-        ) from None
-    try:
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"{where}: {out}: cannot write in it: {exc.strerror or exc}") from None
+        for folder in reversed([out, *out.parents][: len(out.relative_to(existing).parts)]):
+            try:
+                folder.mkdir()
+            except OSError as exc:
+                raise ConfigError(
+                    f"{where}: {out}: cannot make the folder: {exc.strerror or exc}"
+                    + (f" (in {existing})" if existing != out else "")
+                ) from None
+            made.append(folder)
+        try:
+            with tempfile.TemporaryFile(dir=out):
+                pass
+        except OSError as exc:
+            raise ConfigError(
+                f"{where}: {out}: cannot write in it: {exc.strerror or exc}"
+            ) from None
+    finally:
+        for folder in reversed(made):
+            folder.rmdir()
 
 
 def cmd_controllers(_: argparse.Namespace) -> int:
@@ -687,6 +696,7 @@ def _figure_path(out: Path, where: str) -> Path:
     if out.is_dir():
         raise ConfigError(f"{where}: {out} is a folder; expected a file name such as run.png")
     _check_out_dir(out.parent, f"{where} {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
     return out
 
 

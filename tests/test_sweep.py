@@ -329,6 +329,16 @@ def _live_in_group(pgid: int) -> list[str]:
     return live
 
 
+def _written(out: Path) -> int:
+    n = 0
+    for p in out.glob("*.mcap"):
+        try:
+            n += p.stat().st_size > 0
+        except FileNotFoundError:
+            pass
+    return n
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 @pytest.mark.parametrize("how", ["SIGTERM to the bench", "SIGINT to the process group"])
 def test_interrupted_sweep_exits_3_and_reports_what_ran(tmp_path: Path, how: str) -> None:
@@ -346,8 +356,10 @@ def test_interrupted_sweep_exits_3_and_reports_what_ran(tmp_path: Path, how: str
     )
     try:
         deadline = time.monotonic() + 60
-        while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)  # both workers are running a point (60 s each: minutes of wall)
+        # both workers are running a point (60 s each: minutes of wall): their writers have
+        # written into the logs (a run creates its log, empty, before it starts the writer)
+        while _written(out) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
         time.sleep(0.3)
         if how.startswith("SIGTERM"):
             proc.send_signal(signal.SIGTERM)
