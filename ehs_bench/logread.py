@@ -629,7 +629,7 @@ def read_log(
             notes.append(f"the log writer failed ({error}) and ended the file early")
         if damage:
             notes.append(f"{damage}; read what precedes it")
-        elif data_whole:
+        elif data_whole and not error:
             notes.append("the data section is whole")
         elif end == "open":
             notes.append(
