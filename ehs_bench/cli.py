@@ -180,6 +180,11 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("log", type=Path, help="the run's MCAP log")
     ex.add_argument("--format", required=True, choices=["asc", "blf", "csv"], help="file format")
     ex.add_argument("out", type=Path, help="the file to write")
+    ex.add_argument(
+        "--force",
+        action="store_true",
+        help="replace OUT even if it is not a file of this format",
+    )
     cp = sub.add_parser("compare", help="several runs' metrics side by side, errors overlaid")
     cp.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="two or more MCAP logs")
     cp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -223,7 +228,11 @@ def _fail(code: int, message: str) -> int:
 
 
 def _check_out_dir(out: Path, where: str) -> None:
-    """Refuse a log folder that cannot be made or written, before anything starts."""
+    """Try making the output folder and a file in it, before anything starts (and leave
+    nothing behind): a folder that cannot be made or written (under /proc, a read-only mount,
+    no permission; root passes every os.access check) is one line naming the flag and path."""
+    import tempfile
+
     from ehs_bench.config import ConfigError
 
     existing = out
@@ -234,6 +243,27 @@ def _check_out_dir(out: Path, where: str) -> None:
         raise ConfigError(f"{what} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} is not writable")
+    made: list[Path] = []  # the folders this check makes, removed again: nothing is left
+    try:
+        for folder in reversed([out, *out.parents][: len(out.relative_to(existing).parts)]):
+            try:
+                folder.mkdir()
+            except OSError as exc:
+                raise ConfigError(
+                    f"{where}: {out}: cannot make the folder: {exc.strerror or exc}"
+                    + (f" (in {existing})" if existing != out else "")
+                ) from None
+            made.append(folder)
+        try:
+            with tempfile.TemporaryFile(dir=out):
+                pass
+        except OSError as exc:
+            raise ConfigError(
+                f"{where}: {out}: cannot write in it: {exc.strerror or exc}"
+            ) from None
+    finally:
+        for folder in reversed(made):
+            folder.rmdir()
 
 
 def cmd_controllers(_: argparse.Namespace) -> int:
@@ -436,6 +466,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps(s, allow_nan=False))
     else:
         print(_human(s))
+    if s.get("log_error"):  # the run was stopped for it, or its end could not be logged
+        return _fail(EXIT_TRIPPED, f"{s['log_error']} (what was written is kept readable)")
     return EXIT_OK if s["status"] == "completed" else EXIT_TRIPPED
 
 
@@ -736,9 +768,8 @@ def _figure_path(out: Path, where: str) -> Path:
 
     if out.is_dir():
         raise ConfigError(f"{where}: {out} is a folder; expected a file name such as run.png")
-    parent = out.parent
-    _check_out_dir(parent, where)
-    parent.mkdir(parents=True, exist_ok=True)
+    _check_out_dir(out.parent, f"{where} {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
     return out
 
 
@@ -823,7 +854,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from ehs_bench.logread import LogError
 
     try:
-        result = export(args.log, args.format, args.out)
+        result = export(args.log, args.format, args.out, force=args.force)
     except LogError as exc:
         return _fail(EXIT_CONFIG, str(exc))
     except OSError as exc:

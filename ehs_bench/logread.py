@@ -8,16 +8,18 @@ long log is held once, as arrays, and one chunk's JSON at a time; /can/frames is
 without being parsed.
 
 The same walk reads a log whose writer never finished it (the whole bench killed: no summary
-section, the last chunk unfinished): every complete chunk is read and `RunLog.integrity` says
-what was missing. A file cut short after it was written (a finished chunk whose bytes are not
-all there), a corrupted chunk (bad compression or CRC) or a file that is not MCAP raises
-`LogError` with one line naming the file, unless `salvage=True` asks for what precedes the
-damage.
+section; the file ends in the chunk the writer had open, or between two records): every
+complete chunk is read and `RunLog.integrity` says what was missing. The writer puts every
+record but its open chunk on the disk whole (ehs_bench.recorder._LogFile), so a file that ends
+inside any other record before the data-end record was cut short after it was written; that,
+a corrupted chunk (bad compression or CRC) or a file that is not MCAP raises `LogError` with
+one line naming the file, unless `salvage=True` asks for what precedes the damage.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import zlib
@@ -35,6 +37,15 @@ MAGIC = b"\x89MCAP0\r\n"
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX = 1, 2, 3, 4, 5, 6, 7
 _METADATA, _DATA_END = 0x0C, 0x0F
 _KNOWN_OPS = frozenset(range(1, 0x10))
+_OP_NAMES = {
+    _HEADER: "header",
+    _SCHEMA: "schema",
+    _CHANNEL: "channel",
+    _MESSAGE: "message",
+    _CHUNK: "chunk",
+    _MESSAGE_INDEX: "message index",
+    _METADATA: "metadata",
+}
 _UNFINISHED = (1 << 64) - 1  # the length a streaming writer leaves in a chunk it never closed
 _MESSAGE_HEAD = 22  # channel id u16, sequence u32, log time u64, publish time u64
 _WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS)
@@ -100,9 +111,29 @@ class RunLog:
         except KeyError:
             raise LogError(f"{self.path}: no `run` metadata (not an ehs-bench log?)") from None
 
+    def run_number(self, key: str, kind: type = float) -> Any:
+        """A field of the `run` metadata as a number (`kind`); LogError naming the field and
+        the file if it is missing or not a number (a foreign MCAP file)."""
+        run = self.run
+        if key not in run:
+            raise LogError(f"{self.path}: the `run` metadata has no {key} (not an ehs-bench log?)")
+        try:
+            value = kind(run[key])
+        except (TypeError, ValueError):
+            raise LogError(
+                f"{self.path}: the `run` metadata's {key} is {run[key]!r}, expected a number"
+            ) from None
+        return value
+
     @property
     def rate_hz(self) -> float:
-        return float(self.run["rate_hz"])
+        """The run's control rate; LogError unless the `run` metadata gives a positive one."""
+        rate = self.run_number("rate_hz")
+        if not (rate > 0 and math.isfinite(rate)):
+            raise LogError(
+                f"{self.path}: the `run` metadata's rate_hz is {rate:g}, expected a positive rate"
+            )
+        return rate
 
     @property
     def summary(self) -> dict[str, Any] | None:
@@ -283,6 +314,7 @@ class _Walk:
         self.topics: dict[int, str] = {}  # channel id -> topic
         self.chunks = 0
         self.read_to = len(MAGIC)  # the file is read up to here (complete records)
+        self.last_op = _HEADER  # the last whole record read (its opcode)
         self._zstd = None
 
     # records
@@ -423,11 +455,15 @@ def _summary_counts(f: BinaryIO, size: int) -> tuple[dict[str, int] | None, str]
 def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
     """Walk the data section once. Returns (how it ended, damage):
 
-    complete    the data-end record (or the footer) was reached
-    boundary    the file ends between two records (a writer stopped between them)
-    unfinished  it ends inside a record the writer never finished: a chunk still open (its
-                length not yet written) or a small record half written (a killed writer)
-    damaged     (salvage only) a finished chunk cut short, a corrupted chunk or record; the
+    complete    the data-end record (or the footer) was reached, or the file ends inside the
+                data-end record: the data section is whole
+    open        it ends in a chunk whose length was never written: a writer that never
+                finished (a finished file has no such chunk, so a cut copy never looks so)
+    boundary    the file ends between two records: a writer stopped there (ours reaches the
+                disk a record at a time), or a cut that fell exactly there
+    damaged     (salvage only) the file ends inside a record (a finished chunk, or any other:
+                only a cut does that, since the writer writes a chunk's length after its
+                bytes and every other record whole), a corrupted chunk or record; the
                 damage in words
     """
     f, size, path = w.f, w.size, w.path
@@ -453,13 +489,15 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                 if not head:
                     break
                 if len(head) < 9:
-                    end = "unfinished"
-                    break
+                    if head[0] == _DATA_END:
+                        end = "complete"
+                        break
+                    raise _Damaged(_cut(head[0], pos))
                 op, length = _U8.unpack(head)
                 if pos == len(MAGIC) and op != _HEADER:
                     raise LogError(f"{path}: not an MCAP log (no header record after the magic)")
                 if op == _CHUNK and length == _UNFINISHED:
-                    end = "unfinished"
+                    end = "open"
                     break
                 if pos + 9 + length > size:
                     if op == _CHUNK:
@@ -472,8 +510,10 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                         raise _Damaged(
                             f"corrupted: an unknown record (opcode {op:#x}) at byte {pos}"
                         )
-                    end = "unfinished"  # a small record the writer was still writing
-                    break
+                    if op == _DATA_END:
+                        end = "complete"
+                        break
+                    raise _Damaged(_cut(op, pos))
                 if op == _MESSAGE_INDEX:
                     body = f.read(length)
                     if pending is not None:
@@ -481,6 +521,7 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                         indexes[cid] = body[6 : 6 + n]
                         at_end[pending[1]] = pos + 9 + length
                     pos += 9 + length
+                    w.last_op = op
                     continue
                 flush()
                 if op == _CHUNK:
@@ -500,6 +541,7 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
                 else:
                     f.seek(length, os.SEEK_CUR)
                 pos += 9 + length
+                w.last_op = op
                 if pending is None:
                     w.read_to = pos
         except (struct.error, UnicodeDecodeError, IndexError, KeyError) as exc:
@@ -514,6 +556,14 @@ def _walk(w: _Walk, salvage: bool) -> tuple[str, str]:
             raise LogError(f"{path}: {exc}{_before(w)}") from None
         return "damaged", str(exc)
     return end, ""
+
+
+def _cut(op: int, pos: int) -> str:
+    return (
+        f"truncated: the file ends inside a {_OP_NAMES.get(op, 'record')} record at byte {pos}: "
+        "it was cut short after it was written (the writer puts every record but an open "
+        "chunk on the disk whole)"
+    )
 
 
 def _before(w: _Walk) -> str:
@@ -563,6 +613,7 @@ def read_log(
         walk.events,
     )
     complete = end == "complete" and counts is not None
+    data_whole = end == "complete"
     if complete and t_range is None:
         for topic, table in walk.tables.items():
             if table.n != counts.get(topic, 0):
@@ -570,15 +621,27 @@ def read_log(
                     f"{path}: corrupted: {table.n} {topic} messages read, its summary says "
                     f"{counts.get(topic, 0)}"
                 )
-    skipped = 0 if complete else size - walk.read_to
+    skipped = 0 if complete or data_whole else size - walk.read_to
     notes = []
     if not complete:
+        error = walk.metadata.get("log_error", {}).get("error")
+        if error:  # the writer's own record of why it stopped (a full disk, an I/O error)
+            notes.append(f"the log writer failed ({error}) and ended the file early")
         if damage:
             notes.append(f"{damage}; read what precedes it")
-        elif end == "unfinished":
-            notes.append("the writer did not finish the file (was the run killed?)")
-        elif end == "boundary":
-            notes.append("the file ends before its data-end record (was the run killed?)")
+        elif data_whole and not error:
+            notes.append("the data section is whole")
+        elif end == "open":
+            notes.append(
+                "the writer did not finish the file: it ends in the chunk the writer had open "
+                "(was the run killed?)"
+            )
+        elif not error:
+            notes.append(
+                f"the file ends after a {_OP_NAMES.get(walk.last_op, 'record')} record, before "
+                "its data-end record: its writer stopped between two records (was the run "
+                "killed?), or a cut fell exactly there"
+            )
         notes.append(
             "the summary section was missing"
             if counts is None
