@@ -226,6 +226,14 @@ class RigDrivers:
                 break
         self.drain()
 
+    def quiet(self) -> dict[str, int]:
+        """Devices without a valid frame in the last cycle, with how many cycles each has gone
+        without one (sensors in config order, then the valve)."""
+        names = [*self.sensors, "valve"]
+        return {
+            n: c.stale_cycles for n, c in zip(names, self.clients, strict=True) if c.stale_cycles
+        }
+
     def silent(self) -> list[str]:
         """Devices that have not sent one valid frame yet."""
         names = [*self.sensors, "valve"]

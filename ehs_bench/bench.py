@@ -487,4 +487,6 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
     out["log"] = str(path)
     if result.log_error:
         out["log_error"] = result.log_error
+    if result.silent:
+        out["silent_at_end"] = result.silent
     return finite(out)

@@ -360,6 +360,7 @@ def _num(value: float | None, scale: float = 1.0, fmt: str = ".4f") -> str:
 
 
 def _human(s: dict[str, Any]) -> str:
+    from ehs_bench.loop import silent_text
     from ehs_bench.safety import trip_text
 
     m, tm = s["metrics"], s["timing"]
@@ -410,6 +411,8 @@ def _human(s: dict[str, Any]) -> str:
         lines.append("  realtime: " + "; ".join(f"{k} {v}" for k, v in s["realtime"].items()))
     for trip in s["trips"]:
         lines.append(f"  {trip_text(trip)}")
+    if s.get("silent_at_end"):
+        lines.append(f"  quiet at the end: {silent_text(s['silent_at_end'])}")
     if s.get("stop_reason"):
         lines.append(f"  stopped: {s['stop_reason']}")
     lines.append(f"  log: {s['log']}")

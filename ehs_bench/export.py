@@ -41,6 +41,7 @@ import can
 import numpy as np
 from mcap.reader import make_reader
 
+from ehs_bench.bench import close_bus
 from ehs_bench.config import ConfigError
 from ehs_bench.logread import LogError
 from ehs_bench.recorder import TOPIC_FRAMES
@@ -473,7 +474,7 @@ def to_bus(
         if gc_was_enabled:
             gc.enable()
         if own:
-            bus.shutdown()
+            close_bus(bus)
     lateness: dict[str, float] = {}
     if late_ns:
         us = np.asarray(late_ns, dtype=np.float64) * 1e-3

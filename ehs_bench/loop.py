@@ -64,6 +64,13 @@ class RunResult:
     trips: list[dict[str, Any]] = field(default_factory=list)
     realtime: dict[str, str] | None = None  # realtime hygiene: what the OS granted (ehs_bench.rt)
     log_error: str = ""  # the log could not be written (the run was stopped for it)
+    silent: dict[str, int] = field(default_factory=dict)  # devices quiet at the end: cycles
+
+
+def silent_text(silent: dict[str, int]) -> str:
+    """The devices that had gone quiet when the run ended, for an operator: every one, so a
+    dead link or rig (all of them) is told from one failed device."""
+    return ", ".join(f"{name} ({k} cycle{'s' if k != 1 else ''})" for name, k in silent.items())
 
 
 def cycle_layout(
@@ -385,12 +392,18 @@ class Runner:
             except Exception as exc:  # noqa: BLE001 - a broken bus must not cost the log
                 failure = failure or f"{type(exc).__name__}: {exc}"
             wall_s = time.perf_counter() - wall0
+            # a run that did not complete: every device quiet at its end (as the last read left
+            # them), so a dead link or rig, where all go quiet, is told from one failed device
+            silent = drv.quiet() if n and (status != "completed" or failure) else {}
             if rec is not None:
                 if failure:
                     message, data = "run ended: error", {"status": "error", "error": failure}
                 else:
                     message, data = f"run ended: {self.stop_reason or status}", {"status": status}
-                rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data | {"cycles": n})
+                data["cycles"] = n
+                if silent:
+                    data["silent"] = silent
+                rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data)
                 rec.flush()
         fold()
         metrics = track.result()
@@ -407,4 +420,5 @@ class Runner:
             timing=timing.result(overruns, skipped, realtime),
             counters=drv.counters(),
             trips=[t.as_dict() for t in sup.trips],
+            silent=silent,
         )

@@ -19,6 +19,7 @@ import numpy as np
 
 from ehs_bench.bench import finite
 from ehs_bench.logread import LogError, RunLog, read_log
+from ehs_bench.loop import silent_text
 from ehs_bench.metrics import timing_stats, tracking_metrics
 from ehs_bench.safety import trip_text
 
@@ -100,6 +101,8 @@ def summarize(log: RunLog) -> dict[str, Any]:
         out["error"] = stop_data["error"]
     elif stop and reason != status:
         out["stop_reason"] = reason
+    if stop_data.get("silent"):
+        out["silent_at_end"] = stop_data["silent"]
     if log.faults:
         out["faults"] = log.faults
     out["log"] = str(log.path)
@@ -193,6 +196,8 @@ def human(s: dict[str, Any]) -> str:
         lines.append(f"  fault: t = {f.get('t', float('nan')):g} s: {f.get('message', f)}")
     for trip in s["trips"]:
         lines.append(f"  {trip_text(trip)}")
+    if s.get("silent_at_end"):
+        lines.append(f"  quiet at the end: {silent_text(s['silent_at_end'])}")
     if s.get("stop_reason"):
         lines.append(f"  stopped: {s['stop_reason']}")
     if s.get("error"):

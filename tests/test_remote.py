@@ -21,6 +21,7 @@ import pytest
 import yaml
 
 from drivers.protocol import FAULT_STATES, ValveState, decode_emcy, decode_valve_status
+from ehs_bench.bench import close_bus
 
 from .conftest import LENIENT_STALE, QUICKSTART, RIG_A
 
@@ -85,6 +86,7 @@ def sim_server(tmp_path):
                 time.sleep(0.1)
         raise AssertionError("sim-serve did not start listening")
 
+    start.procs = procs  # type: ignore[attr-defined]  # for a test that kills the server
     yield start
     for proc in procs:
         proc.terminate()
@@ -222,6 +224,48 @@ def test_a_killed_bench_leaves_the_amplifier_faulted_at_0ma_within_the_consumer_
     proc, _ = run_bench(tmp_path, rig, duration=0.5)
     assert proc.returncode == 0, proc.stdout
     assert json.loads(proc.stdout)["status"] == "completed"
+
+
+def test_a_killed_sim_serve_trips_the_bench_naming_every_device_without_a_traceback(
+    tmp_path, sim_server
+):
+    """Issue 9, item 12: the simulated rig's process dies mid-run (SIGKILL). The bench trips,
+    names every device that went quiet (all six: the whole rig is gone), closes its dead
+    bus without python-can's finaliser complaining, and prints its summary."""
+    port = sim_server()
+    server = sim_server.procs[-1]
+    bench = subprocess.Popen(
+        bench_command(tmp_path, bench_rig(tmp_path, port), 60.0),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    observer = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+    try:
+        active_since = None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # until the valve has been ACTIVE for 0.3 s
+            m = observer.recv(0.5)
+            assert bench.poll() is None, bench.stderr.read()
+            if m is not None and m.arbitration_id == 0x181:
+                if ValveState(m.data[1] & 0x0F) is ValveState.ACTIVE:
+                    active_since = active_since or time.monotonic()
+                    if time.monotonic() - active_since > 0.3:
+                        break
+        else:
+            raise AssertionError("the bench never got the valve ACTIVE")
+        server.kill()
+        server.wait(10)
+    finally:
+        close_bus(observer)
+    out, err = bench.communicate(timeout=60)
+    assert bench.returncode == 3, err
+    s = json.loads(out)
+    assert s["status"] == "tripped" and s["n_cycles"] > 0
+    devices = ["lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell", "valve"]
+    assert list(s["silent_at_end"]) == devices
+    assert all(k >= 1 for k in s["silent_at_end"].values())
+    assert "Traceback" not in err and "not properly shut down" not in err, err
 
 
 def test_preflight_names_the_device_that_never_answers(tmp_path, sim_server):
