@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ehs_bench import cli
+from ehs_bench import cli, config
 from ehs_bench.config import MAX_YAML_NODES, ConfigError, load_experiment, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -90,7 +90,9 @@ def test_alias_bomb_is_refused_naming_file_and_line(tmp_path: Path) -> None:
     assert len(msg) < 300
 
 
-def test_aliases_within_the_bound_still_work(tmp_path: Path) -> None:
+def test_aliases_within_the_bound_still_work(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path = tmp_path / "ok.yaml"
     path.write_text(
         "base: &base {kind: sine, amplitude_m: 0.01}\n"
@@ -101,10 +103,14 @@ def test_aliases_within_the_bound_still_work(tmp_path: Path) -> None:
     data = read_yaml(path)
     assert data["ref"] == {"kind": "sine", "amplitude_m": 0.01, "frequency_hz": 1.0}
     assert data["again"] == [1, 2, 3]
-    # exactly at the bound is fine; one past it is not
-    n = MAX_YAML_NODES - 2  # the list's own node and the top mapping's key and itself
-    path.write_text("a: [" + ",".join(["1"] * (n - 2)) + "]\n")
-    assert len(read_yaml(path)["a"]) == n - 2
+    # at the bound is fine, one node past it is not (a small bound: PyYAML is slow to parse
+    # 100 000 nodes); the document {a: [1, ..., 1]} is 1 mapping + 1 key + 1 list + its items
+    monkeypatch.setattr(config, "MAX_YAML_NODES", 1000)
+    path.write_text("a: [" + ",".join(["1"] * 997) + "]\n")
+    assert len(read_yaml(path)["a"]) == 997
+    path.write_text("a: &l [" + ",".join(["1"] * 998) + "]\n")
+    with pytest.raises(ConfigError, match="more than 1000 nodes"):
+        read_yaml(path)
 
 
 def test_recursive_alias_is_refused(tmp_path: Path) -> None:
