@@ -8,7 +8,8 @@ Starts --busy busy-loop processes, then for each path runs the quickstart `--run
 default rig) and once with `realtime: {priority, lock_memory: true[, cpus]}`, interleaved so
 both see the same load. Paths: `inproc` is the simulated rig in the bench's process (1 kHz);
 `serveN` is `ehs-bench sim-serve --rate N` in a process of its own, reached over
-python-can-remote on 127.0.0.1 (the README's sim-serve run; the server gets no hygiene).
+python-can-remote on 127.0.0.1 (the README's sim-serve run); with hygiene, the server's rig
+file has the same `realtime` block, on the other CPU when --cpus pins the bench.
 Prints per path and setting: completed/tripped runs, the trips, overruns, lateness p99 and
 max, the longest stall (max gap between cycle starts), what the OS granted.
 """
@@ -93,26 +94,45 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="ehs-rt-") as tmp:
             folder = Path(tmp)
             for i, path in enumerate(p for p in args.paths.split(",") if p):
-                serve = None
+                servers: list[subprocess.Popen] = []
+                base = "sim_rig_a.yaml"
                 if path == "inproc":
-                    rate, port, base = 1000.0, None, "sim_rig_a.yaml"
-                else:
-                    rate, port = float(path.removeprefix("serve")), 54800 + i
-                    base = "sim_rig_a.yaml"
-                    serve = subprocess.Popen(
-                        [PY, "-m", "ehs_bench.cli", "sim-serve", str(RIGS / base)]
-                        + ["--port", str(port), "--rate", f"{rate:g}", "--reset-after", "0.5"],
-                        cwd=ROOT,
-                        env=env,
-                        stdout=subprocess.DEVNULL,
-                        stderr=subprocess.DEVNULL,
-                    )
-                    time.sleep(3.0)  # the server up and listening
+                    rate, ports = 1000.0, {"without": None, "with": None}
+                else:  # one server per setting: the hygienic bench's server has hygiene too
+                    rate = float(path.removeprefix("serve"))
+                    ports = {"without": 54800 + 2 * i, "with": 54801 + 2 * i}
+                    for key, port in ports.items():
+                        served = RIGS / base
+                        if key == "with":  # the other CPU, if the bench is pinned
+                            own = dict(hygiene)
+                            if "cpus" in own:
+                                own["cpus"] = [
+                                    c for c in range(os.cpu_count() or 1) if c not in own["cpus"]
+                                ] or own["cpus"]
+                            served = _rig(folder, f"{path}-served-rt", base, own, None)
+                        servers.append(
+                            subprocess.Popen(
+                                [PY, "-m", "ehs_bench.cli", "sim-serve", str(served)]
+                                + [
+                                    "--port",
+                                    str(port),
+                                    "--rate",
+                                    f"{rate:g}",
+                                    "--reset-after",
+                                    "0.5",
+                                ],
+                                cwd=ROOT,
+                                env=env,
+                                stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL,
+                            )
+                        )
+                    time.sleep(3.0)  # the servers up and listening
                 rigs = {
-                    "without": _rig(folder, f"{path}-plain", base, None, port),
-                    "with": _rig(folder, f"{path}-rt", base, hygiene, port),
+                    "without": _rig(folder, f"{path}-plain", base, None, ports["without"]),
+                    "with": _rig(folder, f"{path}-rt", base, hygiene, ports["with"]),
                 }
-                if port is not None:  # a rig behind a real bus: no simulation block
+                if path != "inproc":  # a rig behind a real bus: no simulation block
                     for p in rigs.values():
                         p.write_text(p.read_text() + "simulation: null\n")
                 results: dict[str, list[dict]] = {"without": [], "with": []}
@@ -120,7 +140,7 @@ def main() -> None:
                     for key, rig in rigs.items():
                         results[key].append(_run(rig, rate, args.duration, folder / "logs"))
                         time.sleep(0.7)  # the server's --reset-after: a new run from rest
-                if serve is not None:
+                for serve in servers:
                     serve.terminate()
                     serve.wait(10)
                 print(f"{path} ({rate:g} Hz):", flush=True)

@@ -731,8 +731,13 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         raise ConfigError(f"--rate: expected a positive rate in Hz, got {args.rate}")
     if not (args.reset_after > 0 and math.isfinite(args.reset_after)):
         raise ConfigError(f"--reset-after: expected a positive time in s, got {args.reset_after}")
+    from ehs_bench import rt
     from sim_target.serve import serve
 
+    # the served rig's `realtime` block, before the serving threads start (they inherit it):
+    # over loopback the server is as much a part of the loop as the bench
+    granted = rt.apply(rig.config.realtime)
+    print(rt.describe(granted), flush=True)
     stop, ready = threading.Event(), threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
