@@ -119,9 +119,11 @@ class ValveConfig(Strict):
 
     @model_validator(mode="after")
     def _limit(self) -> ValveConfig:
-        if self.current_limit_ma > 2 * self.rated_current_ma:
+        if self.current_limit_ma > self.rated_current_ma:
             raise ValueError(
-                "current_limit_ma: exceeds the INT16 setpoint's reach (2 x rated_current_ma)"
+                f"current_limit_ma: {self.current_limit_ma:g} mA exceeds rated_current_ma "
+                f"{self.rated_current_ma:g} mA: the amplifier's output saturates at its rated "
+                "current, so the bench would log currents the valve never gets"
             )
         return self
 

@@ -64,9 +64,13 @@ class RigDrivers:
         tap: FrameTap | None = None,
         *,
         auto_start: bool = True,
+        heartbeat_clock: Callable[[], float] | None = None,
     ) -> None:
         self.bus = bus
         self.tap = tap
+        # the master heartbeat's schedule: the frames' stamps (simulated time in lockstep), or
+        # this monotonic clock (realtime: a wall-clock step back must not delay a heartbeat)
+        self._hb_clock = heartbeat_clock
         self.sync_cob_id = devices.sync_cob_id
         self.sensors = {
             name: SensorClient(name, cfg) for name, cfg in devices.sensors.present().items()
@@ -133,23 +137,25 @@ class RigDrivers:
         self._stamp = stamp
         if self._to_start:
             self._start_booted(stamp)
-        if stamp >= self._hb_due:
-            self._heartbeat(stamp)
+        now = stamp if self._hb_clock is None else self._hb_clock()
+        if now >= self._hb_due:
+            self._heartbeat(now, stamp)
         self._sync_counter = counter = next_sync(self._sync_counter)
         self.send(data_frame(self.sync_cob_id, encode_sync(counter), stamp))
 
-    def _heartbeat(self, stamp: float) -> None:
-        """Send the master heartbeat; the next is due at the first grid instant after `stamp`
-        (less a millionth of a period, so that a stamp k x dt that rounds a hair below the
-        instant n x period still counts as reaching it)."""
+    def _heartbeat(self, now: float, stamp: float) -> None:
+        """Send the master heartbeat (timestamped `stamp`); the next is due at the first grid
+        instant after `now` on the schedule's clock (less a millionth of a period, so that a
+        time k x dt that rounds a hair below the instant n x period still counts as reaching
+        it)."""
         period = self._hb_period
         if self._hb_first is None:
-            self._hb_first = stamp
+            self._hb_first = now
         first = self._hb_first
-        n = math.floor((stamp - first) / period + 1e-6) + 1
+        n = math.floor((now - first) / period + 1e-6) + 1
         self._hb_due = first + (n - 1e-6) * period
-        self.heartbeats_sent += 1
-        self.send(data_frame(self.heartbeat_cob_id, self._hb_data, stamp))
+        if self.send(data_frame(self.heartbeat_cob_id, self._hb_data, stamp)):
+            self.heartbeats_sent += 1
 
     def _on_foreign(self, msg: can.Message) -> None:
         cob = msg.arbitration_id

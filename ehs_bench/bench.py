@@ -376,12 +376,18 @@ def execute(
                 chunk_size=exp.log.chunk_kib * 1024,
                 record_frames=exp.log.frames,
                 flush_every=FLUSH_EVERY_REALTIME if realtime else FLUSH_EVERY,
+                wait_for_writer=not realtime,
             )
         except RecorderError as exc:  # e.g. a full disk: nothing has run, no log is kept
             path.unlink(missing_ok=True)  # (the file is this run's: created exclusively)
             raise ConfigError(f"log: {exc}") from None
         try:
-            drivers = RigDrivers(bus, rig.config.devices, tap=recorder.frame)
+            drivers = RigDrivers(
+                bus,
+                rig.config.devices,
+                tap=recorder.frame,
+                heartbeat_clock=time.monotonic if realtime else None,
+            )
             pacer = RealtimePacer(period) if realtime else LockstepPacer()
             supervisor = Supervisor(
                 rig.config.safety,

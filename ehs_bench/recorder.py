@@ -17,10 +17,11 @@ import logging
 import math
 import multiprocessing as mp
 import os
+import select
 import signal
 import struct
-import termios
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.reduction import ForkingPickler
@@ -40,9 +41,11 @@ FLUSH_EVERY_REALTIME = 10  # small batches: pickling one costs the loop ~50 us, 
 _PIPE_BYTES = 1 << 20  # room for many batches, so a realtime loop rarely waits on the writer
 
 READY_TIMEOUT_S = 30.0
+_FRAME = struct.Struct("!i")  # multiprocessing.Connection's length header (messages < 2 GiB)
+MAX_BACKLOG_BYTES = 64 << 20  # realtime: batches queued for a stalled writer (~1 min at 1 kHz)
 STUCK_WRITER_S = 10.0  # a writer that takes no batch for this long is given up on (the loop
 # never waits on it longer; the run stops as on a write error)
-_F_GETPIPE_SZ, _F_SETPIPE_SZ = 1032, 1031  # fcntl, Linux only
+_F_SETPIPE_SZ = 1031  # fcntl, Linux only
 # A test hook: the writer treats its file as on a full disk beyond this many bytes (None: off).
 LOG_BYTES_LIMIT: int | None = None
 
@@ -540,6 +543,10 @@ class Recorder:
     record_frames: bool = True
     flush_every: int = FLUSH_EVERY
     on_failure: Callable[[str], None] | None = None
+    # lockstep: wait for room in the pipe (the writer paces a loop faster than it); realtime:
+    # never wait: batches that do not fit queue in memory (at most MAX_BACKLOG_BYTES) and go
+    # at the next hand-offs, so a writer stalled by the disk never holds up a cycle
+    wait_for_writer: bool = True
     _frames: list = field(default_factory=list)
     _cycles: list = field(default_factory=list)
     _timings: list = field(default_factory=list)
@@ -556,10 +563,8 @@ class Recorder:
             fcntl.fcntl(self._conn.fileno(), _F_SETPIPE_SZ, _PIPE_BYTES)
         except OSError:
             pass
-        try:  # what the pipe holds: a batch is sent only when it fits (see _fits)
-            self._pipe_bytes = fcntl.fcntl(self._conn.fileno(), _F_GETPIPE_SZ)
-        except OSError:
-            self._pipe_bytes = 0  # not Linux: plain blocking sends
+        # the loop writes the pipe itself, non-blocking: it decides when to wait (see _write)
+        os.set_blocking(self._conn.fileno(), False)
         self._proc = ctx.Process(
             target=_writer_main,
             args=(
@@ -580,6 +585,9 @@ class Recorder:
         outbox.close()
         self._closed = False
         self.written: dict[str, int] = {}
+        self._out: deque[bytes] = deque()  # framed messages not yet in the pipe
+        self._out_bytes = 0
+        self._stalled_since = 0.0  # when the pipe last refused bytes with some waiting
         try:
             replies = self._replies
             reply = replies.recv() if replies.poll(READY_TIMEOUT_S) else ("error", "no answer")
@@ -658,38 +666,65 @@ class Recorder:
         self._reply()
         if self.failed:
             return
-        buf = ForkingPickler.dumps(msg)
-        if not self._fits(len(buf)):
-            self._fail(f"the writer of {self.path} took nothing for {STUCK_WRITER_S:g} s")
-            return
-        try:
-            self._conn.send_bytes(buf)
-        except OSError:
-            self._proc.join(1)
-            self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")
+        self._queue(msg)
+        self._write(wait=self.wait_for_writer)
 
-    def _fits(self, n: int) -> bool:
-        """Wait (sleeping) until `n` bytes fit in the pipe, so the send cannot block; False if
-        the writer takes nothing for STUCK_WRITER_S. A message larger than the pipe waits for
-        it to empty, then blocks while the writer reads it."""
-        cap = self._pipe_bytes
-        if not cap:
-            return True
-        fd, size = self._conn.fileno(), bytearray(4)
-        deadline = 0.0
-        while True:
-            fcntl.ioctl(fd, termios.FIONREAD, size)
-            unread = int.from_bytes(size, "little")
-            if unread + n <= cap or (n > cap and not unread):
-                return True
+    def _queue(self, msg: tuple) -> None:
+        """`msg` framed as multiprocessing's Connection frames it (the writer reads with
+        recv), queued for `_write`."""
+        buf = ForkingPickler.dumps(msg)
+        self._out.append(_FRAME.pack(len(buf)) + buf)
+        self._out_bytes += len(self._out[-1])
+
+    def _write(self, wait: bool) -> bool:
+        """Put queued bytes into the pipe (non-blocking writes). wait=False (realtime): only
+        what the pipe takes now; the rest waits for the next hand-off, at most
+        MAX_BACKLOG_BYTES of it. wait=True: until all is in, sleeping while the pipe is full.
+        Either way a writer that took nothing for STUCK_WRITER_S while bytes waited, or one
+        that died, is a failure (False)."""
+        out, fd = self._out, self._conn.fileno()
+        while out:
+            head = out[0]
+            try:
+                k = os.write(fd, head)
+            except BlockingIOError:
+                k = 0
+            except OSError:  # EPIPE: the writer is gone
+                return self._gone()
+            if k:
+                self._out_bytes -= k
+                if k == len(head):
+                    out.popleft()
+                else:
+                    out[0] = head[k:]
+                self._stalled_since = 0.0
+                continue
             now = time.monotonic()
-            if not deadline:
-                deadline = now + STUCK_WRITER_S
-            elif now > deadline:
-                return False
             if not self._proc.is_alive():
-                return True  # the send fails at once and says so
-            time.sleep(0.0005)
+                return self._gone()
+            if not self._stalled_since:
+                self._stalled_since = now
+            elif now - self._stalled_since > STUCK_WRITER_S:
+                out.clear()
+                self._fail(f"the writer of {self.path} took nothing for {STUCK_WRITER_S:g} s")
+                return False
+            if not wait:
+                if self._out_bytes > MAX_BACKLOG_BYTES:
+                    out.clear()
+                    self._fail(
+                        f"the writer of {self.path} fell more than "
+                        f"{MAX_BACKLOG_BYTES >> 20} MiB behind"
+                    )
+                    return False
+                return True
+            select.select([], [fd], [], 0.05)  # wait for room
+        return True
+
+    def _gone(self) -> bool:
+        self._out.clear()
+        self._proc.join(1)
+        self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")
+        return False
 
     def close(self, timeout: float = 120.0) -> None:
         """Ship what is left, have the writer finalise the file, wait for it. A writer that
@@ -699,9 +734,11 @@ class Recorder:
         self._closed = True
         try:
             self.flush()
+            self._write(wait=True)  # what a realtime run left queued
             stuck = self.failed.endswith(f"took nothing for {STUCK_WRITER_S:g} s")
             if not stuck and self._proc.is_alive():
-                self._conn.send(("close",))
+                self._queue(("close",))
+                self._write(wait=True)
                 deadline = time.monotonic() + timeout
                 while self._replies.poll(max(0.0, deadline - time.monotonic())):
                     reply = self._reply()
@@ -714,8 +751,8 @@ class Recorder:
             self._conn.close()
             self._replies.close()
         self._proc.join(5 if self.failed else timeout)
-        if self._proc.is_alive():
-            self._proc.terminate()
+        if self._proc.is_alive():  # hung: the writer ignores SIGTERM (the loop's signals)
+            self._proc.kill()
             self._proc.join(5)
         if self._proc.exitcode != 0:  # e.g. killed: the file ends where it stopped
             self._fail(f"the writer of {self.path} exited (code {self._proc.exitcode})")

@@ -320,16 +320,17 @@ class ValveAmplifierTwin:
         if state is _ACTIVE:
             rated = self._rated_ma
             current = sp * rated / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
+            noise = self._noise() if self._noise is not None else None  # torque-motor input
+            trip = self.trip_current_ma  # on the commanded current, before the output stage
+            if trip is not None:
+                commanded = current if noise is None else current + noise
+                if commanded > trip or commanded < -trip:
+                    self.inject_fault(EMCY_OVER_CURRENT, FaultReason.OVER_CURRENT)
+                    return
             if current > rated or current < -rated:  # the output stage saturates
                 current = rated if current > 0 else -rated
                 self.saturations += 1
-            if self._noise is not None:
-                current += self._noise()  # input noise on the torque-motor current
-            trip = self.trip_current_ma
-            if trip is not None and (current > trip or current < -trip):
-                self.inject_fault(EMCY_OVER_CURRENT, FaultReason.OVER_CURRENT)
-                return
-            self.current_ma = current
+            self.current_ma = current if noise is None else current + noise
         elif state is _HOLD:
             self.current_ma = self.hold_setpoint_ma
         else:

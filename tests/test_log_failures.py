@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from ehs_bench import cli, recorder
 from ehs_bench.bench import log_path, plan_run
 from ehs_bench.config import load_experiment, load_rig
 from ehs_bench.logread import read_log
-from ehs_bench.recorder import CycleLayout, Recorder
+from ehs_bench.recorder import TOPIC_CYCLE, CycleLayout, Recorder
 
 from .conftest import LENIENT_STALE, QUICKSTART, ROOT
 from .logutil import decoded
@@ -40,7 +41,9 @@ def _check_stopped_for_the_log(code: int, s: dict, err: str, out: Path) -> None:
     reason = f"log: cannot write {log}: No space left on device"
     assert s["stop_reason"] == reason and s["log_error"] == reason
     assert err.splitlines() == [f"ehs-bench: error: {reason} (what was written is kept readable)"]
-    assert log.stat().st_size <= LIMIT
+    # the data ends within the "disk"; the closing records (log_error metadata, data end,
+    # footer, magic: 120 bytes and the reason) go where the cut-off partial record was freed
+    assert log.stat().st_size <= LIMIT + 120 + len(reason)
     # what was written reads back with a plain replay: whole chunks, cycles from 0, and the
     # reason the log ends there
     replayed = read_log(log)
@@ -169,3 +172,52 @@ def test_a_disk_full_before_the_run_starts_is_one_line_and_runs_nothing(
     (line,) = captured.err.splitlines()
     assert "log writer did not start: cannot write" in line and "No space left on device" in line
     assert list(out.iterdir()) == []
+
+
+def test_realtime_hand_offs_never_wait_on_a_stalled_writer_and_lose_nothing(tmp_path):
+    """Realtime: with the writer stopped (SIGSTOP: alive, reading nothing) the batches that no
+    longer fit in the pipe queue in memory and every hand-off returns at once; once the writer
+    runs again they all reach the file, in order."""
+    n = 30_000  # far more than the pipe holds: a waiting hand-off would block here
+    rec = Recorder(tmp_path / "x.mcap", CycleLayout(()), {}, flush_every=10, wait_for_writer=False)
+    os.kill(rec._proc.pid, 19)  # SIGSTOP
+    try:
+        for i in range(n):
+            rec.cycle(i, (i * 1e-3, i))
+            rec.timing(i, (i * 1e-3, i, 1.0, 0.0, 0, 0))
+        assert rec._out, "nothing queued: the pipe held it all (raise n)"
+        assert not rec.failed
+    finally:
+        os.kill(rec._proc.pid, 18)  # SIGCONT
+    rec.close()
+    assert not rec.failed
+    with open(rec.path, "rb") as f:
+        cycles = [
+            m.log_time for _, c, m in make_reader(f).iter_messages() if c.topic == TOPIC_CYCLE
+        ]
+    assert cycles == list(range(n))
+
+
+def test_a_realtime_writer_stalled_past_the_limit_stops_the_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(recorder, "STUCK_WRITER_S", 0.3)
+    stops: list[str] = []
+    rec = Recorder(
+        tmp_path / "x.mcap",
+        CycleLayout(()),
+        {},
+        flush_every=10,
+        on_failure=stops.append,
+        wait_for_writer=False,
+    )
+    os.kill(rec._proc.pid, 19)
+    try:
+        i = 0
+        deadline = time.monotonic() + 30
+        while not stops and time.monotonic() < deadline:  # hand-offs go on: none waits
+            rec.cycle(i, (0.0, i))
+            rec.timing(i, (0.0, i, 1.0, 0.0, 0, 0))
+            i += 1
+        assert stops == [f"log: the writer of {rec.path} took nothing for 0.3 s"]
+    finally:
+        os.kill(rec._proc.pid, 18)
+        rec.close()

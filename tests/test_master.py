@@ -9,9 +9,11 @@ import can
 import numpy as np
 import pytest
 
+from drivers.rig import RigDrivers
 from ehs_bench.bench import execute, plan_run, summary
 from ehs_bench.config import ConfigError, load_experiment, load_rig
 
+from .conftest import RIG_A
 from .logutil import decoded
 
 # ACTIVE with the INT16 setpoint's top count: twice the rated current (40 mA on rig A)
@@ -160,3 +162,33 @@ def test_the_foreign_master_rule_counts_consecutive_cycles_with_foreign_frames()
         fired += [(k, t.limit) for t in v.new]
     assert fired == [(4, "foreign_master")] and v.end_run
     assert "second master" in s.trips[0].reason and "0x080 (SYNC)" in s.trips[0].reason
+
+
+def test_a_current_limit_above_the_rated_current_is_refused(write_rig) -> None:
+    """The amplifier saturates at its rated current: a larger bench limit would make the
+    logged applied current and the saturation share disagree with what the valve does."""
+    path = write_rig({"devices": {"valve": {"current_limit_ma": 20.5}}})
+    with pytest.raises(ConfigError, match=r"devices\.valve\.current_limit_ma: 20\.5 mA exceeds"):
+        load_rig(path)
+    load_rig(write_rig({"devices": {"valve": {"current_limit_ma": 20.0}}}))  # at rated: fine
+
+
+def test_the_heartbeat_schedule_follows_its_monotonic_clock_not_the_stamps() -> None:
+    """Realtime: the frames' stamps are the wall clock, which NTP may step back; the master
+    heartbeat's schedule runs on the monotonic clock it is given, so a step back of the wall
+    clock does not hold heartbeats back (the amplifier would fault the valve)."""
+    devices = load_rig(RIG_A).config.devices
+    mono = [0.0]
+    bus = can.Bus(interface="virtual", channel="hb-monotonic")
+    drv = RigDrivers(bus, devices, heartbeat_clock=lambda: mono[0])
+    sent: list[float] = []
+    drv.tap = lambda m, tx: sent.append(mono[0]) if m.arbitration_id == 0x77F else None
+    try:
+        wall = 1000.0
+        for k in range(100):  # 1 s at 100 Hz; the wall clock steps back 5 s at k = 30
+            mono[0] = k * 0.01
+            wall += 0.01 if k != 30 else -5.0
+            drv.begin_cycle(wall)
+    finally:
+        bus.shutdown()
+    assert sent == pytest.approx([0.1 * i for i in range(10)])
