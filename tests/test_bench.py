@@ -138,6 +138,7 @@ def test_bench_over_virtual_bus_equals_the_ideal_sampled_loop(
     assert worst < 1e-6, worst
 
 
+@pytest.mark.realtime
 def test_realtime_run_over_virtual_bus_counts_every_cycle(tmp_path, write_rig, write_experiment):
     """Wall clock: only that the realtime path works and accounts for every slot."""
     rig = write_rig({"bus": {"interface": "virtual"}, **LENIENT_STALE})

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from mcap.reader import make_reader
 
 from ehs_bench import cli
@@ -17,6 +18,7 @@ from .conftest import LENIENT_STALE
 from .logutil import decoded, summary_and_metadata
 
 
+@pytest.mark.realtime
 def test_sigterm_in_realtime_finalises_the_log_and_disables_the_valve(
     tmp_path, write_rig, write_experiment
 ):

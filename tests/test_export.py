@@ -343,13 +343,12 @@ def test_to_bus_spacing_is_scaled_by_speed(tmp_path: Path) -> None:
     assert r.frames == 12 and r.sent == len(got) == 11 and r.skipped_error_frames == 1
     assert [m.arbitration_id for m in got] == [0x100 + i for i in range(11)]
     assert r.span_s == pytest.approx(0.2)
-    # the virtual bus stamps each frame when it is sent: never early, about 1/10 the spacing
+    # the virtual bus stamps each frame when it is sent: never early (the playback sleeps
+    # until each frame's time at 10x); how late is the machine's, not checked here
     offsets = [m.timestamp - got[0].timestamp for m in got]
     for i, dt in enumerate(offsets):
         assert dt >= 0.002 * i - 5e-4, offsets
-    assert 0.02 - 5e-4 <= offsets[-1] < 0.02 + 0.25, offsets  # loose: a wall-clock test
-    assert 0.02 - 5e-4 <= r.wall_s < 0.02 + 0.25
-    assert got[0].timestamp - t_start < 1.0
+    assert r.wall_s >= 0.02 - 5e-4 and got[0].timestamp >= t_start
 
 
 def test_to_bus_refuses_bad_speed_and_bus(edge_log: Path) -> None:

@@ -5,7 +5,7 @@ bound (its threshold of consecutive cycles, plus the cycles the fault needs to s
 applied current is at the safe value in the cycle the rule fires (the supervisor acts in the
 detecting cycle; the bound allows one more); the valve ends DISABLED; the run exits 3 (tripped)
 or completes for warn-tier faults; the log is finalised and holds both the injected fault and
-the reaction. Run with `-s` to print the matrix.
+the reaction.
 """
 
 from __future__ import annotations
@@ -129,7 +129,6 @@ MATRIX = {
         "|x1 - xd| > 10 mm for 5 cycles",
     ),
 }
-RESULTS: dict[str, tuple] = {}
 
 
 def test_the_matrix_covers_every_fault_kind():
@@ -157,29 +156,14 @@ def test_fault_is_caught(kind, tmp_path, capsys, write_experiment):
     assert first["data"]["action"] == action
     cycles = decoded(s["log"], "/bench/cycle")
     setpoints = [f for f in decoded(s["log"], "/can/frames") if f["id"] == 0x201]
-    safe_after = None
     if action == "stop":
         assert s["status"] == "tripped" and s["trips"][0]["limit"] == limit
         # the detecting cycle's own setpoint is the safe one: DISABLED at 0 mA
         assert cycles[detected]["current"]["applied_ma"] == 0.0
         assert setpoints[detected + 1]["data"] == "01000000"  # [0] is the pre-flight HOLD
         assert len(cycles) == detected + 1  # the run ended with the detecting cycle
-        safe_after = detected - fault_cycle
     else:
         assert s["status"] == "completed" and not s["trips"] and len(cycles) == 1000
     assert setpoints[-1]["data"] == "01000000"  # the valve ends DISABLED, however it ended
     mcap_summary, meta = summary_and_metadata(s["log"])  # finalised: summary and metadata
     assert mcap_summary is not None and json.loads(meta["summary"]["json"])["status"] == s["status"]
-    RESULTS[kind] = (rule, detected - fault_cycle, safe_after, action, code)
-
-
-def test_print_the_matrix():
-    """The table for the closing note (run with -s); meaningful after the matrix ran."""
-    if not RESULTS:
-        pytest.skip("run together with the fault matrix")
-    print(
-        f"\n{'fault':17s} {'detection rule':52s} {'detected':>8s} {'safe':>5s} {'action':>6s} exit"
-    )
-    for kind, (rule, detected, safe, action, code) in sorted(RESULTS.items()):
-        shown = "-" if safe is None else str(safe)
-        print(f"{kind:17s} {rule:52s} {detected:8d} {shown:>5s} {action:>6s} {code:4d}")

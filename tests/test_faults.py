@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import math
 from typing import Any
@@ -631,13 +630,10 @@ _channels = itertools.count()
 
 
 def test_target_wiring():
-    from sim_target.target import SimTarget
-
-    if "faults" not in inspect.signature(SimTarget).parameters:
-        pytest.skip("SimTarget does not take faults yet")
     from drivers.protocol import CW_ACTIVE, CW_HOLD
     from drivers.rig import RigDrivers
     from sim_target.loopback import LoopbackBus
+    from sim_target.target import SimTarget
 
     rig = load_rig(RIG_A)
     channel = f"faults-{next(_channels)}"

@@ -66,6 +66,7 @@ def test_a_full_disk_in_lockstep_ramps_down_and_aborts(
     assert s["n_cycles"] % 100 == 50  # a hand-off, then the 50-cycle ramp
 
 
+@pytest.mark.realtime
 def test_a_full_disk_in_realtime_ramps_down_and_aborts(
     tmp_path, monkeypatch, capsys, write_rig, write_experiment
 ):

@@ -147,6 +147,7 @@ def test_replay_equals_run_over_several_blocks(tmp_path, capsys):
     assert "lateness_us" not in s["timing"]  # lockstep: no wall clock to be late on
 
 
+@pytest.mark.realtime
 def test_realtime_summary_says_how_close_the_deadline_came(write_rig, write_experiment, capsys):
     """Realtime (wall clock: this checks the path and the bookkeeping, not the figures):
     lateness percentiles and the longest stall, and replay agrees with them."""

@@ -622,6 +622,7 @@ def test_heartbeat_age_and_missing_node(devices, bench):
 # -- realtime: the wall clock -------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_realtime_heartbeats_follow_the_wall_clock_and_faults_cross_threads(devices, bench):
     b = bench(with_heartbeat(devices, 50), realtime=True)
     b.target.start()  # power-up: boot-ups now

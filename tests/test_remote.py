@@ -25,6 +25,8 @@ from ehs_bench.bench import close_bus
 
 from .conftest import LENIENT_STALE, QUICKSTART, RIG_A
 
+pytestmark = pytest.mark.realtime  # every test here runs sim-serve on the wall clock
+
 RATE = 250.0  # Hz: slow enough for three processes on a small, noisy machine
 BENCH = (
     "import json, sys\n"
@@ -277,10 +279,17 @@ def test_preflight_names_the_device_that_never_answers(tmp_path, sim_server):
             "safety": {"force_max_n": None},
         }
     )
-    proc, _ = run_bench(tmp_path, bench_rig(tmp_path, port), duration=0.5)
+    rig = bench_rig(tmp_path, port)
+    # the refusal comes at the pre-flight timeout: 3 s, not the lenient 20 s (the healthy
+    # devices answer within it; only the problems of the last 50 SYNCs are named)
+    data = yaml.safe_load(rig.read_text())
+    data["safety"]["preflight_timeout_s"] = 3.0
+    write(rig, data)
+    proc, _ = run_bench(tmp_path, rig, duration=0.5)
     assert proc.returncode == 3, proc.stderr
     s = json.loads(proc.stdout)
     assert s["status"] == "aborted" and s["n_cycles"] == 0
+    assert s["stop_reason"].startswith("pre-flight (after 3 s)")
     assert "load_cell" in s["stop_reason"] and "pressure_a" not in s["stop_reason"]
 
 
