@@ -8,6 +8,7 @@ import math
 import os
 import signal
 import sys
+import tempfile
 import textwrap
 import traceback
 from pathlib import Path
@@ -231,7 +232,6 @@ def _check_out_dir(out: Path, where: str) -> None:
     """Try making the output folder and a file in it, before anything starts (and leave
     nothing behind): a folder that cannot be made or written (under /proc, a read-only mount,
     no permission; root passes every os.access check) is one line naming the flag and path."""
-    import tempfile
 
     from ehs_bench.config import ConfigError
 

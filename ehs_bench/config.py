@@ -19,7 +19,7 @@ from drivers.config import BusConfig, DevicesConfig
 from ehs_bench.model import PlantConfig, PlantParams
 from ehs_bench.references import ReferenceConfig
 from ehs_bench.rt import RealtimeConfig
-from ehs_bench.safety import SafetyConfig
+from ehs_bench.safety import RULE_SENSORS, SafetyConfig
 from ehs_bench.schema import Strict
 
 
@@ -387,8 +387,6 @@ class RigConfig(Strict):
         """Every configured limit reads a sensor the rig has, and lies inside that sensor's
         range: a transducer clips at its ADC rail, so a limit at or beyond the rail could
         never be passed (it would never fire)."""
-        from ehs_bench.safety import RULE_SENSORS
-
         safety, present = self.safety, self.devices.sensors.present()
         for key, _, inputs in RULE_SENSORS:
             if getattr(safety, key) is None:
