@@ -44,10 +44,11 @@ class RigDrivers:
     valve client), not to `unexpected_frames`, and never count as late frames.
 
     It is also a heartbeat producer (`devices.master`): `begin_cycle` sends the master's
-    heartbeat (0x700 + master node id, state 0x05) when one is due on the frames' clock (the
-    cycle stamps: simulated time in lockstep, the wall clock in realtime), the first at the
-    first cycle (pre-flight's), then on the grid first stamp + n x period (a late cycle sends
-    the one it missed, a skipped one is not sent twice). The valve amplifier consumes it.
+    heartbeat (0x700 + master node id, state 0x05) when one is due on its schedule's clock
+    (the cycle stamps, i.e. simulated time in lockstep; `heartbeat_clock`, a monotonic clock,
+    in realtime), the first at the first cycle (pre-flight's), then on the grid first + n x
+    period (a late cycle sends the one it missed, a skipped one is not sent twice). The valve
+    amplifier consumes it.
 
     A frame received on an id the bench itself transmits (the valve's setpoint RPDO, SYNC, NMT,
     its own heartbeat) was sent by another node: the buses here do not echo the bench's own
@@ -77,6 +78,7 @@ class RigDrivers:
         }
         self.valve = ValveAmplifierClient(devices.valve)
         self.clients: list[TpdoClient] = [*self.sensors.values(), self.valve]
+        self._names = [*self.sensors, "valve"]  # the clients' device names, in order
         self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
         node_cfgs = [*devices.sensors.present().items(), ("valve", devices.valve)]
         self.nodes: dict[str, NodeMonitor] = {
@@ -94,8 +96,8 @@ class RigDrivers:
         self.heartbeat_cob_id = HEARTBEAT_BASE + master.node_id
         self._hb_period = master.heartbeat_ms * 1e-3
         self._hb_data = encode_heartbeat(NmtState.OPERATIONAL)
-        self._hb_first: float | None = None  # the stamp of the first heartbeat (the grid's 0)
-        self._hb_due = -math.inf if self._hb_period > 0 else math.inf  # next heartbeat's stamp
+        self._hb_first: float | None = None  # the first heartbeat's time (the grid's 0)
+        self._hb_due = -math.inf if self._hb_period > 0 else math.inf  # the next one's time
         self.heartbeats_sent = 0
         # the ids only the bench sends, and what they are, for the foreign-producer count
         self.own_ids = {
@@ -235,15 +237,15 @@ class RigDrivers:
     def quiet(self) -> dict[str, int]:
         """Devices without a valid frame in the last cycle, with how many cycles each has gone
         without one (sensors in config order, then the valve)."""
-        names = [*self.sensors, "valve"]
         return {
-            n: c.stale_cycles for n, c in zip(names, self.clients, strict=True) if c.stale_cycles
+            n: c.stale_cycles
+            for n, c in zip(self._names, self.clients, strict=True)
+            if c.stale_cycles
         }
 
     def silent(self) -> list[str]:
         """Devices that have not sent one valid frame yet."""
-        names = [*self.sensors, "valve"]
-        return [n for n, c in zip(names, self.clients, strict=True) if c.frames == 0]
+        return [n for n, c in zip(self._names, self.clients, strict=True) if c.frames == 0]
 
     # -- NMT master and heartbeat consumer -------------------------------------------------
     def _heartbeat_handler(self, node: NodeMonitor) -> Callable[[can.Message], None]:
