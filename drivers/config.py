@@ -12,7 +12,7 @@ from drivers.protocol import (
     SYNC_COB_ID,
     TPDO1_BASE,
 )
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
 
 NodeId = Field(ge=1, le=127, description="CANopen node id (1..127)")
 CobId = Field(default=None, ge=1, le=0x7FF, description="11-bit COB-id; default from the node id")

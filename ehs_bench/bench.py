@@ -18,14 +18,17 @@ from pydantic import ValidationError
 
 from drivers.rig import RigDrivers
 from ehs_bench import __version__, rt
-from ehs_bench.config import ConfigError, ExperimentConfig, Rig, describe, validate
+from ehs_bench.config import ExperimentConfig, Rig
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
+from ehs_bench.core.loading import ConfigError, describe, validate
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, RecorderError
 from ehs_bench.references import build_reference, rate_problem
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
+from sim_target.faults import FaultSpec, check_faults, parse_inject
+from sim_target.target import TRUTH_KEYS, SimTarget
 
 
 @dataclass(frozen=True)
@@ -41,7 +44,7 @@ class Plan:
     out_dir: Path
     name: str
     force_gains: bool = False  # run although a necessary gain condition fails (logged)
-    faults: tuple[Any, ...] = ()  # sim_target.faults specs: the experiment's and --inject's
+    faults: tuple[FaultSpec, ...] = ()  # the experiment's and --inject's
     fault_labels: tuple[str, ...] = ()  # where each fault came from: FILE: faults.I, --inject T
     warnings: tuple[str, ...] = ()  # what may spoil the run but does not stop it (e.g. the rate)
 
@@ -80,7 +83,7 @@ def check_length(
     duration_s: float,
     rate_hz: float,
     where: str,
-    faults: tuple[Any, ...] = (),
+    faults: tuple[FaultSpec, ...] = (),
     labels: tuple[str, ...] = (),
 ) -> int:
     """The run's cycles (`whole_cycles`), and every fault inside the run: a fault starts at
@@ -205,7 +208,7 @@ def plan_run(
 
 def _faults(
     experiment: ExperimentConfig, path: Path, rig: Rig, inject: tuple[str, ...]
-) -> tuple[tuple[Any, ...], tuple[str, ...]]:
+) -> tuple[tuple[FaultSpec, ...], tuple[str, ...]]:
     """The faults to inject, validated against the rig, and where each came from (for
     messages); only a simulated rig takes any."""
     if not experiment.faults and not inject:
@@ -213,14 +216,7 @@ def _faults(
     if not rig.simulated:
         where = "--inject" if inject else f"{path}: faults"
         raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
-    from pydantic import ValidationError
-
-    from sim_target.faults import check_faults, parse_faults, parse_inject
-
-    try:
-        specs = parse_faults(experiment.faults)
-    except ValidationError as exc:
-        raise ConfigError(f"{path}: {describe(exc, 'faults')}") from None
+    specs = list(experiment.faults)
     labels = [f"{path}: faults.{i}" for i in range(len(specs))]
     for text in inject:
         try:
@@ -345,8 +341,6 @@ def execute(
     truth_keys = None
     try:
         if rig.simulated:
-            from sim_target.target import TRUTH_KEYS, SimTarget
-
             target_bus = open_bus(rig, plan.mode)
             target = SimTarget(
                 target_bus,

@@ -233,7 +233,7 @@ def _check_out_dir(out: Path, where: str) -> None:
     nothing behind): a folder that cannot be made or written (under /proc, a read-only mount,
     no permission; root passes every os.access check) is one line naming the flag and path."""
 
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     existing = out
     while not existing.exists() and existing.parent != existing:
@@ -283,7 +283,8 @@ def cmd_controllers(_: argparse.Namespace) -> int:
 def _load_inputs(args: argparse.Namespace) -> tuple[Any, Any]:
     """The experiment (with --mode and --rate applied) and the rig, loaded and validated
     (shared by `run`, `check` and `sweep`)."""
-    from ehs_bench.config import ConfigError, load_experiment, load_rig
+    from ehs_bench.config import load_experiment, load_rig
+    from ehs_bench.core.loading import ConfigError
 
     mode = getattr(args, "mode", None)
     exp, rig_path = load_experiment(args.experiment)
@@ -328,7 +329,7 @@ def _run_length(args: argparse.Namespace, plan: Any) -> float:
     """The run's length in s (--duration or the file's), checked with the rate and the faults
     (`bench.check_length`; shared by `run` and `check`)."""
     from ehs_bench.bench import check_length
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     exp = plan.experiment
     flag = getattr(args, "duration", None)
@@ -343,7 +344,7 @@ def _run_length(args: argparse.Namespace, plan: Any) -> float:
 
 
 def _plan(args: argparse.Namespace) -> tuple[Any, float, int]:
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     plan = _load_plan(args)
     exp = plan.experiment
@@ -626,7 +627,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def _check_reproduce_rates(rates: list[float], chapters: tuple[str, ...]) -> None:
     """Refuse, before any case runs, a rate too slow for a case's reference (the rule that
     `plan_run` applies to each run: `references.rate_problem`)."""
-    from ehs_bench.config import ConfigError, load_experiment
+    from ehs_bench.config import load_experiment
+    from ehs_bench.core.loading import ConfigError
     from ehs_bench.references import rate_problem
     from ehs_bench.reproduce import CASES, CASES_DIR
 
@@ -640,7 +642,7 @@ def _check_reproduce_rates(rates: list[float], chapters: tuple[str, ...]) -> Non
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
     from ehs_bench.reproduce import (
         CHAPTER_NOTES,
         CHAPTERS,
@@ -720,7 +722,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_sim_serve(args: argparse.Namespace) -> int:
     import threading
 
-    from ehs_bench.config import ConfigError, load_rig
+    from ehs_bench.config import load_rig
+    from ehs_bench.core.loading import ConfigError
 
     rig = load_rig(args.rig)
     if not rig.simulated:
@@ -754,7 +757,8 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
     ).start()
     try:
         serve(
-            rig,
+            rig.config.devices,
+            rig.simulation,
             host=args.host,
             port=args.port,
             rate_hz=args.rate,
@@ -772,7 +776,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
 
 def _figure_path(out: Path, where: str) -> Path:
     """A figure's file: its folder made if need be; refused (one line) if it cannot be."""
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     if out.is_dir():
         raise ConfigError(f"{where}: {out} is a folder; expected a file name such as run.png")
@@ -782,7 +786,7 @@ def _figure_path(out: Path, where: str) -> Path:
 
 
 def _save(write: Any, where: str) -> Any:
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     try:
         return write()
@@ -828,7 +832,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _replay_action(args: argparse.Namespace) -> int:
     """`replay --rerun` (offline or closed loop) and `replay --to-bus`."""
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
     from ehs_bench.logread import LogError
 
     try:
@@ -873,7 +877,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from ehs_bench import replay
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
     from ehs_bench.logread import LogError
 
     if len(args.logs) < 2:
@@ -899,7 +903,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     # heavy imports stay inside the commands: the log writer process re-imports this module
-    from ehs_bench.config import ConfigError
+    from ehs_bench.core.loading import ConfigError
 
     try:
         args = _parser().parse_args(argv)

@@ -13,7 +13,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
-from ehs_bench.config import models_in
+from ehs_bench.core.loading import models_in
 
 
 def _type_name(annotation: Any) -> str:

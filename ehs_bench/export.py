@@ -42,7 +42,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from ehs_bench.bench import close_bus
-from ehs_bench.config import ConfigError
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import LogError
 from ehs_bench.recorder import TOPIC_FRAMES
 

@@ -15,7 +15,7 @@ from typing import Annotated, Literal, Protocol
 
 from pydantic import Field, model_validator
 
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
 
 __all__ = [
     "NearRectangular",

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from ehs_bench.bench import execute, finite, plan_run
-from ehs_bench.config import ConfigError, load_experiment, load_rig
+from ehs_bench.config import load_experiment, load_rig
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import RunLog, read_log
 
 CASES_DIR = Path(__file__).resolve().parent.parent / "configs" / "cases"

@@ -33,18 +33,9 @@ import yaml
 from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, execute, plan_run, summary
-from ehs_bench.config import (
-    ConfigError,
-    ExperimentConfig,
-    Rig,
-    RigConfig,
-    _check_simulation,
-    _Loader,
-    clip,
-    describe,
-    validate,
-)
+from ehs_bench.config import ExperimentConfig, Rig, RigConfig, _check_simulation
 from ehs_bench.controllers import Controller, Measurement, lookup
+from ehs_bench.core.loading import ConfigError, _Loader, clip, describe, validate
 from ehs_bench.logread import LogError, RunLog, read_log
 from ehs_bench.references import RefSample
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 

@@ -25,8 +25,8 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from drivers.protocol import CW_ACTIVE, CW_DISABLED, CW_HOLD
+from drivers.schema import Strict
 from ehs_bench.estimators import TustinDifferentiator
-from ehs_bench.schema import Strict
 
 Action = Literal["warn", "hold", "stop"]
 # which transducers a controller's measurement needs rest on (the LVDT always: stroke limits)

@@ -37,7 +37,8 @@ import yaml
 from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, check_length, execute, finite, plan_run, summary
-from ehs_bench.config import ConfigError, ExperimentConfig, Rig, _Loader, clip, describe
+from ehs_bench.config import ExperimentConfig, Rig
+from ehs_bench.core.loading import ConfigError, _Loader, clip, describe
 from ehs_bench.metrics import tracking_metrics
 
 __all__ = [

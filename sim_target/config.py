@@ -7,8 +7,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from ehs_bench.model import PlantConfig, PlantParams
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
+from ehs_bench.core.model import PlantConfig, PlantParams
 from sim_target.plant import ConstantLoad, LoadForce, RotationalLoad, ScheduledLoad
 
 

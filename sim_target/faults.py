@@ -41,8 +41,9 @@ from pydantic import Field, TypeAdapter, ValidationError
 from drivers.config import DevicesConfig
 from drivers.protocol import SENSOR_PDO, VALVE_STATUS_PDO, SensorStatus
 from drivers.scaling import LinearScale
-from ehs_bench.model import PlantParams
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
+from ehs_bench.core.loading import describe
+from ehs_bench.core.model import PlantParams
 from sim_target.plant import LoadForce, State
 
 __all__ = [
@@ -309,8 +310,6 @@ def validate_faults(data: Any, prefix: str = "faults") -> list[FaultSpec]:
     """Validate a `faults:` list; a bad one is a ValueError with one line 'faults.I.KEY:
     message', phrased as the config loader phrases errors (an unknown key gets the known ones
     or a close match), for the caller to prefix with the file: ConfigError(f"{path}: {exc}")."""
-    from ehs_bench.config import describe  # lazily: ehs_bench.config may import this module
-
     try:
         return _SPECS.validate_python(data)
     except ValidationError as exc:
@@ -411,8 +410,6 @@ def parse_inject(text: str) -> FaultSpec:
     try:
         return _SPEC.validate_python(data)
     except ValidationError as exc:
-        from ehs_bench.config import describe  # lazily: ehs_bench.config may import this module
-
         model = _MODEL_OF[data["kind"]]
         raise ValueError(f"{where}: {describe(exc, model=model, data=data)}") from None
 

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
-from ehs_bench.model import PlantParams
+from ehs_bench.core.model import PlantParams
 
 __all__ = [
     "PlantParams",

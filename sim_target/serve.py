@@ -11,15 +11,18 @@ import logging
 import threading
 
 import can
+from can_remote.server import RemoteServer
 
-from ehs_bench.config import Rig
+from drivers.config import DevicesConfig
+from sim_target.config import SimulationConfig
 from sim_target.target import SimTarget
 
 DEFAULT_PORT = 54701
 
 
 def serve(
-    rig: Rig,
+    devices: DevicesConfig,
+    simulation: SimulationConfig,
     *,
     host: str = "127.0.0.1",
     port: int = DEFAULT_PORT,
@@ -29,17 +32,15 @@ def serve(
     stop: threading.Event | None = None,
     ready: threading.Event | None = None,
 ) -> None:
-    """Serve `rig`'s device twins until `stop` is set (or forever)."""
-    from can_remote.server import RemoteServer
-
+    """Serve the twins of `devices` in front of `simulation` until `stop` is set (or forever)."""
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     channel = f"ehs-sim-serve-{port}"
     server = RemoteServer(host, port, interface="ehs_loopback", channel=channel)  # binds first
     bus = can.Bus(interface="ehs_loopback", channel=channel)
     target = SimTarget(
         bus,
-        rig.config.devices,
-        rig.simulation,
+        devices,
+        simulation,
         1.0 / rate_hz,
         seed,
         realtime=True,

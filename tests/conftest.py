@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 import yaml
 
-from ehs_bench.config import read_yaml
+from ehs_bench.core.loading import read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"

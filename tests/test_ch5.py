@@ -28,7 +28,7 @@ from ehs_bench.controllers.ch5 import (
     BLFHGDOBGains,
     CLFGains,
 )
-from ehs_bench.model import PlantParams
+from ehs_bench.core.model import PlantParams
 from ehs_bench.observers.ch5 import DifferentiatingDOB, HighGainDOB, lag_coefficients
 from ehs_bench.references import RefSample, Sine
 from sim_target.plant import ConstantLoad, Plant, rig_b_params

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from ehs_bench import cli
-from ehs_bench.config import read_yaml
+from ehs_bench.core.loading import read_yaml
 
 from .conftest import CONFIGS
 

@@ -8,15 +8,8 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from ehs_bench.config import (
-    ConfigError,
-    ExperimentConfig,
-    RigConfig,
-    describe,
-    load_experiment,
-    load_rig,
-    read_yaml,
-)
+from ehs_bench.config import ExperimentConfig, RigConfig, load_experiment, load_rig
+from ehs_bench.core.loading import ConfigError, describe, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = sorted((ROOT / "configs" / "rigs").glob("*.yaml"))

@@ -16,7 +16,7 @@ import pytest
 
 from ehs_bench import cli
 from ehs_bench import export as export_mod
-from ehs_bench.config import ConfigError
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.export import count_frames, export, iter_frames, parse_bus, to_bus
 from ehs_bench.logread import LogError
 from ehs_bench.recorder import CycleLayout, Recorder

@@ -12,8 +12,9 @@ import pytest
 from pydantic import Field, ValidationError
 
 from drivers.protocol import SENSOR_PDO, VALVE_STATUS_PDO, SensorStatus
-from ehs_bench.config import ConfigError, load_rig, validate
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
+from ehs_bench.config import load_rig
+from ehs_bench.core.loading import ConfigError, validate
 from sim_target.faults import (
     FAULT_KINDS,
     SENSOR_NAMES,

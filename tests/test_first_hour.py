@@ -12,8 +12,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ehs_bench import cli, config
-from ehs_bench.config import MAX_YAML_NODES, ConfigError, load_experiment, read_yaml
+from ehs_bench import cli
+from ehs_bench.core import loading
+from ehs_bench.config import load_experiment
+from ehs_bench.core.loading import MAX_YAML_NODES, ConfigError, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICKSTART = ROOT / "configs" / "experiments" / "quickstart.yaml"
@@ -105,7 +107,7 @@ def test_aliases_within_the_bound_still_work(
     assert data["again"] == [1, 2, 3]
     # at the bound is fine, one node past it is not (a small bound: PyYAML is slow to parse
     # 100 000 nodes); the document {a: [1, ..., 1]} is 1 mapping + 1 key + 1 list + its items
-    monkeypatch.setattr(config, "MAX_YAML_NODES", 1000)
+    monkeypatch.setattr(loading, "MAX_YAML_NODES", 1000)
     path.write_text("a: [" + ",".join(["1"] * 997) + "]\n")
     assert len(read_yaml(path)["a"]) == 997
     path.write_text("a: &l [" + ",".join(["1"] * 998) + "]\n")

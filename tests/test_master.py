@@ -11,7 +11,8 @@ import pytest
 
 from drivers.rig import RigDrivers
 from ehs_bench.bench import execute, plan_run, summary
-from ehs_bench.config import ConfigError, load_experiment, load_rig
+from ehs_bench.config import load_experiment, load_rig
+from ehs_bench.core.loading import ConfigError
 
 from .conftest import RIG_A
 from .logutil import decoded

@@ -26,7 +26,8 @@ from drivers.protocol import (
     ValveState,
 )
 from drivers.rig import RigDrivers
-from ehs_bench.config import ConfigError, load_rig
+from ehs_bench.config import load_rig
+from ehs_bench.core.loading import ConfigError
 from sim_target.target import SimTarget
 from sim_target.twins import NmtSlave, ValveAmplifierTwin
 

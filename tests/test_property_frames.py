@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ehs_bench import cli
-from ehs_bench.config import read_yaml
+from ehs_bench.core.loading import read_yaml
 from sim_target.target import SimTarget
 
 from .conftest import QUICKSTART, RIG_A

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from ehs_bench import cli
-from ehs_bench.config import ConfigError
 from ehs_bench.controllers import REGISTRY, Command, Controller, Measurement
 from ehs_bench.controllers.pi_ff import PIFFGains
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import read_log
 from ehs_bench.references import RefSample
 from ehs_bench.rerun import compare, parse_sets, rerun, rerun_closed_loop, set_value

@@ -10,7 +10,8 @@ import os
 import pytest
 
 from ehs_bench import rt
-from ehs_bench.config import ConfigError, load_rig
+from ehs_bench.config import load_rig
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.rt import RealtimeConfig
 
 

@@ -6,9 +6,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from ehs_bench.model import PlantParams
+from drivers.schema import Strict
+from ehs_bench.core.model import PlantParams
 from ehs_bench.references import RefSample
-from ehs_bench.schema import Strict
 
 
 @dataclass(slots=True)

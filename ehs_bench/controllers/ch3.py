@@ -9,8 +9,9 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
+from drivers.schema import Strict
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
-from ehs_bench.model import PlantParams
+from ehs_bench.core.model import PlantParams
 from ehs_bench.observers.ch3 import (
     BUTTERWORTH5,
     HighGainObserver,
@@ -22,7 +23,6 @@ from ehs_bench.observers.ch3 import (
     printed_gain_fit,
 )
 from ehs_bench.references import RefSample
-from ehs_bench.schema import Strict
 
 __all__ = ["BacksteppingHGO", "BacksteppingHGOGains", "PassivityHGO", "PassivityHGOGains"]
 

@@ -49,6 +49,7 @@ import math
 import numpy as np
 from pydantic import Field
 
+from drivers.schema import Strict
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
 from ehs_bench.estimators import TustinDifferentiator
 from ehs_bench.observers.ch4 import (
@@ -58,7 +59,6 @@ from ehs_bench.observers.ch4 import (
     dob_error_gain,
 )
 from ehs_bench.references import RefSample
-from ehs_bench.schema import Strict
 
 __all__ = [
     "Flatness",

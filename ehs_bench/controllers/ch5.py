@@ -41,11 +41,11 @@ from typing import Any, ClassVar
 
 from pydantic import Field
 
+from drivers.schema import Strict
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
 from ehs_bench.estimators import TustinDifferentiator
 from ehs_bench.observers.ch5 import DifferentiatingDOB, HighGainDOB
 from ehs_bench.references import RefSample
-from ehs_bench.schema import Strict
 
 __all__ = [
     "BLF",

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pydantic import Field
 
+from drivers.schema import Strict
 from ehs_bench.controllers.base import Command, Controller, Measurement
 from ehs_bench.references import RefSample
-from ehs_bench.schema import Strict
 
 
 class PIFFGains(Strict):

@@ -59,7 +59,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ehs_bench.model import PlantParams
+from ehs_bench.core.model import PlantParams
 
 __all__ = [
     "BUTTERWORTH5",

@@ -15,7 +15,7 @@ Timing convention (both classes): `step` is called at sample k with the measured
 and the valve current u_{k-1} that was held over [t_{k-1}, t_k] (the previous command after
 saturation), and returns d_hat at t_k. The flow term g3 u is averaged over the interval by the
 trapezoid rule in x3 (u is held, so only sqrt(Ps - sgn(u) x3) varies). h3 here is per metre of
-spool (ehs_bench.model.PlantParams), so g3 carries kv (PAPER_NOTES, trap 1).
+spool (ehs_bench.core.model.PlantParams), so g3 carries kv (PAPER_NOTES, trap 1).
 
 Pure blocks: explicit state, plain floats and `math`, no clock.
 """
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import math
 
+from ehs_bench.core.model import PlantParams
 from ehs_bench.estimators import TustinDifferentiator
-from ehs_bench.model import PlantParams
 
 __all__ = ["DifferentiatingDOB", "HighGainDOB", "lag_coefficients"]
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 from pydantic import Field, model_validator
 
-from ehs_bench.schema import Strict
+from drivers.schema import Strict
 
 
 @dataclass(frozen=True, slots=True)
