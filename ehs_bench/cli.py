@@ -306,7 +306,7 @@ def _load_inputs(args: argparse.Namespace) -> tuple[Any, Any]:
 def _load_plan(args: argparse.Namespace) -> Any:
     """Experiment + rig + controller, validated (shared by `run` and `check`)."""
     from ehs_bench.bench import plan_run
-    from ehs_bench.rerun import parse_sets
+    from ehs_bench.core.values import read_assignments as parse_sets
 
     overrides = parse_sets(args.set)
     exp, rig = _load_inputs(args)
@@ -514,7 +514,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
     from ehs_bench import sweep as sw
-    from ehs_bench.rerun import parse_sets
+    from ehs_bench.core.values import read_assignments as parse_sets
+    from ehs_bench.core.values import value_text
 
     sets = parse_sets(args.set)
     grid = sw.parse_grid(args.grid)
@@ -533,7 +534,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     base += [a for text in args.set for a in ("--set", text)]
     for flag, value in (("--rate", args.rate), ("--duration", args.duration)):
         if value is not None:
-            base += [flag, sw.yaml_text(value)]
+            base += [flag, value_text(value)]
     if args.seed is not None:
         base += ["--seed", str(args.seed)]
     sweep = sw.plan_sweep(
@@ -844,7 +845,8 @@ def _replay_action(args: argparse.Namespace) -> int:
             interface, channel = parse_bus(args.to_bus)
             result = to_bus(args.log, interface, channel, speed=args.speed)
         else:
-            from ehs_bench.rerun import parse_sets, rerun, rerun_closed_loop
+            from ehs_bench.core.values import read_assignments as parse_sets
+            from ehs_bench.rerun import rerun, rerun_closed_loop
 
             overrides = parse_sets(args.set)
             if args.closed_loop:

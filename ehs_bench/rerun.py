@@ -29,13 +29,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, execute, plan_run, summary
 from ehs_bench.config import ExperimentConfig, Rig, RigConfig, _check_simulation
 from ehs_bench.controllers import Controller, Measurement, lookup
-from ehs_bench.core.loading import ConfigError, _Loader, clip, describe, validate
+from ehs_bench.core.loading import ConfigError, describe, validate
 from ehs_bench.logread import LogError, RunLog, read_log
 from ehs_bench.references import RefSample
 
@@ -46,49 +45,12 @@ __all__ = [
     "compare",
     "controller_from_log",
     "experiment_from_log",
-    "parse_sets",
     "rerun",
     "rerun_closed_loop",
     "rig_from_log",
-    "set_value",
 ]
 
 REQUESTED = "current.requested_ma"
-
-
-# -- --set key=value -----------------------------------------------------------------------
-def set_value(text: str) -> tuple[str, Any]:
-    """`key=value` from the CLI's `--set`, the value read as a YAML 1.2 scalar as the config
-    files are (2e3 and 1.5 floats, 20 an int, true/false bools, null, [1, 2] a list).
-
-    Only the form is checked here; the key and the value's type are checked against the
-    controller's Gains model by `rerun`/`rerun_closed_loop` (ConfigError naming the key).
-    """
-    key, sep, raw = text.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise ConfigError(f"--set {clip(text)}: expected key=value, e.g. --set kp=2000")
-    try:
-        value = yaml.load(raw.strip() or "null", Loader=_Loader)  # noqa: S506 - SafeLoader
-    except yaml.YAMLError as exc:
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(
-            f"--set {clip(key)}: cannot read {clip(repr(raw))} as a YAML value: {problem}"
-        ) from None
-    if isinstance(value, dict):
-        raise ConfigError(f"--set {key}: expected a number, bool, null or list, got a mapping")
-    return key, value
-
-
-def parse_sets(texts: list[str] | tuple[str, ...] | None) -> dict[str, Any]:
-    """Several `--set key=value` into one mapping; a key given twice is an error."""
-    out: dict[str, Any] = {}
-    for text in texts or ():
-        key, value = set_value(text)
-        if key in out:
-            raise ConfigError(f"--set {key}: given twice")
-        out[key] = value
-    return out
 
 
 # -- the run's pieces, from the log's metadata ---------------------------------------------
@@ -108,13 +70,9 @@ def rig_from_log(log: RunLog) -> Rig:
     data = _config_json(log, "rig")
     where = f"{log.path}: config.rig"
     cfg: RigConfig = validate(RigConfig, data, where)
-    sim = None
     if cfg.simulation is not None:
-        from sim_target.config import SimulationConfig
-
-        sim = validate(SimulationConfig, cfg.simulation, where, "simulation")
-        _check_simulation(sim, Path(where))
-    return Rig(cfg, Path(log.metadata["config"].get("rig_path") or where), sim)
+        _check_simulation(cfg.simulation, Path(where), None)
+    return Rig(cfg, Path(log.metadata["config"].get("rig_path") or where))
 
 
 def experiment_from_log(

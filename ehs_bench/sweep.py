@@ -33,12 +33,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, check_length, execute, finite, plan_run, summary
 from ehs_bench.config import ExperimentConfig, Rig
-from ehs_bench.core.loading import ConfigError, _Loader, clip, describe
+from ehs_bench.core.loading import ConfigError, describe
+from ehs_bench.core.values import read_values, split_assignment, value_text
 from ehs_bench.metrics import tracking_metrics
 
 __all__ = [
@@ -55,7 +55,6 @@ __all__ = [
     "run_command",
     "sort_outcomes",
     "table",
-    "yaml_text",
 ]
 
 MAX_POINTS = 500  # a bigger grid is almost surely a typo (and hours of runs)
@@ -76,54 +75,19 @@ def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
     """
     out: dict[str, tuple[Any, ...]] = {}
     for text in texts or ():
-        key, sep, raw = text.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(
-                f"--grid {clip(text)}: expected KEY=V1,V2,..., e.g. --grid kp=1500,3000"
-            )
+        key, raw = split_assignment(text, "--grid", "KEY=V1,V2,..., e.g. --grid kp=1500,3000")
         if key in out:
             raise ConfigError(f"--grid {key}: given twice")
-        try:
-            values = yaml.load(f"[{raw}]", Loader=_Loader)  # noqa: S506 - a SafeLoader
-        except yaml.YAMLError as exc:
-            problem = getattr(exc, "problem", None) or str(exc)
-            raise ConfigError(
-                f"--grid {clip(key)}: cannot read {clip(repr(raw))} as comma-separated YAML "
-                f"values: {problem}"
-            ) from None
-        if not isinstance(values, list) or not values:
-            raise ConfigError(f"--grid {key}: expected at least one value, e.g. {key}=1,2")
+        values = read_values(raw, "--grid", key)
         seen: set[str] = set()
         for v in values:
-            if isinstance(v, dict):
-                raise ConfigError(
-                    f"--grid {key}: expected numbers, bools, null or lists, got a mapping"
-                )
             number = isinstance(v, (int, float)) and not isinstance(v, bool)
             tag = f"number:{float(v)!r}" if number else f"{type(v).__name__}:{v!r}"  # 1 == 1.0
             if tag in seen:
-                raise ConfigError(f"--grid {key}: value {yaml_text(v)} given twice")
+                raise ConfigError(f"--grid {key}: value {value_text(v)} given twice")
             seen.add(tag)
         out[key] = tuple(values)
     return out
-
-
-def yaml_text(value: Any) -> str:
-    """A value as `--set` reads it back (YAML 1.2): 1500.0, 1e-05, null, true, [1, 2], .inf."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        if math.isnan(value):
-            return ".nan"
-        if math.isinf(value):
-            return ".inf" if value > 0 else "-.inf"
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(yaml_text(v) for v in value) + "]"
-    return str(value)
 
 
 def _short(value: Any) -> str:
@@ -131,7 +95,7 @@ def _short(value: Any) -> str:
     if isinstance(value, float) and math.isfinite(value):
         text = format(value, "g")
         return text if float(text) == value else repr(value)
-    return yaml_text(value)
+    return value_text(value)
 
 
 @dataclass(frozen=True)
@@ -172,12 +136,12 @@ def _check_special(key: str, values: tuple[Any, ...], rig: Rig) -> None:
     """The special axes' values: seeds non-negative ints, rates positive Hz the rig allows."""
     for v in values:
         if key == "seed" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
-            raise ConfigError(f"--grid seed: expected non-negative integers, got {yaml_text(v)}")
+            raise ConfigError(f"--grid seed: expected non-negative integers, got {value_text(v)}")
         if key == "rate_hz":
             number = isinstance(v, (int, float)) and not isinstance(v, bool)
             if not (number and math.isfinite(v) and v > 0):
                 raise ConfigError(
-                    f"--grid rate_hz: expected positive rates in Hz, got {yaml_text(v)}"
+                    f"--grid rate_hz: expected positive rates in Hz, got {value_text(v)}"
                 )
             if v > rig.config.max_rate_hz:
                 raise ConfigError(
@@ -568,11 +532,11 @@ def run_command(sweep: Sweep, point: Point) -> str:
     argv = ["ehs-bench", "run", *sweep.base_args]
     for k, v in point.values.items():
         if k == "rate_hz":
-            argv += ["--rate", yaml_text(float(v))]
+            argv += ["--rate", value_text(float(v))]
         elif k == "seed":
             argv += ["--seed", str(v)]
         else:
-            argv += ["--set", f"{k}={yaml_text(v)}"]
+            argv += ["--set", f"{k}={value_text(v)}"]
     if point.failed_checks:
         argv.append("--force-gains")
     return shlex.join(argv)

@@ -42,8 +42,9 @@ from drivers.config import DevicesConfig
 from drivers.protocol import SENSOR_PDO, VALVE_STATUS_PDO, SensorStatus
 from drivers.scaling import LinearScale
 from drivers.schema import Strict
-from ehs_bench.core.loading import describe
+from ehs_bench.core.loading import ConfigError, describe
 from ehs_bench.core.model import PlantParams
+from ehs_bench.core.values import read_value
 from sim_target.plant import LoadForce, State
 
 __all__ = [
@@ -343,30 +344,12 @@ def _kinds_hint() -> str:
     )
 
 
-def _scalar(text: str) -> Any:
-    """A CLI value: int (decimal or 0x), float, true/false, null, else the string itself."""
-    s = text.strip()
-    low = s.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    if low in ("null", "none"):
-        return None
-    try:
-        return int(s, 0)
-    except ValueError:
-        pass
-    try:
-        return float(s)
-    except ValueError:
-        return s
-
-
 def parse_inject(text: str) -> FaultSpec:
     """A fault from the CLI form KIND@T_S[:key=value,...].
 
     KIND is a fault kind, or a shorthand SENSOR_dropout / SENSOR_frozen / SENSOR_spike /
     SENSOR_broken_wire / SENSOR_noise_burst that sets `sensor`; T_S is at_s in seconds. Values
-    are read as int, float, true/false or null, else kept as strings. Errors are ValueError
+    are read as `--set` reads them (ehs_bench.core.values: YAML 1.2). Errors are ValueError
     with one line that starts with `--inject TEXT:` and names the bad part.
     """
     where = f"--inject {text}"
@@ -406,7 +389,10 @@ def parse_inject(text: str) -> FaultSpec:
                 raise ValueError(f"{where}: {key} is set by KIND@T_S, not as a parameter")
             if key in data:
                 raise ValueError(f"{where}: {key} is given twice")
-            data[key] = _scalar(value)
+            try:
+                data[key] = read_value(value, where, key)
+            except ConfigError as exc:
+                raise ValueError(str(exc)) from None
     try:
         return _SPEC.validate_python(data)
     except ValidationError as exc:

@@ -2,7 +2,7 @@
 
 A bench in another process then talks to it exactly as to hardware: its rig file names
 `interface: remote, channel: ws://127.0.0.1:PORT/` and has no `simulation` block, so the bench
-imports nothing from sim_target and paces on the wall clock.
+builds no twin of its own and paces on the wall clock.
 """
 
 from __future__ import annotations

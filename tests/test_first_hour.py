@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from ehs_bench import cli
-from ehs_bench.core import loading
 from ehs_bench.config import load_experiment
+from ehs_bench.core import loading
 from ehs_bench.core.loading import MAX_YAML_NODES, ConfigError, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -28,12 +28,15 @@ from .conftest import LENIENT_STALE, QUICKSTART, RIG_A
 pytestmark = pytest.mark.realtime  # every test here runs sim-serve on the wall clock
 
 RATE = 250.0  # Hz: slow enough for three processes on a small, noisy machine
-BENCH = (
+BENCH = (  # counts the simulated targets the bench builds: none on a rig without `simulation`
     "import json, sys\n"
+    "import sim_target.target as t\n"
+    "built = []\n"
+    "init = t.SimTarget.__init__\n"
+    "t.SimTarget.__init__ = lambda self, *a, **k: (built.append(1), init(self, *a, **k))[1]\n"
     "from ehs_bench.cli import main\n"
     "rc = main(sys.argv[1:])\n"
-    "print(json.dumps({'sim_target_imported': any(m == 'sim_target' or "
-    "m.startswith('sim_target.') for m in sys.modules)}), file=sys.stderr)\n"
+    "print(json.dumps({'sim_targets_built': len(built)}), file=sys.stderr)\n"
     "sys.exit(rc)\n"
 )
 
@@ -131,15 +134,15 @@ def run_bench(tmp_path: Path, rig: Path, duration: float = 1.0):
     proc = subprocess.run(
         bench_command(tmp_path, rig, duration), capture_output=True, text=True, timeout=120
     )
-    imported = json.loads(proc.stderr.strip().splitlines()[-1])["sim_target_imported"]
-    return proc, imported
+    built = json.loads(proc.stderr.strip().splitlines()[-1])["sim_targets_built"]
+    return proc, built
 
 
 def test_a_rig_without_simulation_runs_realtime_with_drivers_only(tmp_path, sim_server):
     port = sim_server()
-    proc, imported = run_bench(tmp_path, bench_rig(tmp_path, port))
+    proc, built = run_bench(tmp_path, bench_rig(tmp_path, port))
     assert proc.returncode == 0, proc.stdout
-    assert not imported
+    assert built == 0  # the bench ran the drivers against sim-serve, no twin of its own
     s = json.loads(proc.stdout)
     assert s["status"] == "completed" and s["mode"] == "realtime" and s["rig"] == "remote"
     assert "metrics_true" not in s  # no plant truth on hardware
@@ -303,9 +306,9 @@ def test_socketcan_rig_fails_cleanly_without_the_interface(tmp_path):
             "simulation": None,
         },
     )
-    proc, imported = run_bench(tmp_path, rig, duration=0.1)
+    proc, built = run_bench(tmp_path, rig, duration=0.1)
     assert proc.returncode == 2
     err = [line for line in proc.stderr.splitlines() if "error" in line]
     assert len(err) == 1 and str(rig) in err[0] and "bus" in err[0]
-    assert not imported
+    assert built == 0
     assert not (tmp_path / "logs").exists()  # nothing started

@@ -17,9 +17,10 @@ from ehs_bench import cli
 from ehs_bench.controllers import REGISTRY, Command, Controller, Measurement
 from ehs_bench.controllers.pi_ff import PIFFGains
 from ehs_bench.core.loading import ConfigError
+from ehs_bench.core.values import read_assignments
 from ehs_bench.logread import read_log
 from ehs_bench.references import RefSample
-from ehs_bench.rerun import compare, parse_sets, rerun, rerun_closed_loop, set_value
+from ehs_bench.rerun import compare, rerun, rerun_closed_loop
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = ROOT / "configs" / "cases"
@@ -176,23 +177,8 @@ def test_rerun_with_kp_overridden_differs(quickstart_log: Path) -> None:
     assert 0.9 < r.comparison.correlation <= 1.0
     assert "kp=2000.0" in r.report()
     # the logged value again: the same config, exact
-    same = rerun(quickstart_log, overrides=parse_sets(["kp=1500"]))
+    same = rerun(quickstart_log, overrides=read_assignments(["kp=1500"]))
     assert same.same_config and same.exact
-
-
-def test_set_value_reads_yaml_scalars() -> None:
-    assert set_value("kp=2e3") == ("kp", 2000.0)
-    assert set_value("kp = 1500.5") == ("kp", 1500.5)
-    assert set_value("observer_substeps=8") == ("observer_substeps", 8)
-    assert set_value("anti_windup=false") == ("anti_windup", False)
-    assert set_value("alpha_dot_cutoff_hz=null") == ("alpha_dot_cutoff_hz", None)
-    assert set_value("coupling_weights=[1, 1, 0, 1]") == ("coupling_weights", [1, 1, 0, 1])
-    assert parse_sets(["kp=2000", "ki=20"]) == {"kp": 2000, "ki": 20}
-    for bad in ("kp", "=3", "kp={a: 1}"):
-        with pytest.raises(ConfigError, match=r"^--set"):
-            set_value(bad)
-    with pytest.raises(ConfigError, match="given twice"):
-        parse_sets(["kp=1", "kp=2"])
 
 
 @pytest.mark.parametrize(

@@ -21,8 +21,8 @@ import pytest
 
 from ehs_bench import cli
 from ehs_bench.logread import read_log
-from ehs_bench.rerun import set_value
-from ehs_bench.sweep import parse_grid, yaml_text
+from ehs_bench.core.values import read_assignments, value_text
+from ehs_bench.sweep import parse_grid
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICKSTART = ROOT / "configs" / "experiments" / "quickstart.yaml"
@@ -98,7 +98,7 @@ def test_points_sorted_best_first(kp_ki: tuple[dict, Path]) -> None:
     assert report["best"]["values"] == first["values"]
     argv = shlex.split(report["best"]["command"])
     assert argv[:3] == ["ehs-bench", "run", str(QUICKSTART)]
-    sets = dict(set_value(argv[i + 1]) for i, a in enumerate(argv) if a == "--set")
+    sets = read_assignments([argv[i + 1] for i, a in enumerate(argv) if a == "--set"])
     assert sets == first["values"]
 
 
@@ -310,7 +310,7 @@ def test_grid_values_are_yaml_scalars() -> None:
     "value", [1500.0, 1500, 1e-05, 6.7e-4, -0.0, math.inf, None, True, False, [1.5, 2], 0.1 + 0.2]
 )
 def test_best_line_values_read_back_exactly(value: object) -> None:
-    key, back = set_value(f"k={yaml_text(value)}")
+    key, back = next(iter(read_assignments([f"k={value_text(value)}"]).items()))
     assert key == "k" and back == value and type(back) is type(value)
 
 

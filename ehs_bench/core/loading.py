@@ -22,7 +22,7 @@ class ConfigError(Exception):
 # PyYAML implements YAML 1.1: it reads 2.1e7 and -.5 as strings, 010 as 8, `no` as False and
 # 2024-01-01 as a date. The rig and experiment files are YAML 1.2: true/false only, decimal,
 # 0x and 0o integers, floats with or without a dot, .inf and .nan; anything else is a string.
-class _Loader(yaml.SafeLoader):
+class YAML12Loader(yaml.SafeLoader):
     pass
 
 
@@ -33,20 +33,20 @@ _YAML11_ONLY = {
     "tag:yaml.org,2002:timestamp",
     "tag:yaml.org,2002:value",
 }
-_Loader.yaml_implicit_resolvers = {
+YAML12Loader.yaml_implicit_resolvers = {
     k: [r for r in v if r[0] not in _YAML11_ONLY]
     for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
-_Loader.add_implicit_resolver(
+YAML12Loader.add_implicit_resolver(
     "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
 )
 # int before float: the float pattern also matches 123
-_Loader.add_implicit_resolver(
+YAML12Loader.add_implicit_resolver(
     "tag:yaml.org,2002:int",
     re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$"),
     list("-+0123456789"),
 )
-_Loader.add_implicit_resolver(
+YAML12Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(
         r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?
@@ -58,7 +58,7 @@ _Loader.add_implicit_resolver(
 )
 
 
-def _construct_int(loader: _Loader, node: yaml.ScalarNode) -> int:
+def _construct_int(loader: YAML12Loader, node: yaml.ScalarNode) -> int:
     text = str(loader.construct_scalar(node))
     digits = text.lstrip("+-")
     sign = -1 if text.startswith("-") else 1
@@ -74,7 +74,7 @@ def _construct_int(loader: _Loader, node: yaml.ScalarNode) -> int:
         ) from None
 
 
-def _no_duplicates(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
+def _no_duplicates(loader: YAML12Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
     seen: set[Any] = set()
     for key_node, _ in node.value:
         if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor`; construct_mapping merges
@@ -94,8 +94,8 @@ def _no_duplicates(loader: _Loader, node: yaml.MappingNode, deep: bool = False) 
     return loader.construct_mapping(node, deep=deep)
 
 
-_Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
-_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+YAML12Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+YAML12Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
 
 # Aliases let a few hundred bytes of YAML stand for billions of nodes (a "billion laughs"
 # bomb); a config is a few hundred nodes, so a document that expands past this many is refused
@@ -144,7 +144,7 @@ def _expanded_size(root: yaml.Node) -> int:
     return size[id(root)]
 
 
-def _bounded_single_data(self: _Loader) -> Any:
+def _bounded_single_data(self: YAML12Loader) -> Any:
     """yaml.load's document, refused before construction if its aliases expand too far."""
     node = self.get_single_node()
     if node is None:
@@ -153,7 +153,7 @@ def _bounded_single_data(self: _Loader) -> Any:
     return self.construct_document(node)
 
 
-_Loader.get_single_data = _bounded_single_data  # type: ignore[method-assign]
+YAML12Loader.get_single_data = _bounded_single_data  # type: ignore[method-assign]
 
 
 def clip(text: str, limit: int = 200) -> str:
@@ -178,7 +178,7 @@ def read_yaml(path: Path) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        data = yaml.load(text, Loader=YAML12Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.reader.ReaderError as exc:
         raise ConfigError(
             f"{path}: invalid YAML: {exc.reason}: character #x{exc.character:04x} "
