@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import os
 from dataclasses import dataclass
@@ -20,6 +21,15 @@ from ehs_bench.rt import RealtimeConfig
 from ehs_bench.safety import RULE_SENSORS, SafetyConfig, StrokeLimit
 from sim_target.config import SimulationConfig, build_load
 from sim_target.faults import FaultSpec
+
+
+def presets_dir() -> Path:
+    """The shipped presets: the package ehs_bench.presets of an installed wheel (or of an
+    editable install: configs/ itself), else configs/ beside a checkout on sys.path."""
+    try:
+        return Path(str(importlib.resources.files("ehs_bench.presets")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[1] / "configs"
 
 
 # -- the rig -------------------------------------------------------------------------------

@@ -6,14 +6,20 @@ checks the README carries it unchanged.
 
 from __future__ import annotations
 
+import sys
 import types
 import typing
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
+from ehs_bench.config import ExperimentConfig, RigConfig
+from ehs_bench.controllers import REGISTRY
 from ehs_bench.core.loading import models_in
+from sim_target.config import SimulationConfig
+from sim_target.faults import FAULT_MODELS
 
 
 def _type_name(annotation: Any) -> str:
@@ -50,14 +56,17 @@ def _default(field: Any) -> str:
     return f"`{field.default!r}`" if not isinstance(field.default, str) else f'`"{field.default}"`'
 
 
-def model_tables(model: type[BaseModel], prefix: str) -> list[str]:
-    """Markdown tables for `model` and, after it, every model nested in it."""
+def model_tables(
+    model: type[BaseModel], prefix: str, apart: tuple[str, ...] = ()
+) -> list[str]:
+    """Markdown tables for `model` and, after it, every model nested in it but those of the
+    fields in `apart` (given a section of their own)."""
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
     nested: list[tuple[str, type[BaseModel]]] = []
     for name, field in model.model_fields.items():
         desc = (field.description or "").replace("|", "\\|")
         rows.append(f"| `{name}` | {_type_name(field.annotation)} | {_default(field)} | {desc} |")
-        for sub in models_in(field.annotation):
+        for sub in [] if name in apart else models_in(field.annotation):
             nested.append((f"{prefix}.{name}" if prefix else name, sub))
     title = f"`{prefix}`" if prefix else "top level"
     doc = (model.__doc__ or "").strip().splitlines()[0] if model.__doc__ else ""
@@ -78,21 +87,15 @@ def model_tables(model: type[BaseModel], prefix: str) -> list[str]:
 
 
 def reference() -> str:
-    from ehs_bench.config import ExperimentConfig, RigConfig
-    from ehs_bench.controllers import REGISTRY
-    from sim_target.config import SimulationConfig
-
     parts = ["### Experiment file (`configs/experiments/*.yaml`)", ""]
-    parts += model_tables(ExperimentConfig, "")
+    parts += model_tables(ExperimentConfig, "", apart=("faults",))
     parts += ["### Controller gains (`controller.gains`)", ""]
     for name, cls in sorted(REGISTRY.items()):
         parts += model_tables(cls.Gains, f"controller.gains` for `{name}")
     parts += ["### Rig file (`configs/rigs/*.yaml`)", ""]
-    parts += model_tables(RigConfig, "")
+    parts += model_tables(RigConfig, "", apart=("simulation",))
     parts += ["### Simulated rig (`simulation` in a rig file)", ""]
     parts += model_tables(SimulationConfig, "simulation")
-    from sim_target.faults import FAULT_MODELS
-
     parts += ["### Fault injection (`faults` in an experiment file, or `--inject`)", ""]
     for model in FAULT_MODELS:
         kind = typing.get_args(model.model_fields["kind"].annotation)[0]
@@ -111,9 +114,6 @@ def splice(readme: str) -> str:
 
 
 if __name__ == "__main__":
-    import sys
-    from pathlib import Path
-
     if sys.argv[1:] == ["--write-readme"]:
         path = Path(__file__).resolve().parent.parent / "README.md"
         path.write_text(splice(path.read_text()))

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 from ehs_bench.bench import execute, finite, plan_run
-from ehs_bench.config import load_experiment, load_rig
+from ehs_bench.config import load_experiment, load_rig, presets_dir
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import RunLog, read_log
 
-CASES_DIR = Path(__file__).resolve().parent.parent / "configs" / "cases"
+CASES_DIR = presets_dir() / "cases"
 RIPPLE_WINDOW_S = 0.025  # ripple = RMS of an estimate minus its centred 25 ms moving average
 # "The DOB's ripple exceeds the HGDOB's" needs it larger by this factor: the dissertation
 # contrasts "large" with "small" ripples, and a tie is not that. Over seeds 0-4 of case 6 the

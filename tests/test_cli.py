@@ -389,7 +389,7 @@ def test_unexpected_exception_is_exit_1_one_line(
         raise RuntimeError("boom\nsecond line")
 
     monkeypatch.delenv("EHS_BENCH_DEBUG", raising=False)
-    monkeypatch.setattr(ehs_bench.bench, "execute", boom)
+    monkeypatch.setattr(ehs_bench.cli.run, "execute", boom)
     case.exp.write_text(case.exp_text)
     case.rig.write_text(case.rig_text)
     code = cli.main(["run", str(case.exp), "--out", str(case.out)])
@@ -426,7 +426,7 @@ def test_aborted_run_exits_3_with_strict_json(
 
         return real_execute(*args, on_runner=hook, **kwargs)
 
-    monkeypatch.setattr(ehs_bench.bench, "execute", stop_at_once)
+    monkeypatch.setattr(ehs_bench.cli.run, "execute", stop_at_once)
     case.exp.write_text(case.exp_text)
     case.rig.write_text(case.rig_text)
     code = cli.main(["run", str(case.exp), "--json", "--duration", "0.2", "--out", str(case.out)])

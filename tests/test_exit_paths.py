@@ -30,7 +30,11 @@ def test_sigterm_in_realtime_finalises_the_log_and_disables_the_valve(
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(3.0)
+    deadline = time.monotonic() + 60.0  # the run has started once its log exists
+    while not list((tmp_path / "logs").glob("*.mcap")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(2.0)  # cycles in (a wall-clock wait: this is a realtime test)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == cli.EXIT_TRIPPED, err

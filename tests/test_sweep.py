@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from ehs_bench import cli
-from ehs_bench.logread import read_log
 from ehs_bench.core.values import read_assignments, value_text
+from ehs_bench.logread import read_log
 from ehs_bench.sweep import parse_grid
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,9 +13,18 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from ehs_bench.core.errors import ConfigError
 
-class ConfigError(Exception):
-    """A config problem, already phrased for the user as 'FILE: KEY: what was expected'."""
+__all__ = [
+    "ConfigError",
+    "YAML12Loader",
+    "clip",
+    "describe",
+    "got",
+    "one_line",
+    "read_yaml",
+    "validate",
+]
 
 
 # -- YAML: scalars as the YAML 1.2 core schema reads them, no duplicate keys -------------------

@@ -1,0 +1,253 @@
+"""The command line's grammar: every command's arguments, the groups several share declared
+once. argparse only, so `ehs-bench --help` answers without loading the bench."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ehs_bench.cli.common import EXIT_CONFIG, EXIT_OK
+from ehs_bench.version import version_text
+
+DESCRIPTION = "ehs-bench: run experiments on a servo-hydraulic rig or its simulated twin"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]  # one line, exit 2
+        self.exit(EXIT_CONFIG, f"{self.prog}: error: {message}\n")
+
+
+class _Version(argparse.Action):
+    """--version: the version and, from a checkout, the git revision (git asked only then)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        print(version_text())
+        parser.exit(EXIT_OK)
+
+
+# -- argument groups several commands share ------------------------------------------------
+def _experiment(p: argparse.ArgumentParser) -> None:
+    """EXPERIMENT.yaml, --rig, --controller: what is run (run, check, sweep)."""
+    p.add_argument("experiment", type=Path, help="experiment YAML")
+    p.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    p.add_argument("--controller", help="controller name (its default gains)")
+
+
+def _sets(p: argparse.ArgumentParser, help_text: str) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=help_text)
+
+
+def _tuning(p: argparse.ArgumentParser) -> None:
+    """--set and --rate (run, check, sweep)."""
+    _sets(p, "override a controller gain for this run (repeatable), e.g. --set kp=2000")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate [Hz] (overrides rate_hz)")
+
+
+def _length(p: argparse.ArgumentParser) -> None:
+    """--duration and --seed (run, sweep)."""
+    p.add_argument("--duration", type=float, metavar="S", help="run length [s]")
+    p.add_argument("--seed", type=int, metavar="N", help="sensor-noise seed")
+
+
+def _json(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def _force_gains(p: argparse.ArgumentParser, help_text: str) -> None:
+    p.add_argument("--force-gains", action="store_true", help=help_text)
+
+
+# -- the commands --------------------------------------------------------------------------
+def _run(p: argparse.ArgumentParser) -> None:
+    _experiment(p)
+    _tuning(p)
+    _length(p)
+    p.add_argument("--mode", choices=["auto", "lockstep", "realtime"], help="pacing")
+    p.add_argument("--out", type=Path, metavar="DIR", help="log folder (default: logs/)")
+    _json(p)
+    p.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="KIND@T_S[:key=value,...]",
+        help="inject a fault into the simulated rig (repeatable), e.g. lvdt_dropout@2.0",
+    )
+    p.add_argument(
+        "--stop-file",
+        type=Path,
+        metavar="PATH",
+        help="an operator stop: the run ramps down and ends when this file appears",
+    )
+    _force_gains(p, "run although a necessary gain condition fails (logged as a warning)")
+
+
+def _check(p: argparse.ArgumentParser) -> None:
+    _experiment(p)
+    _tuning(p)
+    _json(p)
+
+
+def _sweep(p: argparse.ArgumentParser) -> None:
+    p.add_argument("experiment", type=Path, help="experiment YAML")
+    p.add_argument(
+        "--grid",
+        action="append",
+        required=True,
+        metavar="KEY=V1,V2,...",
+        help="a gain (or rate_hz, seed) and its values (repeatable: the sweep is the product), "
+        "e.g. --grid kp=1500,3000",
+    )
+    p.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    p.add_argument("--controller", help="controller name (its default gains)")
+    _tuning(p)
+    _length(p)
+    p.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: one per CPU)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="the sweep's folder: logs and sweep.json (default: logs/sweep/<name>-<time>/)",
+    )
+    _json(p)
+    p.add_argument(
+        "--sort",
+        default="rms_error_m",
+        metavar="METRIC",
+        help="order the table by this metric, smallest first (default rms_error_m, of the "
+        "true position; metrics.KEY: the measured one)",
+    )
+    _force_gains(p, "run the points whose necessary gain conditions fail (marked in the table)")
+
+
+def _reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
+    p.add_argument(
+        "--rate",
+        default="1000",
+        metavar="HZ[,HZ...]",
+        help="control rate(s) in Hz, e.g. 1000,2000,5000 (default 1000)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("logs/reproduce"),
+        metavar="DIR",
+        help="logs and figures (default logs/reproduce)",
+    )
+    _json(p)
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _controllers(p: argparse.ArgumentParser) -> None:
+    """No arguments."""
+
+
+def _init(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", type=Path, metavar="DIR", help="the folder to write the presets into")
+    p.add_argument("--force", action="store_true", help="overwrite files of the same name in DIR")
+
+
+def _replay(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", type=Path, help="the run's MCAP log")
+    _json(p)
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="write one figure of the run")
+    p.add_argument("--report", type=Path, metavar="DIR", help="write one PNG per figure")
+    p.add_argument(
+        "--salvage",
+        action="store_true",
+        help="read what precedes the damage in a truncated or corrupted log",
+    )
+    p.add_argument(
+        "--rerun",
+        action="store_true",
+        help="feed the logged measurements through a controller offline and compare commands",
+    )
+    p.add_argument("--controller", help="with --rerun: another controller (its default gains)")
+    _sets(p, "with --rerun: override a gain (repeatable), e.g. --set kp=2000")
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="with --rerun, on a simulated-rig log: re-run the closed loop on the logged rig",
+    )
+    p.add_argument(
+        "--to-bus",
+        metavar="INTERFACE:CHANNEL",
+        help="play the recorded frames onto a python-can bus with their original spacing",
+    )
+    p.add_argument(
+        "--speed", type=float, default=1.0, metavar="X", help="with --to-bus: playback speed"
+    )
+
+
+def _export(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", type=Path, help="the run's MCAP log")
+    p.add_argument("--format", required=True, choices=["asc", "blf", "csv"], help="file format")
+    p.add_argument("out", type=Path, help="the file to write")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace OUT even if it is not a file of this format",
+    )
+
+
+def _compare(p: argparse.ArgumentParser) -> None:
+    p.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="two or more MCAP logs")
+    _json(p)
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="write the runs' errors overlaid")
+
+
+def _sim_serve(p: argparse.ArgumentParser) -> None:
+    p.add_argument("rig", type=Path, help="simulated rig YAML")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    p.add_argument("--port", type=int, default=54701, help="TCP port (default 54701)")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="the benches' control rate: the plant advances in periods of 1/HZ",
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="sensor-noise seed")
+    p.add_argument(
+        "--reset-after",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="a SYNC after S seconds of silence starts a new run from rest",
+    )
+
+
+# command -> (its module in ehs_bench.cli, one line of help, its arguments)
+COMMANDS = {
+    "run": ("run", "run an experiment on the rig (default: the simulated rig)", _run),
+    "check": ("check", "evaluate the dissertation's gain conditions for a run", _check),
+    "sweep": (
+        "sweep",
+        "run a grid of gains (rates, seeds) on the simulated rig, in parallel",
+        _sweep,
+    ),
+    "reproduce": ("reproduce", "run the dissertation's cases and check its claims", _reproduce),
+    "controllers": ("controllers", "list the controllers a run can name", _controllers),
+    "init": ("init", "write the preset rigs, experiments and cases into a folder", _init),
+    "replay": ("replay", "recompute a run's summary and figures from its log", _replay),
+    "export": ("export", "write a log's CAN frames for other CAN tools", _export),
+    "compare": ("compare", "several runs' metrics side by side, errors overlaid", _compare),
+    "sim-serve": (
+        "sim_serve",
+        "serve a simulated rig to benches in other processes (python-can-remote)",
+        _sim_serve,
+    ),
+}
+
+
+def build() -> argparse.ArgumentParser:
+    p = _Parser(prog="ehs-bench", description=DESCRIPTION)
+    p.add_argument("--version", action=_Version, help="print the version (and git revision)")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (_, help_text, arguments) in COMMANDS.items():
+        arguments(sub.add_parser(name, help=help_text))
+    return p

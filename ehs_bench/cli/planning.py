@@ -1,0 +1,80 @@
+"""From the command line to a validated plan (shared by `run`, `check` and `sweep`): the files
+loaded, the flags applied and checked, nothing opened yet."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ehs_bench.bench import Plan, check_length, plan_run
+from ehs_bench.cli.common import check_out_dir
+from ehs_bench.config import ExperimentConfig, Rig, load_experiment, load_rig
+from ehs_bench.core.errors import ConfigError
+from ehs_bench.core.values import read_assignments
+
+
+def load_inputs(args: argparse.Namespace) -> tuple[ExperimentConfig, Rig]:
+    """The experiment (with --mode and --rate applied) and the rig, loaded and validated
+    (shared by `run`, `check` and `sweep`)."""
+    mode = getattr(args, "mode", None)
+    exp, rig_path = load_experiment(args.experiment)
+    if mode:
+        exp = exp.model_copy(update={"mode": mode})
+    if args.rate is not None:
+        if not (args.rate > 0 and math.isfinite(args.rate)):
+            raise ConfigError(f"--rate: expected a positive rate in Hz, got {args.rate:g}")
+        exp = exp.model_copy(update={"rate_hz": args.rate})
+    rig_file = args.rig or rig_path
+    where = "--rig" if args.rig else f"{args.experiment}: rig"  # where the path came from
+    if not rig_file.exists():
+        raise ConfigError(f"{where}: {rig_file}: file not found")
+    if not rig_file.is_file():
+        raise ConfigError(f"{where}: {rig_file}: is not a file")
+    return exp, load_rig(rig_file)
+
+
+def load_plan(args: argparse.Namespace) -> Plan:
+    """Experiment + rig + controller, validated (shared by `run` and `check`)."""
+    overrides = read_assignments(args.set)
+    exp, rig = load_inputs(args)
+    plan = plan_run(
+        exp,
+        args.experiment,
+        rig,
+        controller=args.controller,
+        out_dir=getattr(args, "out", None),
+        mode_flag=bool(getattr(args, "mode", None)),
+        rate_flag=args.rate is not None,
+        force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
+        inject=tuple(getattr(args, "inject", ())),
+        gain_overrides=overrides,
+    )
+    return plan
+
+
+def run_length(args: argparse.Namespace, plan: Plan) -> float:
+    """The run's length in s (--duration or the file's), checked with the rate and the faults
+    (`bench.check_length`; shared by `run` and `check`)."""
+    exp = plan.experiment
+    flag = getattr(args, "duration", None)
+    duration = exp.duration_s if flag is None else flag
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
+    where = [f for f, v in (("--duration", flag), ("--rate", args.rate)) if v]
+    if flag is None:  # the length comes from the file
+        where.append(f"{args.experiment}: duration_s")
+    check_length(duration, exp.rate_hz, " with ".join(where), plan.faults, plan.fault_labels)
+    return duration
+
+
+def plan_with_length(args: argparse.Namespace) -> tuple[Plan, float, int]:
+    """The plan, the run's length [s] and its seed, every flag checked (`run`)."""
+
+    plan = load_plan(args)
+    exp = plan.experiment
+    duration = run_length(args, plan)
+    seed = exp.seed if args.seed is None else args.seed
+    if seed < 0:
+        raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
+    check_out_dir(plan.out_dir, "--out" if args.out else f"{args.experiment}: log.dir")
+    return plan, duration, seed

@@ -1,0 +1,124 @@
+"""`ehs-bench sweep`: every point of a grid validated first, then run in parallel."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from typing import Any
+
+from ehs_bench import sweep as sw
+from ehs_bench.cli.common import EXIT_INTERNAL, EXIT_OK, EXIT_TRIPPED, check_out_dir, fail, warn
+from ehs_bench.cli.planning import load_inputs
+from ehs_bench.core.values import read_assignments, value_text
+
+
+def main(args: argparse.Namespace) -> int:
+    """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
+    sets = read_assignments(args.set)
+    grid = sw.parse_grid(args.grid)
+    sw.resolve_metric(args.sort)
+    exp, rig = load_inputs(args)
+    if args.out is not None:
+        out, where = args.out, "--out"
+    else:
+        out, where = sw.default_out_dir(exp, args.experiment), f"{args.experiment}: log.dir"
+    check_out_dir(out, where)
+    base = [str(args.experiment)]  # the `run` flags every point shares
+    if args.rig:
+        base += ["--rig", str(args.rig)]
+    if args.controller:
+        base += ["--controller", args.controller]
+    base += [a for text in args.set for a in ("--set", text)]
+    for flag, value in (("--rate", args.rate), ("--duration", args.duration)):
+        if value is not None:
+            base += [flag, value_text(value)]
+    if args.seed is not None:
+        base += ["--seed", str(args.seed)]
+    sweep = sw.plan_sweep(
+        exp,
+        args.experiment,
+        rig,
+        grid,
+        controller=args.controller,
+        sets=sets,
+        rate_flag=args.rate is not None,
+        duration_s=args.duration,
+        seed=args.seed,
+        out_dir=out,
+        force_gains=args.force_gains,
+        base_args=base,
+    )
+    jobs = sw.default_jobs(sweep, args.jobs, rig)
+    n = len(sweep.points)
+    warn(w for p in sweep.points for w in p.plan.warnings)
+
+    def on_done(o: Any, done: int, total: int) -> None:
+        if args.json:
+            return
+        s = o.summary or {}
+        rms = (s.get("metrics_true") or s.get("metrics") or {}).get("rms_error_m")
+        what = o.status + (f", rms |e| {rms * 1e3:.4f} mm" if rms is not None else "")
+        what += f": {o.error}" if o.error else ""
+        print(f"  [{done}/{total}] #{o.point.index} {o.point.label()}: {what}", file=sys.stderr)
+
+    if not args.json:
+        print(
+            f"sweep: {n} point{'s' if n > 1 else ''} of {sweep.controller} on {sweep.rig}, "
+            f"{jobs} worker process{'es' if jobs > 1 else ''}; logs in {out}",
+            file=sys.stderr,
+        )
+    runner = sw.SweepRunner(sweep, jobs, on_done=on_done)
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        outcomes = runner.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    report = sw.report(
+        sweep,
+        outcomes,
+        sort=args.sort,
+        jobs=jobs,
+        wall_s=runner.wall_s,
+        stop_reason=runner.stop_reason,
+    )
+    sw.write_report(sweep, report)
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+    else:
+        dims = " x ".join(sweep.grid)
+        each = sweep.points[0].duration_s
+        print(
+            f"sweep {sweep.name}: {sweep.controller} on {sweep.rig}, {n} point"
+            f"{'s' if n > 1 else ''} ({dims}), "
+            f"{each:g} s each; sorted by {report['sort']}, best first"
+        )
+        print(sw.table(sweep, outcomes, args.sort))
+        if report["best"] is not None:
+            b = report["best"]
+            label = next(o.point.label() for o in outcomes if o.point.index == b["index"])
+            print(f"best: #{b['index']} {label}: {b['command']}")
+        else:
+            print("best: none (no point completed)")
+        ran = sum(o.status != "not run" for o in outcomes)
+        if runner.stop_reason:
+            print(f"interrupted ({runner.stop_reason}): {ran} of {n} points ran")
+        print(
+            f"logs and sweep.json in {out} ({ran} runs in {runner.wall_s:.1f} s on {jobs} "
+            f"process{'es' if jobs > 1 else ''})"
+        )
+    errors = [o for o in outcomes if o.status == "error"]
+    if report["status"] == "completed":
+        return EXIT_OK
+    if errors and not runner.stop_reason:
+        return fail(
+            EXIT_INTERNAL,
+            f"{len(errors)} of {n} points failed: #{errors[0].point.index}: {errors[0].error}",
+        )
+    return EXIT_TRIPPED
