@@ -5,6 +5,16 @@ from __future__ import annotations
 import math
 
 
+def tustin_coefficients(dt_s: float, cutoff_hz: float) -> tuple[float, float]:
+    """(a, b) of the filtered Tustin derivative y_k = b (x_k - x_{k-1}) - a y_{k-1}, i.e.
+    s / (tau s + 1), tau = 1 / (2 pi cutoff_hz), under s = (2/T)(z - 1)/(z + 1):
+    a = (T - 2 tau)/(T + 2 tau), b = 2/(T + 2 tau)."""
+    if not (dt_s > 0 and cutoff_hz > 0):
+        raise ValueError("differentiator needs dt_s > 0 and cutoff_hz > 0")
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return (dt_s - 2.0 * tau) / (dt_s + 2.0 * tau), 2.0 / (dt_s + 2.0 * tau)
+
+
 class TustinDifferentiator:
     """Velocity from sampled position: s / (tau s + 1) discretised with Tustin's rule.
 
@@ -15,12 +25,9 @@ class TustinDifferentiator:
     """
 
     def __init__(self, dt_s: float, cutoff_hz: float) -> None:
-        if not (dt_s > 0 and cutoff_hz > 0):
-            raise ValueError("differentiator needs dt_s > 0 and cutoff_hz > 0")
+        self._a, self._b = tustin_coefficients(dt_s, cutoff_hz)
         self.dt_s = dt_s
         self.tau = 1.0 / (2.0 * math.pi * cutoff_hz)
-        self._a = (dt_s - 2.0 * self.tau) / (dt_s + 2.0 * self.tau)
-        self._b = 2.0 / (dt_s + 2.0 * self.tau)
         self.reset()
 
     def reset(self, x0: float | None = None) -> None:

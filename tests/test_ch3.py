@@ -22,7 +22,6 @@ from ehs_bench.observers.ch3 import (
     BUTTERWORTH5,
     PRINTED_L,
     HighGainObserver,
-    expm,
     observer_gain,
     printed_gain_fit,
 )
@@ -63,18 +62,6 @@ def closed_loop(controller, ref, duration_s: float, dt: float = 1e-3):
 
 
 # ----------------------------------------------------------------------------------- observer
-
-
-def test_expm_matches_scipy_on_the_stiff_observer_matrix():
-    ob = HighGainObserver(P, 1e-3, EPS)
-    M = np.zeros((9, 9))
-    M[:5, :5] = ob.error_matrix()
-    M[4, 5], M[2, 6], M[:5, 7], M[7, 8] = P.wn**2 * P.kv, 1.0, ob.L, 1.0
-    for dt in (1e-3, 2e-4):
-        ref, got = scipy.linalg.expm(M * dt), expm(M * dt)
-        # entries span ~1e-12..1e9: compare each against its row's and column's scale
-        scale = np.sqrt(np.outer(np.abs(ref).max(axis=1), np.abs(ref).max(axis=0))) + 1e-300
-        assert np.max(np.abs(got - ref) / scale) < 1e-9
 
 
 def test_printed_l1_l2_are_butterworth_at_258_87_rad_s():

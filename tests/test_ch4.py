@@ -36,7 +36,6 @@ from ehs_bench.observers.ch4 import (
     FriedlandObserver,
     dob_cutoff_rad_s,
     dob_error_gain,
-    expm_small,
 )
 from ehs_bench.references import RefSample, Sine
 from sim_target.config import RotationalLoadConfig, build_load
@@ -130,12 +129,6 @@ def test_case_files_name_their_controllers_and_rigs() -> None:
 
 
 # --------------------------------------------------------------------------- observers
-
-
-def test_expm_small_matches_scipy() -> None:
-    aug = np.array([[-31.4, 355.3, 2.0, 31.4], [-1.0, 0.0, 0.0, 1.0], [0, 0, 0, 0], [0, 0, 0, 0]])
-    for T in (1e-4, 1e-3, 0.05):
-        np.testing.assert_allclose(expm_small((aug * T).tolist()), expm(aug * T), atol=1e-13)
 
 
 def test_dob_constant_disturbance_is_exact_at_the_samples() -> None:

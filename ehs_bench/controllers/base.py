@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar, Generic, TypeVar
 
 from drivers.schema import Strict
 from ehs_bench.core.model import PlantParams
@@ -62,25 +62,31 @@ class Command:
     internals: tuple[float, ...] = ()
 
 
-class Controller(ABC):
-    """A position controller: no I/O, no clock; the runner calls step() once per cycle."""
+G = TypeVar("G", bound=Strict)
+
+
+class Controller(ABC, Generic[G]):
+    """A position controller: no I/O, no clock; the runner calls step() once per cycle.
+
+    Generic in its gains: `Gains` is the class that validates them (a `Strict` model), and
+    `__init__`/`checks` take an instance of it, so each law reads its own typed fields."""
 
     name: ClassVar[str]
     summary: ClassVar[str]
     equations: ClassVar[str]  # where it is in the dissertation
-    Gains: ClassVar[type[Strict]]
+    Gains: type[G]  # set by each subclass (a ClassVar cannot hold a type variable)
     needs: ClassVar[tuple[str, ...]]  # Measurement fields it reads
     internal_names: ClassVar[tuple[str, ...]] = ()
 
     needs_model: ClassVar[bool] = False  # uses ctx.model (the nominal actuator model)
 
-    def __init__(self, gains: Any, ctx: ControlContext) -> None:
-        self.gains = gains
+    def __init__(self, gains: G, ctx: ControlContext) -> None:
+        self.gains: G = gains
         self.ctx = ctx
         self.reset()
 
     @classmethod
-    def checks(cls, gains: Any, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
+    def checks(cls, gains: G, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
         """The dissertation's conditions on these gains (x1_0, xd_0: initial position and
         reference). None by default."""
         return []

@@ -45,12 +45,14 @@ hides all this at 1 kHz (RK4 at 0.25 ms damps that mode by ~190 1/s), which is w
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
 from pydantic import Field
 
 from drivers.schema import Strict
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
+from ehs_bench.core.numerics import lyapunov
 from ehs_bench.estimators import TustinDifferentiator
 from ehs_bench.observers.ch4 import (
     DisturbanceObserver,
@@ -183,15 +185,6 @@ def error_matrix(g: FlatnessGains, form: str, m: float = 1.0, b: float = 0.0) ->
     return np.array([[0.0, 1.0, 0.0], [0.0, -g.k1v, 1.0], row])
 
 
-def _lyapunov(am: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """P with Am^T P + P Am = -Q (Kronecker form; 3 x 3)."""
-    n = am.shape[0]
-    eye = np.eye(n)
-    lhs = np.kron(eye, am.T) + np.kron(am.T, eye)
-    p = np.linalg.solve(lhs, -q.reshape(-1, order="F")).reshape((n, n), order="F")
-    return 0.5 * (p + p.T)
-
-
 def vsc_surface(g: FlatnessDOBGains) -> tuple[np.ndarray, tuple[float, float, float]]:
     """Pm of Theorem 4.2 from Qm = -diag(qm0, qm1, qm2), and its last row scaled to p2 = 1.
 
@@ -202,7 +195,7 @@ def vsc_surface(g: FlatnessDOBGains) -> tuple[np.ndarray, tuple[float, float, fl
     s = 2.49 e0 + 10.65 e1 + e2, the default. Scaling by p2 > 0 leaves sgn(s) unchanged.
     """
     am = error_matrix(g, "4.26")
-    pm = _lyapunov(am, np.diag([g.qm0, g.qm1, g.qm2]))
+    pm = lyapunov(am, np.diag([g.qm0, g.qm1, g.qm2]))  # Am^T Pm + Pm Am = -Qm
     p2 = pm[2, 2]
     return pm, (float(pm[2, 0] / p2), float(pm[2, 1] / p2), 1.0)
 
@@ -226,7 +219,10 @@ def _k3_check(g: FlatnessGains) -> Check:
     return Check("Theorem 4.2: k3 > 0", g.k3 > 0, f"k3 = {g.k3:g} (e3' = -k3 e3, (4.29))")
 
 
-class _FlatnessBase(Controller):
+FG = TypeVar("FG", bound=FlatnessGains)
+
+
+class _FlatnessBase(Controller[FG]):
     """The shared law; subclasses choose the x3* form and the disturbance estimate."""
 
     needs = ("position_m", "load_pressure_pa")
@@ -245,7 +241,7 @@ class _FlatnessBase(Controller):
         "ub",
     )
 
-    def __init__(self, gains: FlatnessGains, ctx: ControlContext) -> None:
+    def __init__(self, gains: FG, ctx: ControlContext) -> None:
         p = ctx.model
         if p is None:
             raise ValueError(f"{self.name} needs the nominal model (ctx.model)")
@@ -318,7 +314,7 @@ class _FlatnessBase(Controller):
         )
 
 
-class Flatness(_FlatnessBase):
+class Flatness(_FlatnessBase[FlatnessGains]):
     """Flatness-based tracking without disturbance compensation, (4.35) with (4.27).
 
     x3* = xd3 + [-m k0 e0 + (k - m k1) e1 + (b - m k2) e2]/Ap as printed in (4.35), with
@@ -344,7 +340,7 @@ class Flatness(_FlatnessBase):
         return [_hurwitz_check(error_matrix(gains, "4.35", m, b), "(4.35)"), _k3_check(gains)]
 
 
-class FlatnessFriedland(_FlatnessBase):
+class FlatnessFriedland(_FlatnessBase[FlatnessFriedlandGains]):
     """(4.35) plus Friedland's adaptive estimate (4.34): x3* gains + d_hat/Ap, as (4.26) adds
     d_hat; no VSC (the text's case 3 compares the estimators). Observer: `FriedlandObserver`
     (exact exponential update with x2 and F held; see there). ka, mu not printed: ka = 10,
@@ -384,7 +380,7 @@ class FlatnessFriedland(_FlatnessBase):
         return Flatness.checks(gains, ctx, x1_0, xd_0)
 
 
-class FlatnessDOB(_FlatnessBase):
+class FlatnessDOB(_FlatnessBase[FlatnessDOBGains]):
     """The proposed method: DOB (4.6)-(4.7) and flatness-based tracking (4.26), (4.27).
 
     x3* = xd3 + [-m k0 e0 + (k - b k1v + m k1v^2 - m k1) e1 + (b - m k1v - m k2) e2 + d_hat

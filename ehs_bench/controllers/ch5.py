@@ -37,12 +37,13 @@ Implementation choices common to all four (the dissertation is continuous-time):
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import ClassVar, Protocol, TypeVar
 
 from pydantic import Field
 
 from drivers.schema import Strict
 from ehs_bench.controllers.base import Check, Command, ControlContext, Controller, Measurement
+from ehs_bench.core.model import PlantParams
 from ehs_bench.estimators import TustinDifferentiator
 from ehs_bench.observers.ch5 import DifferentiatingDOB, HighGainDOB
 from ehs_bench.references import RefSample
@@ -113,14 +114,21 @@ class BLFGains(CLFGains):
     )
 
 
-class BLFHGDOBGains(BLFGains):
+class _DOBGains(BLFGains):
+    """(5.17) with a disturbance observer: its time constants (each subclass says which)."""
+
+    eps2: float = Field(default=6.7e-4, gt=0, description="observer time constant for d2 [s]")
+    eps3: float = Field(default=1.0e-3, gt=0, description="observer time constant for d3 [s]")
+
+
+class BLFHGDOBGains(_DOBGains):
     """(5.17) with the HGDOB (5.10)-(5.11); observer gains as printed in section 5.5."""
 
     eps2: float = Field(default=6.7e-4, gt=0, description="HGDOB time constant for d2 [s] (5.11)")
     eps3: float = Field(default=1.0e-3, gt=0, description="HGDOB time constant for d3 [s] (5.11)")
 
 
-class BLFDOBGains(BLFGains):
+class BLFDOBGains(_DOBGains):
     """(5.17) with the plain DOB (5.8); eps as for the HGDOB (section 5.5, cases 5-6)."""
 
     eps2: float = Field(default=6.7e-4, gt=0, description="DOB time constant for d2 [s] (5.8)")
@@ -157,7 +165,19 @@ _INTERNALS = (
 )
 
 
-class _Backstepping(Controller):
+class _Observer(Protocol):
+    """What the law needs of a disturbance observer (HighGainDOB, DifferentiatingDOB)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, x1: float, x2: float, x3: float, u_ma: float) -> tuple[float, float]: ...
+
+
+BG = TypeVar("BG", bound=CLFGains)
+DG = TypeVar("DG", bound=_DOBGains)
+
+
+class _Backstepping(Controller[BG]):
     """The shared sequence of (5.17)/(5.35); subclasses pick the barrier and the observer."""
 
     barrier: ClassVar[bool] = True
@@ -165,11 +185,11 @@ class _Backstepping(Controller):
     internal_names = _INTERNALS
     needs_model = True
 
-    def __init__(self, gains: Any, ctx: ControlContext) -> None:
+    def __init__(self, gains: BG, ctx: ControlContext) -> None:
         if ctx.model is None:
             raise ValueError(f"{self.name} is model-based: the context has no model")
         self._vel = TustinDifferentiator(ctx.dt_s, _cutoff(gains.velocity_cutoff_hz, ctx.dt_s))
-        self._obs = self._make_observer(gains, ctx)
+        self._obs = self._make_observer(gains, ctx.dt_s, ctx.model)
         fc = gains.alpha_dot_cutoff_hz
         self._da1 = None if fc is None else TustinDifferentiator(ctx.dt_s, fc)
         self._da2 = None if fc is None else TustinDifferentiator(ctx.dt_s, fc)
@@ -184,10 +204,11 @@ class _Backstepping(Controller):
         self._k1, self._k2, self._k3 = g.k1, g.k2, g.k3
         self._floor = g.pressure_floor_pa
         if self.barrier:
+            assert isinstance(g, BLFGains), "a barrier law takes BLFGains (kb)"
             self._kb2 = g.kb * g.kb
             self._z1_max = (1.0 - g.barrier_margin) * g.kb
 
-    def _make_observer(self, gains: Any, ctx: ControlContext) -> Any:
+    def _make_observer(self, gains: BG, dt_s: float, model: PlantParams) -> _Observer | None:
         return None
 
     def _rate(self, filtered: TustinDifferentiator | None, value: float, last: float) -> float:
@@ -274,7 +295,7 @@ class _Backstepping(Controller):
 
     # -- conditions ---------------------------------------------------------------------------
     @classmethod
-    def _positive(cls, gains: Any) -> list[Check]:
+    def _positive(cls, gains: CLFGains) -> list[Check]:
         return [
             Check(
                 f"Theorem 5.2: k{i} > 0",
@@ -285,7 +306,7 @@ class _Backstepping(Controller):
         ]
 
     @classmethod
-    def _barrier_start(cls, gains: Any, x1_0: float, xd_0: float) -> Check:
+    def _barrier_start(cls, gains: BLFGains, x1_0: float, xd_0: float) -> Check:
         z1_0 = x1_0 - xd_0
         return Check(
             "Theorem 5.2: |z1(0)| < kb",
@@ -295,7 +316,7 @@ class _Backstepping(Controller):
         )
 
     @classmethod
-    def _observer_gains(cls, gains: Any) -> list[Check]:
+    def _observer_gains(cls, gains: _DOBGains) -> list[Check]:
         out = []
         for i in (2, 3):
             eps, k = getattr(gains, f"eps{i}"), getattr(gains, f"k{i}")
@@ -311,7 +332,7 @@ class _Backstepping(Controller):
         return out
 
 
-class CLF(_Backstepping):
+class CLF(_Backstepping[CLFGains]):
     """CLF backstepping without observer, (5.35): the dissertation's first comparison law.
 
     alpha1 = -k1 z1, alpha2 = (-f2 - k2 z2 - z1 - (g2 - 1) yd'' + alpha1')/g2,
@@ -325,12 +346,12 @@ class CLF(_Backstepping):
     barrier = False
 
     @classmethod
-    def checks(cls, gains: Any, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
+    def checks(cls, gains: CLFGains, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
         """Only the positivity of k1..k3 applies: (5.35) has no barrier and no observer."""
         return cls._positive(gains)
 
 
-class BLF(_Backstepping):
+class BLF(_Backstepping[BLFGains]):
     """BLF backstepping (5.17) without observer: d2_hat = d3_hat = 0."""
 
     name = "blf"
@@ -339,24 +360,16 @@ class BLF(_Backstepping):
     Gains = BLFGains
 
     @classmethod
-    def checks(cls, gains: Any, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
+    def checks(cls, gains: BLFGains, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
         """|z1(0)| < kb and k1..k3 > 0; the eps conditions concern the observer it lacks."""
         return [cls._barrier_start(gains, x1_0, xd_0), *cls._positive(gains)]
 
 
-class BLFHGDOB(_Backstepping):
-    """The proposed law: BLF backstepping (5.17) with the HGDOB (5.10)-(5.11)."""
-
-    name = "blf_hgdob"
-    summary = "BLF backstepping with the high-gain disturbance observer (proposed, ch. 5)"
-    equations = "(5.17) with HGDOB (5.10)-(5.11); Theorem 5.2; Remark 5.3"
-    Gains = BLFHGDOBGains
-
-    def _make_observer(self, gains: Any, ctx: ControlContext) -> HighGainDOB:
-        return HighGainDOB(ctx.model, ctx.dt_s, gains.eps2, gains.eps3, gains.pressure_floor_pa)
+class _ObservedBLF(_Backstepping[DG]):
+    """(5.17) with a disturbance observer; the conditions of Theorem 5.2 on its gains."""
 
     @classmethod
-    def checks(cls, gains: Any, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
+    def checks(cls, gains: DG, ctx: ControlContext, x1_0: float, xd_0: float) -> list[Check]:
         """Theorem 5.2: |z1(0)| < kb, eps_i < 4 k_i (i = 2, 3), and k1..k3 > 0."""
         return [
             cls._barrier_start(gains, x1_0, xd_0),
@@ -365,7 +378,19 @@ class BLFHGDOB(_Backstepping):
         ]
 
 
-class BLFDOB(BLFHGDOB):
+class BLFHGDOB(_ObservedBLF[BLFHGDOBGains]):
+    """The proposed law: BLF backstepping (5.17) with the HGDOB (5.10)-(5.11)."""
+
+    name = "blf_hgdob"
+    summary = "BLF backstepping with the high-gain disturbance observer (proposed, ch. 5)"
+    equations = "(5.17) with HGDOB (5.10)-(5.11); Theorem 5.2; Remark 5.3"
+    Gains = BLFHGDOBGains
+
+    def _make_observer(self, gains: BLFHGDOBGains, dt_s: float, model: PlantParams) -> HighGainDOB:
+        return HighGainDOB(model, dt_s, gains.eps2, gains.eps3, gains.pressure_floor_pa)
+
+
+class BLFDOB(_ObservedBLF[BLFDOBGains]):
     """BLF backstepping (5.17) with the plain DOB (5.8), which differentiates the states.
 
     The DOB's derivatives of x2 and x3 are, by default, backward differences over one control
@@ -382,12 +407,14 @@ class BLFDOB(BLFHGDOB):
     equations = "(5.17) with DOB (5.8); Theorem 5.2 conditions as for the HGDOB; Remark 5.3"
     Gains = BLFDOBGains
 
-    def _make_observer(self, gains: Any, ctx: ControlContext) -> DifferentiatingDOB:
+    def _make_observer(
+        self, gains: BLFDOBGains, dt_s: float, model: PlantParams
+    ) -> DifferentiatingDOB:
         return DifferentiatingDOB(
-            ctx.model,
-            ctx.dt_s,
+            model,
+            dt_s,
             gains.eps2,
             gains.eps3,
-            _cutoff(gains.dob_cutoff_hz, ctx.dt_s),
+            _cutoff(gains.dob_cutoff_hz, dt_s),
             gains.pressure_floor_pa,
         )

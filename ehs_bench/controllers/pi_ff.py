@@ -18,7 +18,7 @@ class PIFFGains(Strict):
     )
 
 
-class PIFF(Controller):
+class PIFF(Controller[PIFFGains]):
     """u = kp e + ki int(e) + kff xd' with e = xd - x1 (4.36).
 
     Anti-windup by conditional integration: the integral does not grow while the unsaturated

@@ -31,7 +31,8 @@ the oil-column part of an error within ~0.3 s.
 
 Discretisation (exact in the linear part). The observer's whole linear part, A plus the linear
 terms of phi (the spring k, damping b, the oil column h1, leakage h2 and the valve wn, zeta)
-minus L C, is integrated exactly by its matrix exponential, computed once in __init__: over a
+minus L C, is integrated exactly by its matrix exponential (ehs_bench.core.numerics.expm,
+balanced: the entries span 1e-3 .. 3e13), computed once in __init__: over a
 (sub)period h the applied current u is held (it is: the DAC holds it), the measured position is
 taken to move linearly between samples (first-order hold, exact for a ramp), and the only
 nonlinear term, psi3 = h3 (sqrt(Ps - tanh(r x4) x3) - sqrt(Ps)) x4, is held at its value at the
@@ -60,14 +61,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from ehs_bench.core.model import PlantParams
+from ehs_bench.core.numerics import expm
 
 __all__ = [
     "BUTTERWORTH5",
     "HighGainObserver",
     "chain_coefficients",
-    "expm",
     "linear_part",
-    "lyapunov",
     "observer_gain",
     "printed_gain_fit",
 ]
@@ -121,64 +121,6 @@ def linear_part(p: PlantParams) -> np.ndarray:
     F[3, 4] = c[3]  # (3.4) x4' = x5
     F[4, 3], F[4, 4] = -(p.wn**2), -2.0 * p.zeta * p.wn  # (3.4) x5'
     return F
-
-
-def _balance(M: np.ndarray) -> np.ndarray:
-    """Diagonal d (powers of 2) such that diag(d)^-1 M diag(d) has balanced row/column norms
-    (the Parlett-Reinsch iteration of LAPACK's gebal)."""
-    n = M.shape[0]
-    d = np.ones(n)
-    A = M.astype(float).copy()
-    for _ in range(100):
-        converged = True
-        for i in range(n):
-            col = np.sum(np.abs(A[:, i])) - abs(A[i, i])
-            row = np.sum(np.abs(A[i, :])) - abs(A[i, i])
-            if col == 0.0 or row == 0.0:
-                continue
-            f = 1.0
-            s = col + row
-            while col < row / 2.0:
-                col, row, f = col * 2.0, row / 2.0, f * 2.0
-            while col >= row * 2.0:
-                col, row, f = col / 2.0, row * 2.0, f / 2.0
-            if col + row < 0.95 * s:
-                converged = False
-                d[i] *= f
-                A[i, :] /= f
-                A[:, i] *= f
-        if converged:
-            break
-    return d
-
-
-def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential: balancing, scaling and squaring, Taylor series (numpy only; the
-    runtime does not depend on scipy). Accurate to rounding for the small matrices here."""
-    d = _balance(M)
-    A = M / d[:, None] * d[None, :]  # diag(d)^-1 M diag(d)
-    norm = np.max(np.sum(np.abs(A), axis=0))
-    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
-    A = A / 2.0**s
-    E = np.eye(M.shape[0])
-    term = np.eye(M.shape[0])
-    for j in range(1, 20):
-        term = term @ A / j
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E * d[:, None] / d[None, :]
-
-
-def lyapunov(A: np.ndarray) -> np.ndarray:
-    """P with A^T P + P A = -I for a Hurwitz A, by Kronecker vectorisation (numpy only).
-
-    P depends on the coordinates: pass a well-scaled A (see the chapter-3 checks)."""
-    n = A.shape[0]
-    eye = np.eye(n)
-    K = np.kron(eye, A.T) + np.kron(A.T, eye)
-    P = np.linalg.solve(K, -eye.reshape(-1)).reshape(n, n)
-    return 0.5 * (P + P.T)
 
 
 class HighGainObserver:

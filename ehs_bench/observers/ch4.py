@@ -11,34 +11,10 @@ Pure blocks: explicit state, plain floats and `math` in `step`; no clock, no I/O
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+
+from ehs_bench.core.numerics import expm
 
 __all__ = ["DisturbanceObserver", "FriedlandObserver", "dob_error_gain", "dob_cutoff_rad_s"]
-
-Matrix = list[list[float]]
-
-
-def _matmul(a: Matrix, b: Matrix) -> Matrix:
-    n, k, m = len(a), len(b), len(b[0])
-    return [[sum(a[i][p] * b[p][j] for p in range(k)) for j in range(m)] for i in range(n)]
-
-
-def expm_small(a: Sequence[Sequence[float]]) -> Matrix:
-    """e^A for a small square matrix, pure Python: scaling and squaring with an 18-term Taylor
-    series (after scaling ||A||_inf <= 1/2, the truncation error is below 1e-21 relative)."""
-    n = len(a)
-    norm = max(sum(abs(v) for v in row) for row in a)
-    squarings = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
-    scale = 2.0**-squarings
-    s = [[float(v) * scale for v in row] for row in a]
-    out = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
-    term = [row[:] for row in out]
-    for k in range(1, 19):
-        term = [[v / k for v in row] for row in _matmul(term, s)]
-        out = [[out[i][j] + term[i][j] for j in range(n)] for i in range(n)]
-    for _ in range(squarings):
-        out = _matmul(out, out)
-    return out
 
 
 def dob_error_gain(kP: float, kI: float, w_rad_s: float) -> float:
@@ -89,7 +65,7 @@ class DisturbanceObserver:
             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         ]
-        e = expm_small(aug)
+        e = expm(aug, balanced=False).tolist()  # well scaled; as computed before (same bits)
         # rows 0, 1: [Phi | Gamma0 | Gamma1]
         self._p11, self._p12, self._a11, self._a12, self._b11, self._b12 = e[0]
         self._p21, self._p22, self._a21, self._a22, self._b21, self._b22 = e[1]
