@@ -56,9 +56,7 @@ def _default(field: Any) -> str:
     return f"`{field.default!r}`" if not isinstance(field.default, str) else f'`"{field.default}"`'
 
 
-def model_tables(
-    model: type[BaseModel], prefix: str, apart: tuple[str, ...] = ()
-) -> list[str]:
+def model_tables(model: type[BaseModel], prefix: str, apart: tuple[str, ...] = ()) -> list[str]:
     """Markdown tables for `model` and, after it, every model nested in it but those of the
     fields in `apart` (given a section of their own)."""
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
@@ -78,7 +76,7 @@ def model_tables(
         done.add(sub)
         keys = [q for q, m in nested if m is sub]
         kind = sub.model_fields.get("kind")
-        if sum(q == p for q, _ in nested) > 1:  # alternatives selected by `kind`
+        if kind is not None and sum(q == p for q, _ in nested) > 1:  # alternatives by `kind`
             label = f"{p}` with `kind: {typing.get_args(kind.annotation)[0]}"
         else:
             label = "`, `".join(keys)  # one shape shared by several keys

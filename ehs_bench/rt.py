@@ -84,9 +84,9 @@ def apply(cfg: RealtimeConfig) -> Granted:
     g = Granted()
     if cfg.cpus is not None:
         try:
-            before = os.sched_getaffinity(0)
+            affinity = os.sched_getaffinity(0)
             os.sched_setaffinity(0, set(cfg.cpus))
-            g._affinity = before
+            g._affinity = affinity
             g.report["cpus"] = f"granted: {sorted(os.sched_getaffinity(0))}"
         except (OSError, AttributeError) as exc:
             g.report["cpus"] = (
@@ -94,9 +94,9 @@ def apply(cfg: RealtimeConfig) -> Granted:
             )
     if cfg.priority is not None:
         try:
-            before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            policy = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.priority))
-            g._policy = before
+            g._policy = policy
             g.report["priority"] = f"granted: SCHED_FIFO {cfg.priority}"
         except (OSError, AttributeError) as exc:
             g.report["priority"] = (

@@ -225,6 +225,11 @@ class Plant:
         return self._step(x, u_ma, t, dt, substeps)
 
 
+def _no_load(t: float, x1: float, x2: float) -> float:
+    """Never called: stands in for a constant load's function (`const_load` is true)."""
+    return 0.0
+
+
 def _make_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
     """Build the RK4 stepper as a closure over local constants (the hot path)."""
     sqrt = math.sqrt
@@ -239,9 +244,9 @@ def _make_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
     has_friction = Fc != 0.0
     x_min, x_max = p.stroke_min_m, p.stroke_max_m
     if load is None:
-        const_load, FL0, load_fn = True, 0.0, None
+        const_load, FL0, load_fn = True, 0.0, _no_load
     elif type(load) is ConstantLoad:  # exact type: a subclass may override force()
-        const_load, FL0, load_fn = True, float(load.force_N), None
+        const_load, FL0, load_fn = True, float(load.force_N), _no_load
     else:
         const_load, FL0, load_fn = False, 0.0, load.force
 

@@ -10,9 +10,9 @@ from ehs_bench import replay
 from ehs_bench.cli.common import EXIT_CONFIG, EXIT_OK, check_out_dir, fail, figure_path, save
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
-from ehs_bench.export import parse_bus, to_bus
+from ehs_bench.export import PlaybackResult, parse_bus, to_bus
 from ehs_bench.logread import LogError
-from ehs_bench.rerun import rerun, rerun_closed_loop
+from ehs_bench.rerun import ClosedLoopResult, RerunResult, rerun, rerun_closed_loop
 
 
 def main(args: argparse.Namespace) -> int:
@@ -56,7 +56,9 @@ def _replay_action(args: argparse.Namespace) -> int:
             if not (args.speed > 0):
                 raise ConfigError(f"--speed: expected a positive factor, got {args.speed}")
             interface, channel = parse_bus(args.to_bus)
-            result = to_bus(args.log, interface, channel, speed=args.speed)
+            result: PlaybackResult | ClosedLoopResult | RerunResult = to_bus(
+                args.log, interface, channel, speed=args.speed
+            )
         else:
             overrides = read_assignments(args.set)
             if args.closed_loop:

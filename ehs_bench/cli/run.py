@@ -98,7 +98,7 @@ def main(args: argparse.Namespace) -> int:
         if stop:
             r.request_stop(stop[0])
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     progress = None
     if not args.json and sys.stderr.isatty():  # a bar only if the run is expected to be long
         progress = ProgressBar(
@@ -119,8 +119,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         if progress is not None:
             progress.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     s = summary(plan, result, path)
     if args.json:
         print(json.dumps(s, allow_nan=False))

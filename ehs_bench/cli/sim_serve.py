@@ -17,7 +17,7 @@ from sim_target.serve import serve
 
 def main(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
-    if not rig.simulated:
+    if rig.simulation is None:
         raise ConfigError(f"{args.rig}: simulation: a rig to serve needs a `simulation` block")
     if not 0 < args.port < 65536:
         raise ConfigError(f"--port: expected 1..65535, got {args.port}")

@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from ehs_bench.core.errors import ConfigError
 
@@ -162,7 +163,7 @@ def _bounded_single_data(self: YAML12Loader) -> Any:
     return self.construct_document(node)
 
 
-YAML12Loader.get_single_data = _bounded_single_data  # type: ignore[method-assign]
+YAML12Loader.get_single_data = _bounded_single_data  # type: ignore[method-assign,assignment]
 
 
 def clip(text: str, limit: int = 200) -> str:
@@ -170,7 +171,7 @@ def clip(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def one_line(text: str) -> str:
+def one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
@@ -297,7 +298,7 @@ def describe(
     unknown key is answered with the known ones. A model validator names a key by starting its
     message with it: ValueError("range_max: must be greater than range_min").
     """
-    problems: dict[str, list[dict[str, Any]]] = {}
+    problems: dict[str, list[ErrorDetails]] = {}
     for err in exc.errors():
         if data is _NO_DATA:
             loc = [str(p) for p in err["loc"] if not str(p).startswith("function-")]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 from pydantic import Field, model_validator
 
@@ -162,7 +163,7 @@ class PlantConfig(Strict):
         return self
 
     def params(self) -> PlantParams:
-        common = dict(
+        common: dict[str, Any] = dict(
             m=self.m,
             Ap=self.Ap,
             k=self.k,
@@ -179,4 +180,5 @@ class PlantConfig(Strict):
         )
         if self.physical is not None:
             return PlantParams.from_physical(**common, **self.physical.model_dump())
+        assert self.h1 is not None and self.h2 is not None and self.h3 is not None  # validated
         return PlantParams(h1=self.h1, h2=self.h2, h3=self.h3, **common)
