@@ -32,9 +32,10 @@ from drivers.rig import RigDrivers  # noqa: E402
 from ehs_bench.bench import execute, open_bus, plan_run  # noqa: E402
 from ehs_bench.config import load_experiment, load_rig  # noqa: E402
 from ehs_bench.controllers import ControlContext  # noqa: E402
+from ehs_bench.logwriter import writer_main  # noqa: E402
 from ehs_bench.loop import Runner, cycle_layout  # noqa: E402
 from ehs_bench.pacing import LockstepPacer  # noqa: E402
-from ehs_bench.recorder import _writer_main, frame_record  # noqa: E402
+from ehs_bench.recorder import frame_record  # noqa: E402
 from ehs_bench.references import build_reference  # noqa: E402
 from sim_target.target import TRUTH_KEYS, SimTarget  # noqa: E402
 
@@ -187,7 +188,7 @@ def writer_only(plan, capture: _Capture, path: Path) -> float:
     conn = Conn()
     path.unlink(missing_ok=True)
     t = time.perf_counter()
-    _writer_main(str(path), layout, {}, "zstd", 1 << 20, conn, conn)
+    writer_main(str(path), layout, {}, "zstd", 1 << 20, conn, conn)
     return time.perf_counter() - t
 
 

@@ -10,7 +10,7 @@ without being parsed.
 The same walk reads a log whose writer never finished it (the whole bench killed: no summary
 section; the file ends in the chunk the writer had open, or between two records): every
 complete chunk is read and `RunLog.integrity` says what was missing. The writer puts every
-record but its open chunk on the disk whole (ehs_bench.recorder._LogFile), so a file that ends
+record but its open chunk on the disk whole (ehs_bench.logfile.LogFile), so a file that ends
 inside any other record before the data-end record was cut short after it was written; that,
 a corrupted chunk (bad compression or CRC) or a file that is not MCAP raises `LogError` with
 one line naming the file, unless `salvage=True` asks for what precedes the damage.

@@ -474,12 +474,12 @@ def test_the_log_file_reaches_the_disk_a_whole_record_at_a_time(runs, tmp_path):
     message indexes; every write cut in random pieces): after every write, the disk holds
     whole records, or ends in the open chunk. So a writer killed at any moment never leaves a
     file the reader takes for a cut copy."""
-    from ehs_bench.recorder import _LogFile
+    from ehs_bench.logfile import LogFile
 
     _, path = runs["quickstart"]
     data = path.read_bytes()
     rng = np.random.default_rng(3)
-    out = _LogFile(str(tmp_path / "x.mcap"))
+    out = LogFile(str(tmp_path / "x.mcap"))
     ends = {len(MAGIC)} | {pos + 9 + length for _, pos, length in _records(data)}
 
     def write(b: bytes) -> None:

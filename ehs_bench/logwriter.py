@@ -1,0 +1,201 @@
+"""The log writer process: batches from the loop in, a chunked, compressed, indexed MCAP out.
+
+Writes through the Foxglove SDK's MCAP writer (Rust): about 1 us a message against 3.4 us for
+the pure-Python mcap writer, which made the log the bench's bottleneck (benchmarks/bench_run.py
+measures both). foxglove is imported in the writer process only (`writer_main`): the loop's
+process never loads it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from ehs_bench import __version__
+from ehs_bench.logfile import LogFile, end_damaged
+from ehs_bench.logformat import (
+    EVENT_SCHEMA,
+    FRAME_SCHEMA,
+    TIMING_SCHEMA,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_FRAMES,
+    TOPIC_TIMING,
+    CycleLayout,
+    encoders,
+)
+
+Log = Callable[[bytes, int], None]  # a channel's log(data, log_time_ns)
+
+
+class Connection(Protocol):
+    """One end of a multiprocessing pipe, as the writer uses it."""
+
+    def recv(self) -> Any: ...
+    def send(self, obj: Any) -> None: ...
+
+
+def _channel(foxglove: Any, ctx: Any, topic: str, schema: dict[str, Any]) -> Log:
+    """A JSON channel with its JSON Schema; returns its fastest log function."""
+    ch = foxglove.Channel(
+        topic,
+        schema=foxglove.Schema(
+            name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+        ),
+        message_encoding="json",
+        context=ctx,
+    )
+    # Channel.log type-checks every message in Python; its native `base.log` takes bytes
+    # as they are and is twice as fast. Fall back to the public method if that changes.
+    base = getattr(ch, "base", None)
+    if base is not None and hasattr(base, "log"):
+        return lambda data, log_time: base.log(data, log_time, None)
+    return lambda data, log_time: ch.log(data, log_time=log_time)
+
+
+class _Session:
+    """An open log: its channels, encoders, message counts and the first write error."""
+
+    def __init__(
+        self, foxglove: Any, ctx: Any, writer: Any, out: LogFile, path: str, layout: CycleLayout
+    ) -> None:
+        self.writer, self.out, self.path = writer, out, path
+        self.frames = _channel(foxglove, ctx, TOPIC_FRAMES, FRAME_SCHEMA)
+        self.cycles = _channel(foxglove, ctx, TOPIC_CYCLE, layout.json_schema())
+        self.timings = _channel(foxglove, ctx, TOPIC_TIMING, TIMING_SCHEMA)
+        self.events = _channel(foxglove, ctx, TOPIC_EVENTS, EVENT_SCHEMA)
+        self.enc = encoders(layout)
+        self.counts = dict.fromkeys((TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
+        self.reported = False
+
+    def write_batch(self, frames: list, cycles: list, timings: list, events: list) -> None:
+        frame, cycle, timing, event = self.enc
+        frames_ch, cycle_ch, timing_ch, events_ch = (
+            self.frames,
+            self.cycles,
+            self.timings,
+            self.events,
+        )
+        for f in frames:
+            frames_ch(frame(*f), int(f[0] * 1e9))
+        for ns, values in cycles:
+            cycle_ch(cycle(values), ns)
+        for ns, values in timings:
+            timing_ch(timing(values), ns)
+        for ns, ev in events:
+            events_ch(event(ev), ns)
+        counts = self.counts
+        counts[TOPIC_FRAMES] += len(frames)
+        counts[TOPIC_CYCLE] += len(cycles)
+        counts[TOPIC_TIMING] += len(timings)
+        counts[TOPIC_EVENTS] += len(events)
+
+    def report(self, outbox: Connection) -> None:
+        """Tell the loop the first write error, once."""
+        if self.out.error is not None and not self.reported:
+            self.reported = True
+            try:
+                outbox.send(("failed", self.out.reason(self.path)))
+            except OSError:
+                pass
+
+    def serve(self, inbox: Connection, outbox: Connection) -> None:
+        """Write batches until 'close' or the pipe closes; after a write error, keep reading
+        the pipe (so the loop never waits on it) but write nothing."""
+        while True:
+            try:
+                msg = inbox.recv()
+            except (EOFError, OSError):
+                break  # the loop's process is gone: finalise what we have
+            if msg[0] == "close":
+                break
+            if self.reported:
+                continue  # keep draining the pipe, write nothing
+            try:
+                if msg[0] == "batch":
+                    self.write_batch(*msg[1:])
+                elif msg[0] == "metadata":
+                    self.writer.write_metadata(msg[1], msg[2])
+            except Exception:
+                if self.out.error is None:
+                    raise
+            self.report(outbox)
+
+    def finish(self, outbox: Connection) -> None:
+        """Finalise the file; a damaged one is ended at its last whole record."""
+        out = self.out
+        try:
+            self.writer.close()
+            out.finish()
+        except Exception:
+            if out.error is None:
+                raise
+        self.report(outbox)
+        if out.error is not None:
+            end_damaged(out, out.reason(self.path))
+        os.close(out.fd)
+
+
+def writer_main(
+    path: str,
+    layout: CycleLayout,
+    metadata: dict,
+    compression: str,
+    chunk_size: int,
+    inbox: Connection,
+    outbox: Connection,
+    limit: int | None = None,
+) -> None:
+    """The writer process: receive batches until 'close' or the pipe closes, then finalise.
+
+    A write error (a full disk, an I/O error) is sent to the loop once as ("failed", reason);
+    the writer then writes nothing more but keeps reading the pipe (so the loop never waits
+    on it), and at the end keeps what was written readable (`end_damaged`).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the loop handles Ctrl-C and closes us
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    import foxglove  # here, not at the top: the loop's process never loads it
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    ctx = foxglove.Context()
+    options = MCAPWriteOptions(
+        compression={"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[
+            compression
+        ],
+        chunk_size=chunk_size,
+        profile="ehs-bench",
+    )
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: an error, not death
+    try:
+        out = LogFile(path, limit)
+    except OSError as exc:
+        outbox.send(("error", f"cannot create {path}: {exc.strerror or exc}"))
+        return
+    try:
+        writer = foxglove.open_mcap(out, context=ctx, writer_options=options)
+    except Exception as exc:  # noqa: BLE001 - reported to the loop, which names the path
+        outbox.send(("error", out.reason(path) or f"cannot create {path}: {exc}"))
+        os.close(out.fd)
+        return
+    session = _Session(foxglove, ctx, writer, out, path, layout)
+    try:
+        writer.write_metadata("writer", {"library": f"ehs-bench {__version__}"})
+        for name, data in metadata.items():
+            writer.write_metadata(name, data)
+    except Exception as exc:  # noqa: BLE001 - a full disk from the start: nothing is run
+        outbox.send(("error", out.reason(path) or f"cannot write {path}: {exc}"))
+        end_damaged(out, out.reason(path) or str(exc))
+        os.close(out.fd)
+        return
+    outbox.send(("ready",))
+    try:
+        session.serve(inbox, outbox)
+    finally:
+        session.finish(outbox)
+    try:
+        outbox.send(("done", session.counts))
+    except OSError:
+        pass
