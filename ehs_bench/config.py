@@ -86,7 +86,7 @@ class RigConfig(Strict):
                 for n in ("pressure_a", "pressure_b")
             ]
         if safety.supply_min_pa is not None:
-            checks.append(("supply_min_pa.max", safety.supply_min_pa.max, "pressure_supply", "min"))
+            checks.append(("supply_min_pa.min", safety.supply_min_pa.min, "pressure_supply", "min"))
         if safety.force_max_n is not None:
             lim = safety.force_max_n.max
             checks += [

@@ -345,9 +345,9 @@ def test_sensor_ranges_are_ordered(tmp_path: Path, old: str, new: str, key: str)
 @pytest.mark.parametrize(
     ("old", "new", "key"),
     [
-        ("pressure_max_pa: {max: 2.3e+07", "pressure_max_pa: {max: 2.6e+07", "pressure_max_pa"),
-        ("force_max_n: {max: 1.2e+4", "force_max_n: {max: 2.0e+4", "force_max_n"),
-        ("supply_min_pa: {max: 1.5e+07", "supply_min_pa: {max: 2.5e+07", "supply_min_pa"),
+        ("pressure_max_pa: {max: 2.3e+07", "pressure_max_pa: {max: 2.6e+07", "pressure_max_pa.max"),
+        ("force_max_n: {max: 1.2e+4", "force_max_n: {max: 2.0e+4", "force_max_n.max"),
+        ("supply_min_pa: {min: 1.5e+07", "supply_min_pa: {min: 2.5e+07", "supply_min_pa.min"),
     ],
 )
 def test_limits_beyond_their_sensors_range_are_refused(
@@ -355,7 +355,15 @@ def test_limits_beyond_their_sensors_range_are_refused(
 ) -> None:
     """A transducer clips at its rail: a threshold at or past it could never be passed."""
     path = _rig_variant(tmp_path, old, new)
-    assert _error(load_rig, path).startswith(f"{path}: safety.{key}.max: ")
+    assert _error(load_rig, path).startswith(f"{path}: safety.{key}: ")
+
+
+def test_the_supply_minimum_under_its_old_key_max_is_refused_naming_min(tmp_path: Path) -> None:
+    path = _rig_variant(tmp_path, "supply_min_pa: {min: 1.5e+07", "supply_min_pa: {max: 1.5e+07")
+    message = _error(load_rig, path)
+    assert message == (
+        f"{path}: safety.supply_min_pa.max: the key is now `min` (the threshold is a minimum)"
+    )
 
 
 def test_a_limit_on_a_sensor_the_rig_lacks_is_refused(tmp_path: Path) -> None:

@@ -147,7 +147,9 @@ def test_the_foreign_master_rule_counts_consecutive_cycles_with_foreign_frames()
     )
     drv = SimpleNamespace(
         sensors={"lvdt": lvdt},
-        valve=SimpleNamespace(fresh=True, faulted=False, status_word=0x407, stale_cycles=0),
+        valve=SimpleNamespace(
+            fresh=True, faulted=False, status_word=0x407, stale_cycles=0, emcy_count=0
+        ),
         foreign_frames=0,
         foreign_by_id={},
         foreign_summary=lambda: "1 frame on 0x080 (SYNC)",

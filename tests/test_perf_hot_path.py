@@ -282,8 +282,11 @@ def _drivers() -> object:
             scale=SimpleNamespace(max_count=65535),
         )
 
-    valve = SimpleNamespace(fresh=True, faulted=False, status_word=0x7, stale_cycles=0)
-    return lambda k: SimpleNamespace(sensors={"lvdt": sensor(k & 0xFF)}, valve=valve)
+    valve = SimpleNamespace(
+        fresh=True, faulted=False, status_word=0x7, stale_cycles=0, emcy_count=0
+    )
+    no_master = {"foreign_frames": 0, "foreign_by_id": {}, "foreign_summary": str}
+    return lambda k: SimpleNamespace(sensors={"lvdt": sensor(k & 0xFF)}, valve=valve, **no_master)
 
 
 def _meas(x: float = 0.0, pa: float = 1e7, force: float = 0.0) -> Measurement:

@@ -32,11 +32,17 @@ def sensor(counter: int | None = None, fresh: bool = True, raw: int = 30000, sta
     )
 
 
+# the drivers' second-master bookkeeping, with none seen
+NO_MASTER = {"foreign_frames": 0, "foreign_by_id": {}, "foreign_summary": str}
+
+
 def drivers(**sensors):
     names = ("lvdt", "pressure_a", "pressure_b")
     s = {n: sensors.get(n, sensor()) for n in names}
-    valve = SimpleNamespace(fresh=True, faulted=False, status_word=0x7, stale_cycles=0)
-    return SimpleNamespace(sensors=s, valve=valve)
+    valve = SimpleNamespace(
+        fresh=True, faulted=False, status_word=0x7, stale_cycles=0, emcy_count=0
+    )
+    return SimpleNamespace(sensors=s, valve=valve, **NO_MASTER)
 
 
 def meas(x: float = 0.0, pa: float = 1e7, pb: float = 1e7, ps: float = 2.1e7) -> Measurement:
@@ -145,7 +151,7 @@ def test_spike_is_a_warning_and_stays_out_of_the_velocity():
 
 
 def test_supply_low_pressure_high_and_valve_fault():
-    s = sup(supply_min_pa={"max": 1.5e7, "cycles": 2, "action": "stop"})
+    s = sup(supply_min_pa={"min": 1.5e7, "cycles": 2, "action": "stop"})
     assert not s.step(0, 0.0, meas(ps=1e7), 0.0, 1.0, drivers(), False, 0.0).end_run
     assert s.step(1, DT, meas(ps=1e7), 0.0, 1.0, drivers(), False, 0.0).end_run
     s = sup(pressure_max_pa={"max": 2.2e7, "action": "stop"})
@@ -193,8 +199,9 @@ def test_preflight_keys_name_each_problem_apart_from_its_values():
             "pressure_supply": SimpleNamespace(fresh=True, status=0x02, value=1e6),
         },
         valve=SimpleNamespace(faulted=True, status_word=0x88),
+        **NO_MASTER,
     )
-    cfg = SafetyConfig(stroke={"min_m": -0.05, "max_m": 0.05}, supply_min_pa={"max": 1.5e7})
+    cfg = SafetyConfig(stroke={"min_m": -0.05, "max_m": 0.05}, supply_min_pa={"min": 1.5e7})
     keys = [k for k, _ in Supervisor(cfg, DT, 20.0, ("lvdt",)).preflight(drv)]
     assert keys == [
         "silent",
@@ -218,7 +225,7 @@ def drivers5(**sensors):
 def test_needed_sensors_include_what_the_configured_limits_read():
     present = ["lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell"]
     assert needed_sensors(("position_m",), present, SafetyConfig()) == ("lvdt",)
-    cfg = SafetyConfig(supply_min_pa={"max": 1.5e7}, force_max_n={"max": 1e4})
+    cfg = SafetyConfig(supply_min_pa={"min": 1.5e7}, force_max_n={"max": 1e4})
     assert needed_sensors(("position_m",), present, cfg) == ("lvdt", "pressure_supply", "load_cell")
     cfg = SafetyConfig(load_pressure_max_pa={"max": 1e7})
     assert needed_sensors(("position_m",), present, cfg) == ("lvdt", "pressure_a", "pressure_b")
@@ -227,7 +234,7 @@ def test_needed_sensors_include_what_the_configured_limits_read():
 def test_a_stale_limit_input_trips_its_stale_rule():
     """The issue's case: the controller reads position only, the supply transducer goes silent;
     its stale rule stops the run (before: the supply limit passed on the held 21 MPa)."""
-    s = sup(supply_min_pa={"max": 1.5e7, "cycles": 5, "action": "stop"})
+    s = sup(supply_min_pa={"min": 1.5e7, "cycles": 5, "action": "stop"})
     d = drivers5(pressure_supply=sensor(fresh=False))
     verdicts = [s.step(k, k * DT, meas(ps=2.1e7), 0.0, 1.0, d, False, 0.0) for k in range(3)]
     assert [v.end_run for v in verdicts] == [False, False, True]
@@ -248,7 +255,7 @@ def test_a_limit_on_an_invalid_input_fires_its_own_stronger_action(rule, broken,
     checking the held value: it fires, and says why."""
     cfg = {"stale": {"cycles": 3, "action": "warn"}, "frozen": {"cycles": 3, "action": "warn"}}
     cfg["broken_wire"] = {"cycles": 3, "action": "warn"}
-    s = sup(supply_min_pa={"max": 1.5e7, "cycles": 5, "action": "stop"}, **cfg)
+    s = sup(supply_min_pa={"min": 1.5e7, "cycles": 5, "action": "stop"}, **cfg)
     d = drivers5(pressure_supply=sensor(**broken))
     ends = []
     for k in range(6):

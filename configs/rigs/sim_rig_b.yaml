@@ -13,7 +13,7 @@ safety:                     # limits and actions: warn (event), hold (valve HOLD
   stroke: {min_m: -0.041, max_m: 0.041, braking_zone_m: 0.002, action: stop}
   pressure_max_pa: {max: 1.4e+07, cycles: 2, action: stop}
   force_max_n: {max: 4.0e+3, cycles: 2, action: stop}   # the rod's load cell
-  supply_min_pa: {max: 8.0e+06, cycles: 5, action: stop}
+  supply_min_pa: {min: 8.0e+06, cycles: 5, action: stop}
   velocity_max_mps: {max: 0.6, cycles: 3, action: stop}
   jump_max_mps: {max: 2.0, action: warn}       # LVDT spikes: logged, kept out of the velocity
   tracking_error_max_m: {max: 0.010, cycles: 5, action: warn}
