@@ -45,7 +45,8 @@ EXP = ROOT / "configs" / "experiments" / "quickstart.yaml"
 class _Capture:
     """Stands in for the Recorder: keeps the tuples, for feeding the writer alone."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout=None) -> None:
+        self.layout = layout  # the Runner checks it against its own
         self.frames: list = []
         self.cycles: list = []
         self.timings: list = []
@@ -157,9 +158,13 @@ def loop_parts(plan) -> tuple[float, dict[str, float]]:
     return wall, out
 
 
-def writer_only(plan, capture: _Capture, path: Path) -> float:
+def _layout(plan):
     ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, 20.0))
-    layout = cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
+    return cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
+
+
+def writer_only(plan, capture: _Capture, path: Path) -> float:
+    layout = _layout(plan)
     per = len(capture.frames) // max(1, len(capture.cycles))
     batches = [
         (
@@ -214,7 +219,7 @@ def main() -> None:
             keep("full", result.wall_s)
             keep("no-log", loop_only(plan, "ehs_loopback"))
             keep("virtual", loop_only(plan, "virtual"))
-            cap = _Capture()
+            cap = _Capture(_layout(plan))
             keep("no-log+tap", loop_only(plan, "ehs_loopback", cap))
             keep("writer", writer_only(plan, cap, Path(tmp) / "w.mcap"))
     print(f"quickstart: {exp.n_cycles} cycles, {sim_s:g} s simulated; best of {args.repeat}")

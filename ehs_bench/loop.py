@@ -1,7 +1,9 @@
 """The bench's cycle: read -> update -> write, paced in lockstep or on the wall clock.
 
-The runner owns time: it sends SYNC, gathers the devices' answers through the drivers, steps
-the controller, saturates its request, sends the setpoint, and hands the cycle to the recorder.
+The runner owns time: it sends SYNC, gathers the devices' answers through the drivers (read),
+steps the controller and the safety supervisor (update), sends the setpoint (write), and hands
+the cycle to the recorder, whose record's fields and values come from one list
+(ehs_bench.cycle_record).
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ from typing import Any, Protocol
 from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
-from ehs_bench.metrics import BLOCK, TimingStats, TrackingStats
+from ehs_bench.cycle_record import CycleRecord, CycleState
+from ehs_bench.metrics import CycleFigures
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import CycleLayout, Recorder
 from ehs_bench.references import Reference
-from ehs_bench.safety import SafetyConfig, Supervisor
+from ehs_bench.safety import SafetyConfig, Supervisor, Verdict
 
 READ_BUDGET = 0.5  # realtime: share of the period to wait for the devices' answers
 PREFLIGHT_LOCKSTEP_SYNCS = 3  # lockstep: the twins answer at once; a few SYNCs decide
@@ -30,6 +33,8 @@ PREFLIGHT_LOCKSTEP_SYNCS = 3  # lockstep: the twins answer at once; a few SYNCs 
 # network link a healthy sensor's answer can miss one cycle, and naming it would send the
 # operator after the wrong device (the silent one stays silent throughout).
 PREFLIGHT_PERSISTENT_SYNCS = 50
+STOP_FILE_EVERY = 50  # cycles between looks for the stop file
+_CW_ACTIVE, _CW_HOLD = int(CW_ACTIVE), int(CW_HOLD)
 
 
 def _persistent(problems: list[tuple[str, str]], recent: deque[set[str]]) -> list[str]:
@@ -39,14 +44,14 @@ def _persistent(problems: list[tuple[str, str]], recent: deque[set[str]]) -> lis
     return [text for key, text in problems if key in always] or [text for _, text in problems]
 
 
-STOP_FILE_EVERY = 50  # cycles between looks for the stop file
-
-
 class Target(Protocol):
     """The simulated rig as the runner sees it (sim_target.target.SimTarget)."""
 
+    truth_keys: tuple[str, ...]  # the names of truth()'s values
+
     def poll(self) -> None: ...
     def truth(self) -> tuple[float, ...]: ...
+    def take_events(self) -> list[dict[str, Any]]: ...
 
 
 @dataclass
@@ -76,23 +81,16 @@ def silent_text(silent: dict[str, int]) -> str:
 def cycle_layout(
     sensor_names: list[str], controller: Controller, truth_keys: tuple[str, ...] | None
 ) -> CycleLayout:
-    """What one /bench/cycle message holds for this bench."""
-    num = "number"
-    groups: list[tuple[str, tuple[tuple[str, str], ...]]] = [
-        ("reference", tuple((n, num) for n in ("x", "v", "a", "j"))),
-        ("measurement", tuple((n, num) for n in Measurement.FIELDS)),
-        ("stale", tuple((n, "boolean") for n in [*sensor_names, "valve"])),
-        ("status", tuple((n, "integer") for n in [*sensor_names, "valve"])),
-        ("current", (("requested_ma", num), ("applied_ma", num), ("saturated", "boolean"))),
-        ("controller", tuple((n, num) for n in controller.internal_names)),
-    ]
-    if truth_keys is not None:
-        groups.append(("plant", tuple((n, num) for n in truth_keys)))
-    return CycleLayout(tuple(groups))
+    """What one /bench/cycle message holds for this bench (CycleRecord's layout)."""
+    return CycleRecord(sensor_names, controller.internal_names, truth_keys).layout
 
 
 class Runner:
-    """Runs one experiment's cycles against a rig through its drivers."""
+    """Runs one experiment's cycles against a rig through its drivers.
+
+    Everything a cycle uses is bound here, once; `run` resets the run's state and calls the
+    cycle's steps (`_read`, `_update`, `_write`, `_account`) for every slot.
+    """
 
     def __init__(
         self,
@@ -129,8 +127,45 @@ class Runner:
         self.ramp_cycles = max(1, math.ceil(ramp_s / period_s)) if ramp_s > 0 else 0
         self.stop_reason = ""  # set (e.g. by a signal handler) to end the run early
         self.stop_file = stop_file  # an operator stop: this file appearing ends the run
-        if recorder is not None:  # a log that cannot be written stops the run as an operator
-            recorder.on_failure = self.request_stop  # stop does (seen at a batch hand-off)
+        truth_keys = target.truth_keys if target is not None else None
+        self.record = CycleRecord(list(drivers.sensors), controller.internal_names, truth_keys)
+        if recorder is not None:
+            if recorder.layout != self.record.layout:
+                raise ValueError("the recorder's cycle layout is not this bench's")
+            recorder.on_failure = self.request_stop  # a log that cannot be written stops the
+            # run as an operator stop does (seen at a batch hand-off)
+        self.realtime = pacer.realtime
+        # the run's state, reset by run()
+        self._n = self._slot = self._overruns = self._skipped = 0
+        self._u_last = self._ramp_from = 0.0
+        self._ramp_left: int | None = None  # cycles left of an operator stop's ramp
+        self._wall_s = 0.0
+        self._bind()
+
+    def _bind(self) -> None:
+        """What the cycle's steps call, bound once."""
+        drv = self.drivers
+        sensors = drv.sensors
+        self._lvdt, self._pa, self._pb = (
+            sensors["lvdt"],
+            sensors["pressure_a"],
+            sensors["pressure_b"],
+        )
+        self._ps, self._cell = sensors.get("pressure_supply"), sensors.get("load_cell")
+        self._valve = drv.valve
+        self._sensor_items = list(sensors.items())
+        self._clients = [*sensors.values(), drv.valve]
+        self._begin_cycle, self._drain, self._end_cycle = drv.begin_cycle, drv.drain, drv.end_cycle
+        self._collect, self._send = drv.collect, drv.write
+        target = self.target
+        self._truth = target.truth if target is not None else None
+        self._poll = target.poll if target is not None and not self.realtime else None
+        self._take_events = target.take_events if target is not None else None
+        self._ref_of, self._step_ctl = self.reference.sample, self.controller.step
+        self._step_sup = self.supervisor.step
+        self._read_ns = round(READ_BUDGET * self.period_s * 1e9)
+        self._cycle_values = self.record.compile(dict(drv.sensors), drv.valve)
+        self._cy = CycleState()
 
     def request_stop(self, reason: str) -> None:
         self.stop_reason = reason
@@ -162,7 +197,7 @@ class Runner:
             drv.end_cycle()
             problems = self.supervisor.preflight(drv)
             if not problems:
-                drv.write(0.0, int(CW_HOLD), stamp)  # armed; cycle 0 sends ACTIVE
+                drv.write(0.0, _CW_HOLD, stamp)  # armed; cycle 0 sends ACTIVE
                 return ""
             drv.disable(stamp)
             recent.append({key for key, _ in problems})
@@ -178,70 +213,147 @@ class Runner:
         return "pre-flight: unreachable"
 
     def _log_time_ns(self, t: float) -> int:
-        return time.time_ns() if self.pacer.realtime else round(t * 1e9)
+        return time.time_ns() if self.realtime else round(t * 1e9)
+
+    # -- one cycle's steps ---------------------------------------------------------------
+    def _read(self, cy: CycleState, t0: int) -> None:
+        """SYNC out, the devices' answers in and decoded; the measurement of this cycle."""
+        self._begin_cycle(cy.stamp)
+        poll = self._poll
+        if poll is not None:
+            poll()
+            self._drain()
+        else:
+            self._collect(t0 + self._read_ns)
+        self._end_cycle()
+        take_events, rec = self._take_events, self.recorder
+        if take_events is not None:
+            for ev in take_events():  # injected faults, logged beside the reaction
+                if rec is not None:
+                    t = cy.t
+                    rec.event(self._log_time_ns(t), t, cy.n, "fault", ev.get("what", ""), ev)
+        pa_v, pb_v = self._pa.value, self._pb.value
+        ps, cell = self._ps, self._cell
+        stale = any([not c.fresh for c in self._clients])
+        cy.m = Measurement(
+            self._lvdt.value,
+            pa_v,
+            pb_v,
+            pa_v - pb_v,
+            ps.value if ps is not None else math.nan,
+            cell.value if cell is not None else math.nan,
+            self._valve.actual_ma,
+            tuple(n for n, c in self._sensor_items if not c.fresh) if stale else (),
+        )
+
+    def _update(self, cy: CycleState, overran: bool) -> Verdict:
+        """The controller's request and the supervisor's verdict on it (saturation, slew,
+        limits: its action applies in this very cycle)."""
+        t = cy.t
+        r = cy.r = self._ref_of(t)
+        cmd = cy.cmd = self._step_ctl(t, cy.m, r)
+        u_req = cy.u_req = float(cmd.current_ma)
+        limit = self.limit
+        cy.sat = u_req > limit or u_req < -limit
+        verdict = self._step_sup(cy.n, t, cy.m, r.x, u_req, self.drivers, overran, cy.stamp)
+        rec = self.recorder
+        if verdict.new and rec is not None:
+            for trip in verdict.new:
+                kind = "warning" if trip.action == "warn" else "trip"
+                rec.event(self._log_time_ns(t), t, cy.n, kind, trip.reason, trip.as_dict())
+        return verdict
+
+    def _write(self, cy: CycleState, verdict: Verdict) -> None:
+        """The setpoint out; during an operator stop, ramped down to zero, then HOLD."""
+        u, cw = verdict.current_ma, verdict.control_word
+        ramp_left = self._ramp_left
+        if ramp_left is not None:
+            ramp_left = self._ramp_left = ramp_left - 1
+            u = self._ramp_from * ramp_left / self.ramp_cycles if cw == _CW_ACTIVE else u
+            if ramp_left == 0:
+                u, cw = 0.0, _CW_HOLD if cw == _CW_ACTIVE else cw
+        self._send(u, cw, cy.stamp)
+        self._u_last = u
+
+    def _account(self, cy: CycleState, compute_ns: int, late_ns: int, slot: int) -> None:
+        """The cycle's figures into the statistics, its record and timing to the log."""
+        u_app = cy.u_app = self._valve.last_setpoint_ma  # encoded once, by the write
+        truth = self._truth
+        x_true = cy.x_true = truth() if truth is not None else ()
+        r_x = cy.r.x
+        c_us = compute_ns * 1e-3
+        self._figures.add(
+            cy.m.position_m - r_x,
+            x_true[0] - r_x if x_true else None,
+            u_app,
+            cy.sat,
+            c_us,
+            slot,
+            late_ns,
+        )
+        rec = self.recorder
+        if rec is not None:
+            t = cy.t
+            log_ns = self._log_time_ns(t)
+            rec.cycle(log_ns, self._cycle_values(cy))
+            rec.timing(log_ns, (t, cy.n, c_us, late_ns * 1e-3, self._overruns, self._skipped))
+
+    # -- the run -------------------------------------------------------------------------
+    def _cycles(self) -> str:
+        """Run the slots; the status they end with: completed, aborted or tripped."""
+        n_slots, dt, realtime = self.n_slots, self.period_s, self.realtime
+        wait, deadline_ns, perf_ns = self.pacer.wait, self.pacer.deadline_ns, time.perf_counter_ns
+        read, update, write, account = self._read, self._update, self._write, self._account
+        progress, stop_file, cy = self.progress, self.stop_file, self._cy
+        n = slot = 0
+        overran = False
+        try:
+            while slot < n_slots:
+                if self.stop_reason and self._ramp_left is None:
+                    if not n or not self.ramp_cycles:  # nothing to ramp down from
+                        return "aborted"
+                    self._ramp_left, self._ramp_from = self.ramp_cycles, self._u_last
+                woke, late_ns = wait(slot)
+                if woke != slot:
+                    self._skipped += min(woke, n_slots) - slot  # only slots of this run count
+                    slot = woke
+                    if slot >= n_slots:
+                        break
+                t0 = perf_ns()
+                cy.n = n
+                t = cy.t = slot * dt
+                cy.stamp = time.time() if realtime else t
+                read(cy, t0)
+                verdict = update(cy, overran)
+                write(cy, verdict)
+                t1 = perf_ns()
+                overran = realtime and t1 > deadline_ns(slot)
+                if overran:
+                    self._overruns += 1
+                account(cy, t1 - t0, late_ns, slot)
+                n += 1
+                slot += 1
+                if progress is not None and n % 250 == 0:
+                    progress(slot, n_slots)
+                if verdict.end_run:
+                    return "tripped"
+                if stop_file is not None and n % STOP_FILE_EVERY == 0 and not self.stop_reason:
+                    if stop_file.exists():
+                        self.stop_reason = f"operator stop (stop file {stop_file})"
+                if self._ramp_left == 0:
+                    return "aborted"
+            return "completed"
+        finally:
+            self._n, self._slot = n, slot
 
     def run(self) -> RunResult:
-        drv, ctl, ref_of, rec, pacer = (
-            self.drivers,
-            self.controller,
-            self.reference.sample,
-            self.recorder,
-            self.pacer,
-        )
-        lockstep = not pacer.realtime
-        target = self.target
-        truth = target.truth if target is not None else None
-        poll = target.poll if lockstep and target is not None else None
-        sensors = drv.sensors
-        lvdt, pa, pb = sensors["lvdt"], sensors["pressure_a"], sensors["pressure_b"]
-        ps, cell = sensors.get("pressure_supply"), sensors.get("load_cell")
-        valve = drv.valve
-        sensor_items = list(sensors.items())
-        sensor_clients = [c for _, c in sensor_items]
-        clients = [*sensor_clients, valve]
-        nan = float("nan")
-        limit, dt = self.limit, self.period_s
-        cw_active = int(CW_ACTIVE)
-        # per-cycle figures, buffered for at most BLOCK cycles, then folded into the statistics
-        # (nothing of a cycle is kept beyond its block: an endurance run stays flat in memory)
-        e_meas: list[float] = []
-        e_true: list[float] = []
-        u_applied: list[float] = []
-        saturated: list[bool] = []
-        compute_us: list[float] = []
-        late_us: list[float] = []  # realtime only, as are the cycle starts
-        starts_ns: list[int] = []  # slot x period + lateness, from the pacer's origin
-        track, track_true, timing = TrackingStats(), TrackingStats(), TimingStats()
-
-        def fold() -> None:
-            track.add(e_meas, u_applied, saturated)
-            if truth is not None:
-                track_true.add(e_true, u_applied, saturated)
-            timing.add(compute_us, late_us, starts_ns)
-            for buf in (e_meas, e_true, u_applied, saturated, compute_us, late_us, starts_ns):
-                buf.clear()
-
-        overruns = 0
-        skipped = 0  # realtime slots passed over after a stall
-        n = 0
-        slot = 0
-        status = "completed"
-        failure = ""
-        sup = self.supervisor
+        sup, ctl, rec = self.supervisor, self.controller, self.recorder
+        self._n = self._slot = self._overruns = self._skipped = 0
+        self._u_last, self._ramp_from = 0.0, 0.0
+        self._ramp_left = None
+        self._figures = CycleFigures(self._truth is not None, self.realtime, self.pacer.period_ns)
+        status, failure = "completed", ""
         sup.reset()
-        overran = False
-        u_last = 0.0
-        ramp_left: int | None = None
-        ramp_from = 0.0
-        target_events = getattr(target, "take_events", None) if target is not None else None
-        realtime = pacer.realtime
-        period_ns = getattr(pacer, "period_ns", 0)
-        n_slots = self.n_slots
-        progress = self.progress
-        stop_file = self.stop_file
-        step_ctl, step_sup, wait = ctl.step, sup.step, pacer.wait
-        begin_cycle, drain, end_cycle, write = drv.begin_cycle, drv.drain, drv.end_cycle, drv.write
-        perf_ns = time.perf_counter_ns
         ctl.reset()
         if rec is not None:
             rec.event(self._log_time_ns(0.0), 0.0, 0, "start", "run started")
@@ -252,129 +364,11 @@ class Runner:
         gc.disable()
         wall0 = time.perf_counter()
         try:
-            failed = self._preflight(poll)
+            failed = self._preflight(self._poll)
             if failed:
                 self.stop_reason = self.stop_reason or failed
-            pacer.start()
-            while slot < n_slots:
-                if self.stop_reason and ramp_left is None:
-                    if not n or not self.ramp_cycles:  # nothing to ramp down from
-                        status = "aborted"
-                        break
-                    ramp_left, ramp_from = self.ramp_cycles, u_last  # ramp to hold, then stop
-                woke, late_ns = wait(slot)
-                skipped += min(woke, n_slots) - slot  # only slots of this run count
-                slot = woke
-                if slot >= n_slots:
-                    break
-                t0 = perf_ns()
-                t = slot * dt
-                stamp = t if lockstep else time.time()
-                # read
-                begin_cycle(stamp)
-                if poll is not None:
-                    poll()
-                    drain()
-                else:
-                    drv.collect(t0 + round(READ_BUDGET * dt * 1e9))
-                end_cycle()
-                if target_events is not None:
-                    for ev in target_events():  # injected faults, logged beside the reaction
-                        if rec is not None:
-                            rec.event(self._log_time_ns(t), t, n, "fault", ev.get("what", ""), ev)
-                pa_v, pb_v = pa.value, pb.value
-                stale_flags = [not c.fresh for c in clients]
-                meas = Measurement(
-                    lvdt.value,
-                    pa_v,
-                    pb_v,
-                    pa_v - pb_v,
-                    ps.value if ps is not None else nan,
-                    cell.value if cell is not None else nan,
-                    valve.actual_ma,
-                    tuple(n for n, c in sensor_items if not c.fresh) if any(stale_flags) else (),
-                )
-                # update
-                r = ref_of(t)
-                cmd = step_ctl(t, meas, r)
-                u_req = float(cmd.current_ma)
-                sat = u_req > limit or u_req < -limit
-                # safety: saturation, slew, limits; the action applies in this very cycle
-                verdict = step_sup(n, t, meas, r.x, u_req, drv, overran, stamp)
-                u, cw = verdict.current_ma, verdict.control_word
-                if verdict.new and rec is not None:
-                    for trip in verdict.new:
-                        kind = "warning" if trip.action == "warn" else "trip"
-                        rec.event(self._log_time_ns(t), t, n, kind, trip.reason, trip.as_dict())
-                if ramp_left is not None:  # operator stop: ramp the current down, then HOLD
-                    ramp_left -= 1
-                    u = ramp_from * ramp_left / self.ramp_cycles if cw == cw_active else u
-                    if ramp_left == 0:
-                        u, cw = 0.0, int(CW_HOLD) if cw == cw_active else cw
-                # write
-                write(u, cw, stamp)
-                u_last = u
-                t1 = perf_ns()
-                overran = realtime and t1 > pacer.deadline_ns(slot)
-                if overran:
-                    overruns += 1
-                u_app = valve.last_setpoint_ma  # encoded once, by the write above
-                x_true = truth() if truth is not None else ()
-                e_meas.append(meas.position_m - r.x)
-                if x_true:
-                    e_true.append(x_true[0] - r.x)
-                u_applied.append(u_app)
-                saturated.append(sat)
-                c_us = (t1 - t0) * 1e-3
-                compute_us.append(c_us)
-                l_us = late_ns * 1e-3
-                if realtime:
-                    late_us.append(l_us)
-                    starts_ns.append(slot * period_ns + late_ns)
-                if rec is not None:
-                    log_ns = self._log_time_ns(t)
-                    rec.cycle(
-                        log_ns,
-                        (
-                            t,
-                            n,
-                            r.x,
-                            r.v,
-                            r.a,
-                            r.j,
-                            meas.position_m,
-                            pa_v,
-                            pb_v,
-                            meas.load_pressure_pa,
-                            meas.supply_pressure_pa,
-                            meas.force_n,
-                            meas.valve_current_ma,
-                            *stale_flags,
-                            *[c.status for c in sensor_clients],
-                            valve.status_word,
-                            u_req,
-                            u_app,
-                            sat,
-                            *map(float, cmd.internals),
-                            *x_true,
-                        ),
-                    )
-                    rec.timing(log_ns, (t, n, c_us, l_us, overruns, skipped))
-                n += 1
-                slot += 1
-                if len(compute_us) == BLOCK:
-                    fold()
-                if progress is not None and n % 250 == 0:
-                    progress(slot, n_slots)
-                if verdict.end_run:
-                    status = "tripped"
-                    break
-                if stop_file is not None and n % STOP_FILE_EVERY == 0 and not self.stop_reason:
-                    if stop_file.exists():
-                        self.stop_reason = f"operator stop (stop file {stop_file})"
-                if ramp_left == 0:
-                    status = "aborted"
-                    break
+            self.pacer.start()
+            status = self._cycles()
             if status == "completed" and sup.trips:  # a hold tier latched: the run went on
                 status = "tripped"
         except BaseException as exc:
@@ -383,42 +377,52 @@ class Runner:
         finally:
             if gc_was_enabled:
                 gc.enable()
-            t_end = min(slot, self.n_slots) * dt
-            stamp = t_end if lockstep else time.time()
-            try:  # whatever failed above, the valve is commanded off and the log is closed
-                drv.disable(stamp)
-                if poll is not None:
-                    poll()
-            except Exception as exc:  # noqa: BLE001 - a broken bus must not cost the log
-                failure = failure or f"{type(exc).__name__}: {exc}"
-            wall_s = time.perf_counter() - wall0
-            # a run that did not complete: every device quiet at its end (as the last read left
-            # them), so a dead link or rig, where all go quiet, is told from one failed device
-            silent = drv.quiet() if n and (status != "completed" or failure) else {}
-            if rec is not None:
-                if failure:
-                    message, data = "run ended: error", {"status": "error", "error": failure}
-                else:
-                    message, data = f"run ended: {self.stop_reason or status}", {"status": status}
-                data["cycles"] = n
-                if silent:
-                    data["silent"] = silent
-                rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data)
-                rec.flush()
-        fold()
-        metrics = track.result()
-        metrics_true = track_true.result() if truth is not None else None
+            t_end, silent = self._finish(status, failure, wall0)
+        return self._result(status, t_end, silent)
+
+    def _finish(self, status: str, failure: str, wall0: float) -> tuple[float, dict[str, int]]:
+        """Whatever ended the run: the valve commanded off and the log closed with a stop
+        event; returns the control time covered and the devices quiet at the end."""
+        drv, rec, n = self.drivers, self.recorder, self._n
+        t_end = min(self._slot, self.n_slots) * self.period_s
+        stamp = time.time() if self.realtime else t_end
+        try:  # whatever failed above, the valve is commanded off and the log is closed
+            drv.disable(stamp)
+            if self._poll is not None:
+                self._poll()
+        except Exception as exc:  # noqa: BLE001 - a broken bus must not cost the log
+            failure = failure or f"{type(exc).__name__}: {exc}"
+        self._wall_s = time.perf_counter() - wall0
+        # a run that did not complete: every device quiet at its end (as the last read left
+        # them), so a dead link or rig, where all go quiet, is told from one failed device
+        silent = drv.quiet() if n and (status != "completed" or failure) else {}
+        if rec is not None:
+            data: dict[str, Any]
+            if failure:
+                message, data = "run ended: error", {"status": "error", "error": failure}
+            else:
+                message, data = f"run ended: {self.stop_reason or status}", {"status": status}
+            data["cycles"] = n
+            if silent:
+                data["silent"] = silent
+            rec.event(self._log_time_ns(t_end), t_end, n, "stop", message, data)
+            rec.flush()
+        return t_end, silent
+
+    def _result(self, status: str, t_end: float, silent: dict[str, int]) -> RunResult:
+        figures = self._figures
+        figures.fold()
         return RunResult(
             status=status,
-            n_cycles=n,
+            n_cycles=self._n,
             n_slots=self.n_slots,
             duration_s=t_end,
-            wall_s=wall_s,
+            wall_s=self._wall_s,
             stop_reason=self.stop_reason,
-            metrics=metrics,
-            metrics_true=metrics_true,
-            timing=timing.result(overruns, skipped, realtime),
-            counters=drv.counters(),
-            trips=[t.as_dict() for t in sup.trips],
+            metrics=figures.track.result(),
+            metrics_true=figures.track_true.result() if self._truth is not None else None,
+            timing=figures.timing.result(self._overruns, self._skipped, self.realtime),
+            counters=self.drivers.counters(),
+            trips=[t.as_dict() for t in self.supervisor.trips],
             silent=silent,
         )

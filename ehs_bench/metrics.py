@@ -20,6 +20,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+Values = Sequence[float] | np.ndarray  # a block of per-cycle figures: a list or an array
+
 # cycles folded at a time: the runner's only per-cycle buffer; a fold (tens of us on an idle
 # machine) then fits in the slack of a 1 kHz cycle
 BLOCK = 256
@@ -55,7 +57,9 @@ class TrackingStats:
         self.max_abs_u = 0.0
         self.n_sat = 0
 
-    def add(self, error_m: Sequence[float], applied_ma: Sequence[float], saturated: Sequence):
+    def add(
+        self, error_m: Values, applied_ma: Values, saturated: Sequence[bool] | np.ndarray
+    ) -> None:
         """Fold one block of cycles (at most BLOCK of them, in cycle order)."""
         if not len(error_m):
             return
@@ -97,7 +101,7 @@ class Histogram:
         self.n = 0
         self.max = -math.inf
 
-    def add(self, values_us: Sequence[float]) -> None:
+    def add(self, values_us: Values) -> None:
         if not len(values_us):
             return
         v = np.asarray(values_us, dtype=float)
@@ -136,9 +140,9 @@ class TimingStats:
 
     def add(
         self,
-        compute_us: Sequence[float],
-        late_us: Sequence[float],
-        starts_ns: Sequence[int],
+        compute_us: Values,
+        late_us: Values,
+        starts_ns: Sequence[int] | np.ndarray,
     ) -> None:
         """One block: per cycle its compute time, lateness, and start (slot x period + late)
         in ns from the pacer's origin."""
@@ -167,6 +171,81 @@ class TimingStats:
                 self.longest_gap_ns * 1e-3 if self._last_start_ns is not None else float("nan")
             )
         return out
+
+
+class CycleFigures:
+    """The runner's per-cycle figures, buffered for at most BLOCK cycles, then folded into the
+    statistics (nothing of a cycle is kept beyond its block: an endurance run stays flat in
+    memory). Lateness and cycle starts are kept in realtime only."""
+
+    __slots__ = (
+        "with_truth",
+        "realtime",
+        "period_ns",
+        "track",
+        "track_true",
+        "timing",
+        "e_meas",
+        "e_true",
+        "u_applied",
+        "saturated",
+        "compute_us",
+        "late_us",
+        "starts_ns",
+    )
+
+    def __init__(self, with_truth: bool, realtime: bool, period_ns: int) -> None:
+        self.with_truth = with_truth
+        self.realtime = realtime
+        self.period_ns = period_ns
+        self.track, self.track_true, self.timing = TrackingStats(), TrackingStats(), TimingStats()
+        self.e_meas: list[float] = []
+        self.e_true: list[float] = []
+        self.u_applied: list[float] = []
+        self.saturated: list[bool] = []
+        self.compute_us: list[float] = []
+        self.late_us: list[float] = []
+        self.starts_ns: list[int] = []  # slot x period + lateness, from the pacer's origin
+
+    def add(
+        self,
+        error_m: float,
+        true_error_m: float | None,
+        applied_ma: float,
+        saturated: bool,
+        compute_us: float,
+        slot: int,
+        late_ns: int,
+    ) -> None:
+        """One cycle's figures (true_error_m: None without a simulated plant)."""
+        self.e_meas.append(error_m)
+        if true_error_m is not None:
+            self.e_true.append(true_error_m)
+        self.u_applied.append(applied_ma)
+        self.saturated.append(saturated)
+        self.compute_us.append(compute_us)
+        if self.realtime:
+            self.late_us.append(late_ns * 1e-3)
+            self.starts_ns.append(slot * self.period_ns + late_ns)
+        if len(self.compute_us) == BLOCK:
+            self.fold()
+
+    def fold(self) -> None:
+        """The buffered cycles into the statistics; the buffers emptied."""
+        self.track.add(self.e_meas, self.u_applied, self.saturated)
+        if self.with_truth:
+            self.track_true.add(self.e_true, self.u_applied, self.saturated)
+        self.timing.add(self.compute_us, self.late_us, self.starts_ns)
+        for buf in (
+            self.e_meas,
+            self.e_true,
+            self.u_applied,
+            self.saturated,
+            self.compute_us,
+            self.late_us,
+            self.starts_ns,
+        ):
+            buf.clear()
 
 
 def tracking_metrics(

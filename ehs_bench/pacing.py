@@ -9,6 +9,7 @@ class LockstepPacer:
     """Simulated time only: every slot runs, immediately, in order."""
 
     realtime = False
+    period_ns = 0  # no wall-clock slots
 
     def start(self) -> None:
         pass

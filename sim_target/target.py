@@ -60,6 +60,8 @@ class SimTarget:
     (ValveAmplifierTwin.check_master) within the consumer time.
     """
 
+    truth_keys = TRUTH_KEYS  # the names of truth()'s values, for the log's plant group
+
     def __init__(
         self,
         bus: can.BusABC,
