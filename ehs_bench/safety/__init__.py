@@ -1,6 +1,7 @@
 """Safety: the rig's limits (`config`), one rule object per limit (`rules`) and the supervisor
 that checks them every cycle between the controller and the valve (`supervisor`)."""
 
+from ehs_bench.safety.base import MODE_OF, CycleInput, Mode, Rule, SupervisedRig
 from ehs_bench.safety.config import (
     FIELD_SENSORS,
     RULE_SENSORS,
@@ -14,7 +15,7 @@ from ehs_bench.safety.config import (
     needed_sensors,
     rule_sensors,
 )
-from ehs_bench.safety.rules import MODE_OF, CycleInput, Mode, Rule, SupervisedRig, build_rules
+from ehs_bench.safety.rules import build_rules
 from ehs_bench.safety.supervisor import Supervisor, Trip, Verdict, trip_text
 
 __all__ = [

@@ -15,17 +15,11 @@ trips of one cycle are reported.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from enum import IntEnum
 from math import inf, isfinite, nan
-from typing import Any, Protocol
 
-from ehs_bench.controllers import Measurement
 from ehs_bench.estimators import TustinDifferentiator
+from ehs_bench.safety.base import CycleInput, Rule, SupervisedRig
 from ehs_bench.safety.config import (
-    RULE_SENSORS,
-    VENTED_ZERO,
     Action,
     CountLimit,
     Limit,
@@ -33,264 +27,29 @@ from ehs_bench.safety.config import (
     SafetyConfig,
     StrokeLimit,
 )
+from ehs_bench.safety.sensor_rules import Blind, BrokenWire, FrozenCounter, StaleSensor
 
-
-class Mode(IntEnum):
-    """The supervisor's latched state; its value is its rank (a stronger action wins)."""
-
-    ACTIVE = 0
-    HOLD = 1
-    STOPPED = 2
-
-
-# the one rank table: the mode each action tier leads to (a warning leaves the valve active)
-MODE_OF: dict[str, Mode] = {"warn": Mode.ACTIVE, "hold": Mode.HOLD, "stop": Mode.STOPPED}
-
-Fired = tuple[str, str, Action, dict[str, Any]]  # name, reason, action, values
-
-
-class Scale(Protocol):
-    @property
-    def max_count(self) -> int: ...
-    @property
-    def lo(self) -> float: ...
-
-
-class SensorView(Protocol):
-    """What the rules read of a sensor client (drivers.sensor.SensorClient)."""
-
-    @property
-    def fresh(self) -> bool: ...
-    @property
-    def counter(self) -> int: ...
-    @property
-    def stale_cycles(self) -> int: ...
-    @property
-    def faults(self) -> int: ...
-    @property
-    def raw(self) -> int: ...
-    @property
-    def status(self) -> int: ...
-    @property
-    def value(self) -> float: ...
-    @property
-    def scale(self) -> Scale: ...
-
-
-class ValveView(Protocol):
-    """What the rules read of the valve amplifier's client (drivers.valve)."""
-
-    @property
-    def fresh(self) -> bool: ...
-    @property
-    def faulted(self) -> bool: ...
-    @property
-    def status_word(self) -> int: ...
-    @property
-    def stale_cycles(self) -> int: ...
-    @property
-    def emcy_count(self) -> int: ...
-
-
-class SupervisedRig(Protocol):
-    """What the supervisor reads of the drivers (drivers.rig.RigDrivers)."""
-
-    @property
-    def sensors(self) -> Mapping[str, SensorView]: ...
-    @property
-    def valve(self) -> ValveView: ...
-    @property
-    def foreign_frames(self) -> int: ...
-    @property
-    def foreign_by_id(self) -> Mapping[int, int]: ...
-    def foreign_summary(self) -> str: ...
-    def nodes_missing(self, now: float, timeout_s: float) -> list[str]: ...
-    def silent(self) -> list[str]: ...
-
-
-@dataclass(slots=True)
-class CycleInput:
-    """One cycle's inputs to the rules (one object per supervisor, refilled every cycle), and
-    what the rules leave for the later ones: the invalid sensors, the velocity estimate."""
-
-    fire: Callable[[Fired], None]
-    meas: Measurement = field(
-        default_factory=lambda: Measurement(nan, nan, nan, nan, nan, nan, nan)
-    )
-    x: float = nan  # meas.position_m
-    ref_x: float = nan
-    u_req: float = 0.0
-    overran: bool = False  # the previous cycle missed its deadline
-    bus_now: float = 0.0  # the bus clock, for heartbeat ages
-    velocity: float = 0.0  # the differentiated LVDT (set by `Jump`)
-    # sensors whose reading cannot be trusted this cycle: (what is wrong, the action taken)
-    invalid: dict[str, tuple[str, Action]] = field(default_factory=dict)
-
-
-class Rule:
-    """A rule: `bind` to the rig (False: it does not apply), then `check` every cycle."""
-
-    __slots__ = ()
-
-    def bind(self, rig: SupervisedRig) -> bool:
-        return True
-
-    def check(self, cy: CycleInput) -> None:
-        raise NotImplementedError
-
-
-class _SensorRule(Rule):
-    """A rule on one needed sensor; it applies only if the rig has that sensor."""
-
-    __slots__ = ("sensor", "lim", "cycles", "c")
-
-    def __init__(self, sensor: str, lim: CountLimit) -> None:
-        self.sensor = sensor
-        self.lim = lim
-        self.cycles = lim.cycles
-        self.c: SensorView | None = None
-
-    def bind(self, rig: SupervisedRig) -> bool:
-        self.c = rig.sensors.get(self.sensor)
-        return self.c is not None
-
-
-class StaleSensor(_SensorRule):
-    """A needed sensor without a valid frame `stale.cycles` consecutive cycles."""
-
-    __slots__ = ("key", "n")
-
-    def __init__(self, sensor: str, lim: CountLimit) -> None:
-        super().__init__(sensor, lim)
-        self.key = f"stale:{sensor}"
-        self.n = 0
-
-    def check(self, cy: CycleInput) -> None:
-        c = self.c
-        assert c is not None  # bound
-        if c.fresh:
-            self.n = 0
-            return
-        n = self.n = self.n + 1
-        if n >= self.cycles:
-            lim = self.lim
-            cy.invalid[self.sensor] = (f"stale for {n} cycles", lim.action)
-            cy.fire(
-                (
-                    self.key,
-                    f"{self.sensor}: no valid frame for {c.stale_cycles} cycles "
-                    f"(limit {lim.cycles})",
-                    lim.action,
-                    {"stale_cycles": c.stale_cycles, "faults": c.faults},
-                )
-            )
-
-
-class FrozenCounter(_SensorRule):
-    """A needed sensor's rolling counter unchanged `frozen.cycles` consecutive fresh cycles."""
-
-    __slots__ = ("key", "last", "same")
-
-    def __init__(self, sensor: str, lim: CountLimit) -> None:
-        super().__init__(sensor, lim)
-        self.key = f"frozen:{sensor}"
-        self.last = -1  # the last rolling counter (-1: none yet)
-        self.same = 0  # cycles it has been unchanged
-
-    def check(self, cy: CycleInput) -> None:
-        c = self.c
-        assert c is not None  # bound
-        counter = c.counter
-        if not c.fresh or counter != self.last:
-            self.last = counter
-            self.same = 0
-            return
-        same = self.same = self.same + 1
-        if same >= self.cycles:
-            action = self.lim.action
-            cy.invalid[self.sensor] = (f"frozen for {same} cycles", action)
-            cy.fire(
-                (
-                    self.key,
-                    f"{self.sensor}: rolling counter frozen at {counter} for {same} cycles",
-                    action,
-                    {"counter": counter},
-                )
-            )
-
-
-class BrokenWire(_SensorRule):
-    """A needed sensor at its ADC rail, flagged out of range, `broken_wire.cycles` fresh
-    cycles; a chamber transducer's count 0 is one only with a live zero (range_min < 0 Pa)."""
-
-    __slots__ = ("key", "vented", "n")
-
-    def __init__(self, sensor: str, lim: CountLimit) -> None:
-        super().__init__(sensor, lim)
-        self.key = f"broken_wire:{sensor}"
-        self.vented = sensor in VENTED_ZERO
-        self.n = 0
-
-    def check(self, cy: CycleInput) -> None:
-        c = self.c
-        assert c is not None  # bound
-        if not c.fresh:
-            self.n = 0
-            return
-        raw = c.raw
-        if c.status & 0x03 and (
-            raw == c.scale.max_count or (raw == 0 and not (self.vented and c.scale.lo >= 0))
-        ):
-            n = self.n = self.n + 1
-            if n >= self.cycles:
-                action = self.lim.action
-                cy.invalid.setdefault(self.sensor, (f"at its ADC rail (raw {raw})", action))
-                cy.fire(
-                    (
-                        self.key,
-                        f"{self.sensor}: reads its ADC rail (raw {raw}, "
-                        f"status 0x{c.status:02X}): broken wire or sensor out of range",
-                        action,
-                        {"raw": raw, "status": c.status},
-                    )
-                )
-        else:
-            self.n = 0
-
-
-class Blind(Rule):
-    """The limits whose input sensor is invalid this cycle (stale, frozen or at its rail, as
-    those rules count it) cannot be checked on the held value: each fires its own action,
-    unless the invalid input's own rule already took one at least as strong (then nothing
-    passes unchecked: the valve is already as safe as the limit would make it)."""
-
-    __slots__ = ("limits",)
-
-    def __init__(self, cfg: SafetyConfig) -> None:
-        # (trip name, its mode, action, sensors, config key) of each configured limit
-        self.limits = tuple(
-            (name, MODE_OF[lim.action], lim.action, sensors, key)
-            for key, name, sensors in RULE_SENSORS
-            if (lim := getattr(cfg, key)) is not None
-        )
-
-    def check(self, cy: CycleInput) -> None:
-        invalid = cy.invalid
-        if not invalid:
-            return
-        for name, mode, action, inputs, key in self.limits:
-            for sensor in inputs:
-                bad = invalid.get(sensor)
-                if bad is not None and mode > MODE_OF[bad[1]]:
-                    cy.fire(
-                        (
-                            name,
-                            f"{key}: cannot be checked: its input {sensor} is {bad[0]}",
-                            action,
-                            {"input": sensor, "invalid": bad[0]},
-                        )
-                    )
-                    break
+__all__ = [
+    "Blind",
+    "BrokenWire",
+    "ControllerOutput",
+    "Force",
+    "ForeignMaster",
+    "FrozenCounter",
+    "Heartbeat",
+    "Jump",
+    "LoadPressure",
+    "Overruns",
+    "Pressure",
+    "StaleSensor",
+    "StaleValve",
+    "Stroke",
+    "Supply",
+    "TrackingError",
+    "ValveFault",
+    "Velocity",
+    "build_rules",
+]
 
 
 class _ValveRule(Rule):

@@ -20,16 +20,9 @@ from typing import Any
 
 from drivers.protocol import CW_ACTIVE, CW_DISABLED, CW_HOLD
 from ehs_bench.controllers import Measurement
+from ehs_bench.safety.base import MODE_OF, CycleInput, Fired, Mode, Rule, SupervisedRig
 from ehs_bench.safety.config import SafetyConfig, rule_sensors
-from ehs_bench.safety.rules import (
-    MODE_OF,
-    CycleInput,
-    Fired,
-    Mode,
-    Rule,
-    SupervisedRig,
-    build_rules,
-)
+from ehs_bench.safety.rules import build_rules
 
 _CW_ACTIVE, _CW_HOLD, _CW_DISABLED = int(CW_ACTIVE), int(CW_HOLD), int(CW_DISABLED)
 
