@@ -258,7 +258,7 @@ class UpperLimit(Rule):
     """A finite `value` above `lim.max` for `lim.cycles` consecutive finite samples; a
     subclass says which value, and how the reason names it."""
 
-    __slots__ = ("lim", "max", "n")
+    __slots__ = ("lim", "max", "cycles", "n")
     name = ""
     what = ""
     unit = ""
@@ -266,66 +266,79 @@ class UpperLimit(Rule):
     def __init__(self, lim: Limit) -> None:
         self.lim = lim
         self.max = lim.max
+        self.cycles = lim.cycles
         self.n = 0
 
-    def value(self, cy: CycleInput) -> float:
-        raise NotImplementedError
-
-    def check(self, cy: CycleInput) -> None:
-        value = self.value(cy)
-        if isfinite(value):
-            n = self.n = self.n + 1 if value > self.max else 0
-            lim = self.lim
-            if n >= lim.cycles:
-                unit = self.unit
-                cy.fire(
-                    (
-                        self.name,
-                        f"{self.what} {value:.4g} {unit} above {lim.max:.4g} {unit}",
-                        lim.action,
-                        {"value": value},
-                    )
-                )
+    def fire(self, value: float, cy: CycleInput) -> None:
+        lim, unit = self.lim, self.unit
+        cy.fire(
+            (
+                self.name,
+                f"{self.what} {value:.4g} {unit} above {lim.max:.4g} {unit}",
+                lim.action,
+                {"value": value},
+            )
+        )
 
 
 class Pressure(UpperLimit):
     __slots__ = ()
     name, what, unit = "pressure", "chamber pressure", "Pa"
 
-    def value(self, cy: CycleInput) -> float:
-        return max(cy.meas.pressure_a_pa, cy.meas.pressure_b_pa)
+    def check(self, cy: CycleInput) -> None:
+        value = max(cy.meas.pressure_a_pa, cy.meas.pressure_b_pa)
+        if isfinite(value):  # the count inline: the hot path
+            n = self.n = self.n + 1 if value > self.max else 0
+            if n >= self.cycles:
+                self.fire(value, cy)
 
 
 class LoadPressure(UpperLimit):
     __slots__ = ()
     name, what, unit = "load_pressure", "|load pressure|", "Pa"
 
-    def value(self, cy: CycleInput) -> float:
-        return abs(cy.meas.load_pressure_pa)
+    def check(self, cy: CycleInput) -> None:
+        value = abs(cy.meas.load_pressure_pa)
+        if isfinite(value):  # the count inline: the hot path
+            n = self.n = self.n + 1 if value > self.max else 0
+            if n >= self.cycles:
+                self.fire(value, cy)
 
 
 class Force(UpperLimit):
     __slots__ = ()
     name, what, unit = "force", "|rod force|", "N"
 
-    def value(self, cy: CycleInput) -> float:
-        return abs(cy.meas.force_n)
+    def check(self, cy: CycleInput) -> None:
+        value = abs(cy.meas.force_n)
+        if isfinite(value):  # the count inline: the hot path
+            n = self.n = self.n + 1 if value > self.max else 0
+            if n >= self.cycles:
+                self.fire(value, cy)
 
 
 class Velocity(UpperLimit):
     __slots__ = ()
     name, what, unit = "velocity", "|velocity|", "m/s"
 
-    def value(self, cy: CycleInput) -> float:
-        return abs(cy.velocity)
+    def check(self, cy: CycleInput) -> None:
+        value = abs(cy.velocity)
+        if isfinite(value):  # the count inline: the hot path
+            n = self.n = self.n + 1 if value > self.max else 0
+            if n >= self.cycles:
+                self.fire(value, cy)
 
 
 class TrackingError(UpperLimit):
     __slots__ = ()
     name, what, unit = "tracking_error", "|tracking error|", "m"
 
-    def value(self, cy: CycleInput) -> float:
-        return abs(cy.x - cy.ref_x)
+    def check(self, cy: CycleInput) -> None:
+        value = abs(cy.x - cy.ref_x)
+        if isfinite(value):  # the count inline: the hot path
+            n = self.n = self.n + 1 if value > self.max else 0
+            if n >= self.cycles:
+                self.fire(value, cy)
 
 
 class Supply(Rule):
