@@ -32,9 +32,10 @@ from drivers.rig import RigDrivers  # noqa: E402
 from ehs_bench.bench import execute, open_bus, plan_run  # noqa: E402
 from ehs_bench.config import load_experiment, load_rig  # noqa: E402
 from ehs_bench.controllers import ControlContext  # noqa: E402
+from ehs_bench.logwriter import writer_main  # noqa: E402
 from ehs_bench.loop import Runner, cycle_layout  # noqa: E402
 from ehs_bench.pacing import LockstepPacer  # noqa: E402
-from ehs_bench.recorder import _writer_main, frame_record  # noqa: E402
+from ehs_bench.recorder import frame_record  # noqa: E402
 from ehs_bench.references import build_reference  # noqa: E402
 from sim_target.target import TRUTH_KEYS, SimTarget  # noqa: E402
 
@@ -44,7 +45,8 @@ EXP = ROOT / "configs" / "experiments" / "quickstart.yaml"
 class _Capture:
     """Stands in for the Recorder: keeps the tuples, for feeding the writer alone."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout=None) -> None:
+        self.layout = layout  # the Runner checks it against its own
         self.frames: list = []
         self.cycles: list = []
         self.timings: list = []
@@ -156,9 +158,13 @@ def loop_parts(plan) -> tuple[float, dict[str, float]]:
     return wall, out
 
 
-def writer_only(plan, capture: _Capture, path: Path) -> float:
+def _layout(plan):
     ctl = plan.controller_cls(plan.gains, ControlContext(plan.period_s, 20.0))
-    layout = cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
+    return cycle_layout(list(plan.rig.config.devices.sensors.present()), ctl, TRUTH_KEYS)
+
+
+def writer_only(plan, capture: _Capture, path: Path) -> float:
+    layout = _layout(plan)
     per = len(capture.frames) // max(1, len(capture.cycles))
     batches = [
         (
@@ -187,7 +193,7 @@ def writer_only(plan, capture: _Capture, path: Path) -> float:
     conn = Conn()
     path.unlink(missing_ok=True)
     t = time.perf_counter()
-    _writer_main(str(path), layout, {}, "zstd", 1 << 20, conn, conn)
+    writer_main(str(path), layout, {}, "zstd", 1 << 20, conn, conn)
     return time.perf_counter() - t
 
 
@@ -213,7 +219,7 @@ def main() -> None:
             keep("full", result.wall_s)
             keep("no-log", loop_only(plan, "ehs_loopback"))
             keep("virtual", loop_only(plan, "virtual"))
-            cap = _Capture()
+            cap = _Capture(_layout(plan))
             keep("no-log+tap", loop_only(plan, "ehs_loopback", cap))
             keep("writer", writer_only(plan, cap, Path(tmp) / "w.mcap"))
     print(f"quickstart: {exp.n_cycles} cycles, {sim_s:g} s simulated; best of {args.repeat}")
