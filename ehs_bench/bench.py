@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import can
-from pydantic import ValidationError
 
 from drivers.rig import RigDrivers
+from drivers.schema import Strict
 from ehs_bench import __version__, rt
-from ehs_bench.config import ExperimentConfig, Rig
+from ehs_bench.config import ExperimentConfig, Rig, cycle_count
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
-from ehs_bench.core.loading import ConfigError, describe, validate
+from ehs_bench.core.loading import ConfigError
+from ehs_bench.gains import merge_gains
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, RecorderError
@@ -68,15 +69,15 @@ class Plan:
 
 
 def whole_cycles(duration_s: float, rate_hz: float, where: str) -> int:
-    """The cycles in `duration_s` at `rate_hz`; ConfigError naming `where` unless a positive
-    whole number (a run is whole periods)."""
-    n = duration_s * rate_hz
-    if abs(n - round(n)) > 1e-6 or round(n) < 1:
+    """The cycles in `duration_s` at `rate_hz` (`config.cycle_count`); ConfigError naming
+    `where` unless a positive whole number (a run is whole periods)."""
+    n = cycle_count(duration_s, rate_hz)
+    if n is None:
         raise ConfigError(
-            f"{where}: {duration_s:g} s is {n:g} cycles at {rate_hz:g} Hz; "
+            f"{where}: {duration_s:g} s is {duration_s * rate_hz:g} cycles at {rate_hz:g} Hz; "
             "expected a whole number of cycles, at least one"
         )
-    return round(n)
+    return n
 
 
 def check_length(
@@ -102,6 +103,30 @@ def check_length(
     return n
 
 
+def _controller(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    controller: str | None,
+    gain_overrides: dict[str, Any] | None,
+) -> tuple[type[Controller], Strict, ExperimentConfig]:
+    """The controller class, its validated gains (`gains.merge_gains`), and the experiment as
+    the run's record carries it: with overrides, the gains it ran with."""
+    ctl_name = controller or experiment.controller.name
+    try:
+        cls = lookup(ctl_name)
+    except KeyError as exc:
+        where = "--controller" if controller else f"{experiment_path}: controller.name"
+        raise ConfigError(f"{where}: {exc.args[0]}") from None
+    # gains written for another controller do not carry over to a --controller override
+    raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
+    gains, merged = merge_gains(cls, raw_gains, gain_overrides or {}, where=str(experiment_path))
+    if gain_overrides:
+        # the run's record (log metadata, summary) carries the gains it ran with
+        choice = experiment.controller.model_copy(update={"name": ctl_name, "gains": merged})
+        experiment = experiment.model_copy(update={"controller": choice})
+    return cls, gains, experiment
+
+
 def plan_run(
     experiment: ExperimentConfig,
     experiment_path: Path,
@@ -121,32 +146,10 @@ def plan_run(
     `gain_overrides` (the CLI's `--set`) replace the experiment's gains for this run; an
     override that does not validate is named as `--set KEY`. `rate_where` names where the rate
     came from in messages (default: --rate with `rate_flag`, else the file's rate_hz)."""
-    ctl_name = controller or experiment.controller.name
-    try:
-        cls = lookup(ctl_name)
-    except KeyError as exc:
-        where = "--controller" if controller else f"{experiment_path}: controller.name"
-        raise ConfigError(f"{where}: {exc.args[0]}") from None
-    # gains written for another controller do not carry over to a --controller override
-    raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
-    if gain_overrides:
-        merged = dict(raw_gains) | gain_overrides
-        try:
-            gains = cls.Gains.model_validate(merged)
-        except ValidationError as exc:
-            loc = exc.errors()[0]["loc"]
-            text = describe(exc, model=cls.Gains, data=merged)
-            if loc and loc[0] in gain_overrides:
-                raise ConfigError(f"--set {text} ({ctl_name} gains)") from None
-            raise ConfigError(f"{experiment_path}: controller.gains.{text}") from None
-        # the run's record (log metadata, summary) carries the gains it ran with
-        choice = experiment.controller.model_copy(update={"name": ctl_name, "gains": merged})
-        experiment = experiment.model_copy(update={"controller": choice})
-    else:
-        gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
+    cls, gains, experiment = _controller(experiment, experiment_path, controller, gain_overrides)
     if cls.needs_model and rig.model is None:
         raise ConfigError(
-            f"{rig.path}: model: {ctl_name} is model-based and the rig gives no nominal model "
+            f"{rig.path}: model: {cls.name} is model-based and the rig gives no nominal model "
             "(a `model` block, or a `simulation` block whose plant serves as one)"
         )
     mode = experiment.mode
@@ -158,27 +161,7 @@ def plan_run(
             f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
     where = rate_where or ("--rate" if rate_flag else f"{experiment_path}: rate_hz")
-    if experiment.rate_hz > rig.config.max_rate_hz:
-        raise ConfigError(
-            f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
-            f"{rig.config.max_rate_hz} ({rig.path})"
-        )
-    devices = rig.config.devices
-    consumer_ms = devices.valve.heartbeat_consumer_ms
-    gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
-    if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
-        raise ConfigError(
-            f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
-            f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
-            f"not less than the valve's consumer time ({rig.path}: "
-            f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
-        )
-    warnings = []
-    problem = rate_problem(experiment.reference, experiment.rate_hz)
-    if problem is not None:
-        if problem[0] == "refuse":
-            raise ConfigError(f"{where}: {problem[1]}")
-        warnings.append(f"{where}: {problem[1]}")
+    warnings = _rate_warnings(experiment, rig, mode, where)
     faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
@@ -204,6 +187,34 @@ def plan_run(
             "see `ehs-bench check`, or run with --force-gains"
         )
     return plan
+
+
+def _rate_warnings(experiment: ExperimentConfig, rig: Rig, mode: str, where: str) -> list[str]:
+    """The control rate against the rig (max_rate_hz; in realtime, the valve's heartbeat
+    consumer time) and the reference (`references.rate_problem`): ConfigError naming `where`
+    for a rate that cannot run, the warnings for one that may spoil the run."""
+    if experiment.rate_hz > rig.config.max_rate_hz:
+        raise ConfigError(
+            f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
+            f"{rig.config.max_rate_hz} ({rig.path})"
+        )
+    devices = rig.config.devices
+    consumer_ms = devices.valve.heartbeat_consumer_ms
+    gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
+    if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
+        raise ConfigError(
+            f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
+            f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
+            f"not less than the valve's consumer time ({rig.path}: "
+            f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
+        )
+    warnings = []
+    problem = rate_problem(experiment.reference, experiment.rate_hz)
+    if problem is not None:
+        if problem[0] == "refuse":
+            raise ConfigError(f"{where}: {problem[1]}")
+        warnings.append(f"{where}: {problem[1]}")
+    return warnings
 
 
 def _faults(

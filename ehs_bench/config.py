@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -231,6 +230,19 @@ def load_rig(path: Path | str) -> Rig:
 
 
 # -- the experiment ------------------------------------------------------------------------
+CYCLE_TOLERANCE = 1e-6  # how far from a whole number of cycles a run's length may be
+
+
+def cycle_count(duration_s: float, rate_hz: float) -> int | None:
+    """The cycles in `duration_s` at `rate_hz` if a whole number (within CYCLE_TOLERANCE), at
+    least one; else None. The one rule a run's length obeys (a run is whole periods): the
+    experiment file, `run`/`check`/`sweep`'s flags (`bench.whole_cycles`) and `reproduce`'s
+    rates are checked with it, each naming its own source in the message."""
+    n = duration_s * rate_hz
+    whole = round(n)
+    return whole if abs(n - whole) <= CYCLE_TOLERANCE and whole >= 1 else None
+
+
 class ControllerChoice(Strict):
     """Which controller runs, and its gains (see `ehs-bench controllers`)."""
 
@@ -282,8 +294,8 @@ class ExperimentConfig(Strict):
 
     @model_validator(mode="after")
     def _whole_cycles(self) -> ExperimentConfig:
-        n = self.duration_s * self.rate_hz
-        if not math.isclose(n, round(n), rel_tol=0, abs_tol=1e-6) or round(n) < 1:
+        if cycle_count(self.duration_s, self.rate_hz) is None:
+            n = self.duration_s * self.rate_hz
             raise ValueError(
                 f"duration_s: {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {n:g} "
                 "cycles; expected a whole number of cycles, at least one"

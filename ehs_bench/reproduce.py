@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ehs_bench.bench import execute, finite, plan_run
-from ehs_bench.config import load_experiment, load_rig
+from ehs_bench.config import cycle_count, load_experiment, load_rig
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import RunLog, read_log
 
@@ -236,8 +236,7 @@ def run_case(
     exp, rig_path = load_experiment(path)
     if duration_s is not None:  # a shorter run (tests)
         exp = exp.model_copy(update={"duration_s": duration_s})
-    n = exp.duration_s * rate_hz
-    if abs(n - round(n)) > 1e-6:
+    if cycle_count(exp.duration_s, rate_hz) is None:
         raise ConfigError(f"--rate: {rate_hz:g} Hz gives no whole number of cycles in {path}")
     exp = exp.model_copy(update={"rate_hz": float(rate_hz), "mode": "lockstep"})
     # a labelled variant: the printed gains with its overrides

@@ -31,10 +31,12 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from drivers.schema import Strict
 from ehs_bench.bench import Plan, execute, plan_run, summary
 from ehs_bench.config import ExperimentConfig, Rig, RigConfig, _check_simulation
 from ehs_bench.controllers import Controller, Measurement, lookup
-from ehs_bench.core.loading import ConfigError, describe, validate
+from ehs_bench.core.loading import ConfigError, validate
+from ehs_bench.gains import merge_gains
 from ehs_bench.logread import LogError, RunLog, read_log
 from ehs_bench.references import RefSample
 
@@ -88,8 +90,8 @@ def experiment_from_log(
 
 def _gains(
     log: RunLog, controller: str | None, overrides: Mapping[str, Any] | None
-) -> tuple[type[Controller], Any, Any, str, dict[str, Any]]:
-    """(class, gains, logged gains or None, logged name, merged raw gains) for the rerun."""
+) -> tuple[type[Controller], Strict, Strict | None, str]:
+    """(class, gains, logged gains or None, logged name) for the rerun (`gains.merge_gains`)."""
     exp = _config_json(log, "experiment")
     choice = exp.get("controller") or {}
     logged_name = choice.get("name", "pi_ff")
@@ -113,16 +115,8 @@ def _gains(
             pass
     # as `run --controller`: gains written for another controller do not carry over
     base = dict(logged_raw) if name == logged_name else {}
-    merged = base | dict(overrides or {})
-    try:
-        gains = cls.Gains.model_validate(merged)
-    except ValidationError as exc:
-        first = exc.errors()[0]["loc"]
-        text = describe(exc, model=cls.Gains, data=merged)
-        if first and first[0] in (overrides or {}):
-            raise ConfigError(f"--set {text} ({cls.name} gains)") from None
-        raise ConfigError(f"{log.path}: config.experiment: controller.gains.{text}") from None
-    return cls, gains, logged, logged_name, merged
+    gains, _ = merge_gains(cls, base, overrides or {}, where=f"{log.path}: config.experiment")
+    return cls, gains, logged, logged_name
 
 
 def controller_from_log(
@@ -130,11 +124,11 @@ def controller_from_log(
 ) -> Controller:
     """The controller a run of this log would build (`bench.Plan.context()`: period 1/rate_hz,
     the valve's current limit, the rig's nominal model), with `controller`/`overrides`."""
-    cls, gains, _, _, _ = _gains(log, controller, overrides)
+    cls, gains, _, _ = _gains(log, controller, overrides)
     return _build(log, cls, gains)[0]
 
 
-def _build(log: RunLog, cls: type[Controller], gains: Any) -> tuple[Controller, Rig]:
+def _build(log: RunLog, cls: type[Controller], gains: Strict) -> tuple[Controller, Rig]:
     rig = rig_from_log(log)
     exp, exp_path = experiment_from_log(log)
     if cls.needs_model and rig.model is None:
@@ -333,7 +327,7 @@ def rerun(
     key) for a bad name or gain; LogError for a log that lacks what a rerun needs.
     """
     log = log_path if isinstance(log_path, RunLog) else read_log(log_path)
-    cls, gains, logged_gains, logged_name, _ = _gains(log, controller, overrides)
+    cls, gains, logged_gains, logged_name = _gains(log, controller, overrides)
     ctl, rig = _build(log, cls, gains)
     same = cls.name == logged_name and logged_gains is not None and gains == logged_gains
     sensors = list(rig.config.devices.sensors.present())
@@ -527,7 +521,7 @@ def rerun_closed_loop(
             f"{log.path}: config.rig: the closed-loop rerun needs a simulated rig; "
             f"{rig.config.name} has no `simulation` block (use the offline rerun)"
         )
-    cls, gains, logged_gains, logged_name, _ = _gains(log, controller, overrides)
+    cls, gains, logged_gains, logged_name = _gains(log, controller, overrides)
     same = cls.name == logged_name and logged_gains is not None and gains == logged_gains
     logged_exp = _config_json(log, "experiment")
     stem = Path(log.metadata["config"].get("experiment_path") or "run").stem

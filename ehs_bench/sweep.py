@@ -33,12 +33,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from ehs_bench.bench import Plan, check_length, execute, finite, plan_run, summary
 from ehs_bench.config import ExperimentConfig, Rig
-from ehs_bench.core.loading import ConfigError, describe
+from ehs_bench.core.loading import ConfigError
 from ehs_bench.core.values import read_values, split_assignment, value_text
+from ehs_bench.gains import merge_gains
 from ehs_bench.metrics import tracking_metrics
 
 __all__ = [
@@ -230,12 +230,7 @@ def plan_sweep(
         if key in SPECIAL:
             continue  # checked above
         for v in values:  # each value on its own: the message names the key
-            merged = raw_gains | {key: v}
-            try:
-                cls.Gains.model_validate(merged)
-            except ValidationError as exc:
-                text = describe(exc, model=cls.Gains, data=merged)
-                raise ConfigError(f"--grid {text} ({ctl} gains)") from None
+            merge_gains(cls, raw_gains, {key: v}, flag="--grid")
     where_duration = "--duration" if duration_s is not None else f"{experiment_path}: duration_s"
     for rate in grid.get("rate_hz", (experiment.rate_hz,)):
         if "rate_hz" in grid:
@@ -256,12 +251,7 @@ def plan_sweep(
         label = _label(values)
         rate_where = f"--grid rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
         if gains:  # the combination, in case the Gains check keys against each other
-            merged = raw_gains | gains
-            try:
-                cls.Gains.model_validate(merged)
-            except ValidationError as exc:
-                text = describe(exc, model=cls.Gains, data=merged)
-                raise ConfigError(f"--grid {label}: {text} ({ctl} gains)") from None
+            merge_gains(cls, raw_gains, gains, flag=f"--grid {label}:")
         try:
             plan = plan_run(
                 exp,
