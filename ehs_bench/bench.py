@@ -55,7 +55,8 @@ class Plan:
 
     def checks(self) -> list[Check]:
         """The dissertation's gain conditions for this controller, gains and start."""
-        x1_0 = self.rig.simulation.initial_position_m if self.rig.simulated else 0.0
+        sim = self.rig.simulation
+        x1_0 = sim.initial_position_m if sim is not None else 0.0
         xd_0 = build_reference(self.experiment.reference).sample(0.0).x
         return self.controller_cls.checks(self.gains, self.context(), x1_0, xd_0)
 
@@ -224,7 +225,8 @@ def _faults(
     messages); only a simulated rig takes any."""
     if not experiment.faults and not inject:
         return (), ()
-    if not rig.simulated:
+    sim = rig.simulation
+    if sim is None:
         where = "--inject" if inject else f"{path}: faults"
         raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
     specs = list(experiment.faults)
@@ -236,7 +238,7 @@ def _faults(
             raise ConfigError(str(exc)) from None
         labels.append(f"--inject {text}")
     try:
-        check_faults(specs, rig.config.devices, rig.simulation.true_params(), labels)
+        check_faults(specs, rig.config.devices, sim.true_params(), labels)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return tuple(specs), tuple(labels)
@@ -351,7 +353,7 @@ def execute(
     target = None
     truth_keys = None
     try:
-        if rig.simulated:
+        if rig.simulation is not None:
             target_bus = open_bus(rig, plan.mode)
             target = SimTarget(
                 target_bus,

@@ -138,7 +138,7 @@ def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimi
     try:
         plant.params()
     except ValueError as exc:
-        raise ConfigError(f"{path}: simulation.plant: {one_line(exc)}") from None
+        raise ConfigError(f"{path}: simulation.plant: {one_line(str(exc))}") from None
     if not plant.stroke_min_m <= sim.initial_position_m <= plant.stroke_max_m:
         raise ConfigError(
             f"{path}: simulation.initial_position_m: {sim.initial_position_m} is outside the "
@@ -172,7 +172,7 @@ def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimi
     try:
         build_load(sim.load)
     except ValueError as exc:
-        raise ConfigError(f"{path}: simulation.load: {one_line(exc)}") from None
+        raise ConfigError(f"{path}: simulation.load: {one_line(str(exc))}") from None
 
 
 def _overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:

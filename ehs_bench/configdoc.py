@@ -13,7 +13,11 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
+from ehs_bench.config import ExperimentConfig, RigConfig
+from ehs_bench.controllers import REGISTRY
 from ehs_bench.core.loading import models_in
+from sim_target.config import SimulationConfig
+from sim_target.faults import FAULT_MODELS
 
 
 def _type_name(annotation: Any) -> str:
@@ -69,7 +73,7 @@ def model_tables(model: type[BaseModel], prefix: str) -> list[str]:
         done.add(sub)
         keys = [q for q, m in nested if m is sub]
         kind = sub.model_fields.get("kind")
-        if sum(q == p for q, _ in nested) > 1:  # alternatives selected by `kind`
+        if kind is not None and sum(q == p for q, _ in nested) > 1:  # alternatives by `kind`
             label = f"{p}` with `kind: {typing.get_args(kind.annotation)[0]}"
         else:
             label = "`, `".join(keys)  # one shape shared by several keys
@@ -78,10 +82,6 @@ def model_tables(model: type[BaseModel], prefix: str) -> list[str]:
 
 
 def reference() -> str:
-    from ehs_bench.config import ExperimentConfig, RigConfig
-    from ehs_bench.controllers import REGISTRY
-    from sim_target.config import SimulationConfig
-
     parts = ["### Experiment file (`configs/experiments/*.yaml`)", ""]
     parts += model_tables(ExperimentConfig, "")
     parts += ["### Controller gains (`controller.gains`)", ""]
@@ -91,8 +91,6 @@ def reference() -> str:
     parts += model_tables(RigConfig, "")
     parts += ["### Simulated rig (`simulation` in a rig file)", ""]
     parts += model_tables(SimulationConfig, "simulation")
-    from sim_target.faults import FAULT_MODELS
-
     parts += ["### Fault injection (`faults` in an experiment file, or `--inject`)", ""]
     for model in FAULT_MODELS:
         kind = typing.get_args(model.model_fields["kind"].annotation)[0]

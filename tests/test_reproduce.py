@@ -137,3 +137,21 @@ def test_figures_give_each_estimating_run_its_own_panel(tmp_path):
     assert pngs["C5-2-1000Hz.png"].shape[0] == round(110 * 2.4 * 4)
     # C5-5: the three + one d2_hat panel for each of its six observer runs
     assert pngs["C5-5-1000Hz.png"].shape[0] == round(110 * (2.4 * 5 + 1.6 * 4))
+
+
+def test_claims_by_rate_table_and_json():
+    from ehs_bench.reproduce import Claim, ClaimsByRate
+
+    by_rate = ClaimsByRate()
+    by_rate.add(1000.0, [Claim("C5-1", "a", True, ""), Claim("C5-2", "b", None, "")])
+    by_rate.add(5000.0, [Claim("C5-1", "a", False, "")])
+    assert by_rate.as_list() == [
+        {"case": "C5-1", "claim": "a", "holds": {"1000": True, "5000": False}},
+        {"case": "C5-2", "claim": "b", "holds": {"1000": None}},
+    ]
+    assert by_rate.text([1000.0, 5000.0]).splitlines() == [
+        "claims by control rate:",
+        "     1000    5000  Hz",
+        "    holds      no  C5-1: a",
+        "        ?       ?  C5-2: b",
+    ]

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from ehs_bench import cli
-from ehs_bench.logread import read_log
 from ehs_bench.core.values import read_assignments, value_text
+from ehs_bench.logread import read_log
 from ehs_bench.sweep import parse_grid
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -401,3 +401,23 @@ def test_a_swept_rate_replaces_the_files_rate(tmp_path: Path) -> None:
     )
     got = sorted((p["values"]["rate_hz"], p["summary"]["n_cycles"]) for p in report["points"])
     assert got == [(1000, 100), (2000, 200)]
+
+
+def test_run_flags_are_the_run_command_line_every_point_shares() -> None:
+    from ehs_bench.sweep import run_flags
+
+    assert run_flags(QUICKSTART) == (str(QUICKSTART),)
+    flags = run_flags(
+        Path("e.yaml"),
+        rig_path=Path("r.yaml"),
+        controller="blf",
+        sets=["kp=2e3", "ki=1"],
+        rate_hz=500.0,
+        duration_s=0.2,
+        seed=3,
+    )
+    assert flags == (
+        "e.yaml", "--rig", "r.yaml", "--controller", "blf", "--set", "kp=2e3", "--set", "ki=1",
+        "--rate", "500.0", "--duration", "0.2", "--seed", "3",
+    )  # fmt: skip
+    assert float(flags[flags.index("--duration") + 1]) == 0.2  # read back to the same value

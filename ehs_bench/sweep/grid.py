@@ -1,0 +1,405 @@
+"""A sweep's grid and its plan: `--grid` parsed, every point validated and planned as
+`ehs-bench run` would plan it (`plan_sweep`), and the `run` command line that reruns a point on
+its own (`run_flags`, `run_command`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import os
+import shlex
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ehs_bench.bench import Plan, check_length, plan_run
+from ehs_bench.config import ExperimentConfig, Rig
+from ehs_bench.core.loading import ConfigError
+from ehs_bench.core.values import read_values, split_assignment, value_text
+from ehs_bench.gains import merge_gains
+
+MAX_POINTS = 500  # a bigger grid is almost surely a typo (and hours of runs)
+SPECIAL = ("rate_hz", "seed")  # grid axes that are not controller gains
+IN_PROCESS_BUSES = ("ehs_loopback", "virtual")  # one bus per process: parallel runs never meet
+
+
+# -- the grid ------------------------------------------------------------------------------
+def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
+    """`--grid KEY=V1,V2,...` flags into {key: values}, in the order given.
+
+    The values are read as one YAML 1.2 flow sequence, so each is read like a `--set` value
+    (2e3 a float, 20 an int, null, true) and a list value is written in brackets
+    (`--grid alpha=[1,2],[3,4]`). Only the form is checked here; `plan_sweep` checks the keys
+    and values against the controller.
+    """
+    out: dict[str, tuple[Any, ...]] = {}
+    for text in texts or ():
+        key, raw = split_assignment(text, "--grid", "KEY=V1,V2,..., e.g. --grid kp=1500,3000")
+        if key in out:
+            raise ConfigError(f"--grid {key}: given twice")
+        values = read_values(raw, "--grid", key)
+        seen: set[str] = set()
+        for v in values:
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            tag = f"number:{float(v)!r}" if number else f"{type(v).__name__}:{v!r}"  # 1 == 1.0
+            if tag in seen:
+                raise ConfigError(f"--grid {key}: value {value_text(v)} given twice")
+            seen.add(tag)
+        out[key] = tuple(values)
+    return out
+
+
+def _short(value: Any) -> str:
+    """A value for the table: 1500 rather than 1500.0, unless that would hide a digit."""
+    if isinstance(value, float) and math.isfinite(value):
+        text = format(value, "g")
+        return text if float(text) == value else repr(value)
+    return value_text(value)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One validated point of the grid: its values, and the run that realises them."""
+
+    index: int  # position in the grid's product, in the order the axes were given
+    values: dict[str, Any]  # grid key -> this point's value, as given on the command line
+    plan: Plan
+    seed: int
+    duration_s: float
+    failed_checks: tuple[str, ...] = ()  # necessary gain conditions that fail (--force-gains)
+
+    def label(self) -> str:
+        """`kp=1500, ki=200`: the point as the table and messages name it."""
+        return _label(self.values)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep, ready to run: nothing has been opened or written yet."""
+
+    experiment_path: Path
+    name: str
+    controller: str
+    rig: str
+    grid: dict[str, tuple[Any, ...]]
+    points: tuple[Point, ...]
+    out_dir: Path
+    base_args: tuple[str, ...] = ()  # `ehs-bench run` flags every point shares (see run_command)
+
+
+def _label(values: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={_short(v)}" for k, v in values.items())
+
+
+def _check_special(key: str, values: tuple[Any, ...], rig: Rig) -> None:
+    """The special axes' values: seeds non-negative ints, rates positive Hz the rig allows."""
+    for v in values:
+        if key == "seed" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+            raise ConfigError(f"--grid seed: expected non-negative integers, got {value_text(v)}")
+        if key == "rate_hz":
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if not (number and math.isfinite(v) and v > 0):
+                raise ConfigError(
+                    f"--grid rate_hz: expected positive rates in Hz, got {value_text(v)}"
+                )
+            if v > rig.config.max_rate_hz:
+                raise ConfigError(
+                    f"--grid rate_hz={_short(v)}: exceeds the rig's max_rate_hz "
+                    f"{rig.config.max_rate_hz:g} ({rig.path})"
+                )
+
+
+def _check_request(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    rig: Rig,
+    grid: Mapping[str, tuple[Any, ...]],
+    sets: Mapping[str, Any],
+    *,
+    rate_flag: bool,
+    duration_s: float | None,
+    seed: int | None,
+) -> float:
+    """What a sweep refuses before planning any run: a real rig or realtime mode, no grid, a
+    key both fixed and swept, too many points, a bad length or seed or special axis; the
+    length of each run [s]."""
+    if not rig.simulated:
+        raise ConfigError(
+            f"{rig.path}: no `simulation` block: a sweep runs only on a simulated rig, in "
+            "lockstep (sweeping gains unattended on hydraulics is unsafe); "
+            "run each point with `ehs-bench run` instead"
+        )
+    if experiment.mode == "realtime":
+        raise ConfigError(
+            f"{experiment_path}: mode: a sweep runs in lockstep only; the file asks for realtime"
+        )
+    if not grid:
+        raise ConfigError("--grid: expected at least one, e.g. --grid kp=1500,3000")
+    for key, flag, given in (
+        ("rate_hz", "--rate", rate_flag),
+        ("seed", "--seed", seed is not None),
+    ):
+        if key in grid and given:
+            raise ConfigError(f"--grid {key}: also given with {flag}; a key is fixed or swept")
+    for key in grid:
+        if key in sets:
+            raise ConfigError(f"--grid {key}: also given with --set; a key is fixed or swept")
+    n_points = math.prod(len(v) for v in grid.values())
+    if n_points > MAX_POINTS:
+        sizes = " x ".join(str(len(v)) for v in grid.values())
+        raise ConfigError(f"--grid: {sizes} = {n_points} points; a sweep runs at most {MAX_POINTS}")
+    duration = experiment.duration_s if duration_s is None else duration_s
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
+    if seed is not None and seed < 0:
+        raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
+    for key in SPECIAL:
+        if key in grid:
+            _check_special(key, tuple(grid[key]), rig)
+    return duration
+
+
+def _check_lengths(
+    base: Plan,
+    grid: Mapping[str, tuple[Any, ...]],
+    duration: float,
+    *,
+    rate_flag: bool,
+    duration_s: float | None,
+) -> None:
+    """Whole cycles, and every fault inside the run, at each rate the sweep runs
+    (`bench.check_length`), the message naming the flags or the file that set the length."""
+    path = base.experiment_path
+    where_duration = "--duration" if duration_s is not None else f"{path}: duration_s"
+    for rate in grid.get("rate_hz", (base.experiment.rate_hz,)):
+        if "rate_hz" in grid:
+            where = f"--grid rate_hz={_short(rate)} with {where_duration}"
+        else:
+            flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
+            where = " with ".join(flags) or where_duration
+        check_length(duration, rate, where, base.faults, base.fault_labels)
+
+
+def _plan_point(
+    base: Plan,
+    experiment: ExperimentConfig,
+    index: int,
+    values: dict[str, Any],
+    raw_gains: Mapping[str, Any],
+    sets: Mapping[str, Any],
+    *,
+    controller: str | None,
+    rate_flag: bool,
+    force_gains: bool,
+) -> Plan:
+    """One point planned as `ehs-bench run` with its values would plan it (`experiment` is the
+    sweep's, lockstep); ConfigError naming the point (`--grid kp=1500, ki=200: ...`)."""
+    gains = {k: v for k, v in values.items() if k not in SPECIAL}
+    exp = experiment
+    if "rate_hz" in values:
+        exp = exp.model_copy(update={"rate_hz": float(values["rate_hz"])})
+    label = _label(values)
+    rate_where = f"--grid rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
+    if gains:  # the combination, in case the Gains check keys against each other
+        merge_gains(base.controller_cls, raw_gains, gains, flag=f"--grid {label}:")
+    try:
+        plan = plan_run(
+            exp,
+            base.experiment_path,
+            base.rig,
+            controller=controller,
+            out_dir=base.out_dir,
+            rate_flag=rate_flag,
+            force_gains=True,
+            gain_overrides=(dict(sets) | gains) or None,
+            rate_where=rate_where,
+        )
+    except ConfigError as exc:
+        text = str(exc)  # a message about the swept rate names its point already
+        raise ConfigError(
+            text if text.startswith("--grid ") else f"--grid {label}: {text}"
+        ) from None
+    # one log name per point: parallel runs never race for the same file name
+    return dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)
+
+
+def plan_sweep(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    rig: Rig,
+    grid: Mapping[str, Sequence[Any]],
+    *,
+    controller: str | None = None,
+    sets: Mapping[str, Any] | None = None,
+    rate_flag: bool = False,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    out_dir: Path,
+    force_gains: bool = False,
+    base_args: Sequence[str] = (),
+) -> Sweep:
+    """Every point of the grid planned as `ehs-bench run` would plan it; ConfigError (naming
+    `--grid KEY`, or the point) for the first that cannot run, before anything starts.
+
+    `experiment` has `--rate` applied already (`rate_flag` says it was given); `sets` are the
+    `--set` gains every point shares; `base_args` the `run` flags that reproduce them
+    (`run_flags`).
+    """
+    sets = dict(sets or {})
+    axes = {k: tuple(v) for k, v in grid.items()}
+    duration = _check_request(
+        experiment,
+        experiment_path,
+        rig,
+        axes,
+        sets,
+        rate_flag=rate_flag,
+        duration_s=duration_s,
+        seed=seed,
+    )
+    experiment = experiment.model_copy(update={"mode": "lockstep"})
+    if "rate_hz" in axes:  # the file's rate is not run: plan the shared part at a swept one
+        experiment = experiment.model_copy(update={"rate_hz": float(axes["rate_hz"][0])})
+
+    # the shared part: controller, --set, the rig's model and max rate, faults
+    base = plan_run(
+        experiment,
+        experiment_path,
+        rig,
+        controller=controller,
+        out_dir=out_dir,
+        rate_flag=rate_flag,
+        force_gains=True,
+        gain_overrides=sets or None,
+        rate_where=f"--grid rate_hz={_short(axes['rate_hz'][0])}" if "rate_hz" in axes else None,
+    )
+    cls = base.controller_cls
+    choice = base.experiment.controller
+    raw_gains = dict(choice.gains) if choice.name == cls.name else {}
+    for key, axis in axes.items():  # each value on its own: the message names the key
+        for v in axis if key not in SPECIAL else ():  # (the special axes: checked above)
+            merge_gains(cls, raw_gains, {key: v}, flag="--grid")
+    _check_lengths(base, axes, duration, rate_flag=rate_flag, duration_s=duration_s)
+
+    points: list[Point] = []
+    keys = list(axes)
+    for index, combo in enumerate(itertools.product(*axes.values())):
+        values = dict(zip(keys, combo, strict=True))
+        plan = _plan_point(
+            base,
+            experiment,
+            index,
+            values,
+            raw_gains,
+            sets,
+            controller=controller,
+            rate_flag=rate_flag,
+            force_gains=force_gains,
+        )
+        failed = tuple(c.name for c in plan.failed_checks())
+        point_seed = values.get("seed", experiment.seed if seed is None else seed)
+        points.append(Point(index, values, plan, int(point_seed), duration, failed))
+    _refuse_failing(points, force_gains)
+    return Sweep(
+        experiment_path,
+        base.name,
+        cls.name,
+        rig.config.name,
+        axes,
+        tuple(points),
+        out_dir,
+        tuple(base_args),
+    )
+
+
+def _refuse_failing(points: Sequence[Point], force_gains: bool) -> None:
+    """ConfigError naming the first point whose gains fail a necessary condition, unless
+    --force-gains."""
+    failing = [p for p in points if p.failed_checks]
+    if failing and not force_gains:
+        first = failing[0]
+        check = next(c for c in first.plan.failed_checks())
+        more = f" (and {len(failing) - 1} more points)" if len(failing) > 1 else ""
+        raise ConfigError(
+            f"--grid {first.label()}: {check.name} fails: {check.detail}{more}; "
+            "see `ehs-bench check`, or sweep with --force-gains"
+        )
+
+
+def default_out_dir(experiment: ExperimentConfig, experiment_path: Path) -> Path:
+    """`<log.dir>/sweep/<name>-<time>/`, a folder no earlier sweep has used."""
+    name = experiment.name or experiment_path.stem
+    base = Path(experiment.log.dir) / "sweep" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out, i = base, 1
+    while out.exists():
+        out = base.with_name(f"{base.name}-{i}")
+        i += 1
+    return out
+
+
+def default_jobs(sweep: Sweep, jobs: int | None, rig: Rig) -> int:
+    """Worker processes: --jobs, else one per CPU; never more than there are points.
+
+    Parallel runs are only safe on a bus each process has to itself (`ehs_loopback`,
+    `virtual`); a simulated rig behind e.g. SocketCAN's vcan0 runs its points one at a time.
+    """
+    n = len(sweep.points)
+    shared = rig.config.bus.interface not in IN_PROCESS_BUSES
+    if jobs is not None:
+        if jobs < 1:
+            raise ConfigError(f"--jobs: expected a positive number of processes, got {jobs}")
+        if jobs > 1 and shared:
+            bus = f"{rig.config.bus.interface}:{rig.config.bus.channel}"
+            raise ConfigError(
+                f"--jobs: {jobs} parallel runs would share the bus {bus} ({rig.path}); "
+                "use --jobs 1, or an in-process bus (ehs_loopback, virtual)"
+            )
+        return min(jobs, n)
+    if shared:
+        return 1
+    return max(1, min(os.cpu_count() or 1, n))
+
+
+# -- the command line of a point ----------------------------------------------------------
+def run_command(sweep: Sweep, point: Point) -> str:
+    """The `ehs-bench run` command that reruns one point on its own."""
+    argv = ["ehs-bench", "run", *sweep.base_args]
+    for k, v in point.values.items():
+        if k == "rate_hz":
+            argv += ["--rate", value_text(float(v))]
+        elif k == "seed":
+            argv += ["--seed", str(v)]
+        else:
+            argv += ["--set", f"{k}={value_text(v)}"]
+    if point.failed_checks:
+        argv.append("--force-gains")
+    return shlex.join(argv)
+
+
+def run_flags(
+    experiment_path: Path,
+    *,
+    rig_path: Path | None = None,
+    controller: str | None = None,
+    sets: Sequence[str] = (),
+    rate_hz: float | None = None,
+    duration_s: float | None = None,
+    seed: int | None = None,
+) -> tuple[str, ...]:
+    """The `ehs-bench run` arguments every point shares (`Sweep.base_args`): the experiment
+    and the sweep's own --rig, --controller, --set (as given), --rate, --duration, --seed."""
+    argv = [str(experiment_path)]
+    if rig_path:
+        argv += ["--rig", str(rig_path)]
+    if controller:
+        argv += ["--controller", controller]
+    argv += [a for text in sets for a in ("--set", text)]
+    for flag, value in (("--rate", rate_hz), ("--duration", duration_s)):
+        if value is not None:
+            argv += [flag, value_text(value)]
+    if seed is not None:
+        argv += ["--seed", str(seed)]
+    return tuple(argv)
