@@ -339,7 +339,10 @@ def execute(
     on_runner: Callable[[Runner], None] | None = None,
     stop_file: Path | None = None,
 ) -> tuple[RunResult, Path]:
-    """Open the bus, build drivers (and the simulated target), run, finalise the log."""
+    """Open the bus, build drivers (and the simulated target), run, finalise the log.
+
+    Long (issue 10: to split once the cycle's layout moves next to its steps): one nesting of
+    try/finally so that the buses, the recorder and the twin are closed on every exit path."""
     exp, rig = plan.experiment, plan.rig
     period = plan.period_s
     n_slots = round(duration_s * exp.rate_hz)

@@ -384,7 +384,7 @@ def run_flags(
     *,
     rig_path: Path | None = None,
     controller: str | None = None,
-    sets: Sequence[str] = (),
+    sets: Sequence[str] | None = (),
     rate_hz: float | None = None,
     duration_s: float | None = None,
     seed: int | None = None,
@@ -396,7 +396,7 @@ def run_flags(
         argv += ["--rig", str(rig_path)]
     if controller:
         argv += ["--controller", controller]
-    argv += [a for text in sets for a in ("--set", text)]
+    argv += [a for text in sets or () for a in ("--set", text)]
     for flag, value in (("--rate", rate_hz), ("--duration", duration_s)):
         if value is not None:
             argv += [flag, value_text(value)]
