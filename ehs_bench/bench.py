@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import can
-from pydantic import ValidationError
 
 from drivers.rig import RigDrivers
+from drivers.schema import Strict
 from ehs_bench import __version__, rt
-from ehs_bench.config import ExperimentConfig, Rig
+from ehs_bench.config import ExperimentConfig, Rig, cycle_count
 from ehs_bench.controllers import Check, ControlContext, Controller, lookup
-from ehs_bench.core.loading import ConfigError, describe, validate
+from ehs_bench.core.loading import ConfigError
+from ehs_bench.gains import merge_gains
 from ehs_bench.loop import Runner, RunResult, cycle_layout
 from ehs_bench.pacing import LockstepPacer, RealtimePacer
 from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, RecorderError
@@ -54,7 +55,8 @@ class Plan:
 
     def checks(self) -> list[Check]:
         """The dissertation's gain conditions for this controller, gains and start."""
-        x1_0 = self.rig.simulation.initial_position_m if self.rig.simulated else 0.0
+        sim = self.rig.simulation
+        x1_0 = sim.initial_position_m if sim is not None else 0.0
         xd_0 = build_reference(self.experiment.reference).sample(0.0).x
         return self.controller_cls.checks(self.gains, self.context(), x1_0, xd_0)
 
@@ -68,15 +70,15 @@ class Plan:
 
 
 def whole_cycles(duration_s: float, rate_hz: float, where: str) -> int:
-    """The cycles in `duration_s` at `rate_hz`; ConfigError naming `where` unless a positive
-    whole number (a run is whole periods)."""
-    n = duration_s * rate_hz
-    if abs(n - round(n)) > 1e-6 or round(n) < 1:
+    """The cycles in `duration_s` at `rate_hz` (`config.cycle_count`); ConfigError naming
+    `where` unless a positive whole number (a run is whole periods)."""
+    n = cycle_count(duration_s, rate_hz)
+    if n is None:
         raise ConfigError(
-            f"{where}: {duration_s:g} s is {n:g} cycles at {rate_hz:g} Hz; "
+            f"{where}: {duration_s:g} s is {duration_s * rate_hz:g} cycles at {rate_hz:g} Hz; "
             "expected a whole number of cycles, at least one"
         )
-    return round(n)
+    return n
 
 
 def check_length(
@@ -102,6 +104,30 @@ def check_length(
     return n
 
 
+def _controller(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    controller: str | None,
+    gain_overrides: dict[str, Any] | None,
+) -> tuple[type[Controller], Strict, ExperimentConfig]:
+    """The controller class, its validated gains (`gains.merge_gains`), and the experiment as
+    the run's record carries it: with overrides, the gains it ran with."""
+    ctl_name = controller or experiment.controller.name
+    try:
+        cls = lookup(ctl_name)
+    except KeyError as exc:
+        where = "--controller" if controller else f"{experiment_path}: controller.name"
+        raise ConfigError(f"{where}: {exc.args[0]}") from None
+    # gains written for another controller do not carry over to a --controller override
+    raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
+    gains, merged = merge_gains(cls, raw_gains, gain_overrides or {}, where=str(experiment_path))
+    if gain_overrides:
+        # the run's record (log metadata, summary) carries the gains it ran with
+        choice = experiment.controller.model_copy(update={"name": ctl_name, "gains": merged})
+        experiment = experiment.model_copy(update={"controller": choice})
+    return cls, gains, experiment
+
+
 def plan_run(
     experiment: ExperimentConfig,
     experiment_path: Path,
@@ -121,32 +147,10 @@ def plan_run(
     `gain_overrides` (the CLI's `--set`) replace the experiment's gains for this run; an
     override that does not validate is named as `--set KEY`. `rate_where` names where the rate
     came from in messages (default: --rate with `rate_flag`, else the file's rate_hz)."""
-    ctl_name = controller or experiment.controller.name
-    try:
-        cls = lookup(ctl_name)
-    except KeyError as exc:
-        where = "--controller" if controller else f"{experiment_path}: controller.name"
-        raise ConfigError(f"{where}: {exc.args[0]}") from None
-    # gains written for another controller do not carry over to a --controller override
-    raw_gains = experiment.controller.gains if ctl_name == experiment.controller.name else {}
-    if gain_overrides:
-        merged = dict(raw_gains) | gain_overrides
-        try:
-            gains = cls.Gains.model_validate(merged)
-        except ValidationError as exc:
-            loc = exc.errors()[0]["loc"]
-            text = describe(exc, model=cls.Gains, data=merged)
-            if loc and loc[0] in gain_overrides:
-                raise ConfigError(f"--set {text} ({ctl_name} gains)") from None
-            raise ConfigError(f"{experiment_path}: controller.gains.{text}") from None
-        # the run's record (log metadata, summary) carries the gains it ran with
-        choice = experiment.controller.model_copy(update={"name": ctl_name, "gains": merged})
-        experiment = experiment.model_copy(update={"controller": choice})
-    else:
-        gains = validate(cls.Gains, raw_gains, experiment_path, "controller.gains")
+    cls, gains, experiment = _controller(experiment, experiment_path, controller, gain_overrides)
     if cls.needs_model and rig.model is None:
         raise ConfigError(
-            f"{rig.path}: model: {ctl_name} is model-based and the rig gives no nominal model "
+            f"{rig.path}: model: {cls.name} is model-based and the rig gives no nominal model "
             "(a `model` block, or a `simulation` block whose plant serves as one)"
         )
     mode = experiment.mode
@@ -158,27 +162,7 @@ def plan_run(
             f"{where}: lockstep needs a simulated rig; {rig.path} has no `simulation` block"
         )
     where = rate_where or ("--rate" if rate_flag else f"{experiment_path}: rate_hz")
-    if experiment.rate_hz > rig.config.max_rate_hz:
-        raise ConfigError(
-            f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
-            f"{rig.config.max_rate_hz} ({rig.path})"
-        )
-    devices = rig.config.devices
-    consumer_ms = devices.valve.heartbeat_consumer_ms
-    gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
-    if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
-        raise ConfigError(
-            f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
-            f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
-            f"not less than the valve's consumer time ({rig.path}: "
-            f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
-        )
-    warnings = []
-    problem = rate_problem(experiment.reference, experiment.rate_hz)
-    if problem is not None:
-        if problem[0] == "refuse":
-            raise ConfigError(f"{where}: {problem[1]}")
-        warnings.append(f"{where}: {problem[1]}")
+    warnings = _rate_warnings(experiment, rig, mode, where)
     faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
@@ -206,6 +190,34 @@ def plan_run(
     return plan
 
 
+def _rate_warnings(experiment: ExperimentConfig, rig: Rig, mode: str, where: str) -> list[str]:
+    """The control rate against the rig (max_rate_hz; in realtime, the valve's heartbeat
+    consumer time) and the reference (`references.rate_problem`): ConfigError naming `where`
+    for a rate that cannot run, the warnings for one that may spoil the run."""
+    if experiment.rate_hz > rig.config.max_rate_hz:
+        raise ConfigError(
+            f"{where}: {experiment.rate_hz:g} Hz exceeds the rig's max_rate_hz "
+            f"{rig.config.max_rate_hz} ({rig.path})"
+        )
+    devices = rig.config.devices
+    consumer_ms = devices.valve.heartbeat_consumer_ms
+    gap_ms = devices.master.heartbeat_ms + 1e3 / experiment.rate_hz  # sent at cycle starts
+    if mode == "realtime" and consumer_ms and gap_ms >= consumer_ms:
+        raise ConfigError(
+            f"{where}: at {experiment.rate_hz:g} Hz the bench's heartbeats (every "
+            f"{devices.master.heartbeat_ms} ms, at cycle starts) can be {gap_ms:g} ms apart, "
+            f"not less than the valve's consumer time ({rig.path}: "
+            f"devices.valve.heartbeat_consumer_ms {consumer_ms}); expected a faster rate"
+        )
+    warnings = []
+    problem = rate_problem(experiment.reference, experiment.rate_hz)
+    if problem is not None:
+        if problem[0] == "refuse":
+            raise ConfigError(f"{where}: {problem[1]}")
+        warnings.append(f"{where}: {problem[1]}")
+    return warnings
+
+
 def _faults(
     experiment: ExperimentConfig, path: Path, rig: Rig, inject: tuple[str, ...]
 ) -> tuple[tuple[FaultSpec, ...], tuple[str, ...]]:
@@ -213,7 +225,8 @@ def _faults(
     messages); only a simulated rig takes any."""
     if not experiment.faults and not inject:
         return (), ()
-    if not rig.simulated:
+    sim = rig.simulation
+    if sim is None:
         where = "--inject" if inject else f"{path}: faults"
         raise ConfigError(f"{where}: fault injection needs a simulated rig ({rig.path} has none)")
     specs = list(experiment.faults)
@@ -225,7 +238,7 @@ def _faults(
             raise ConfigError(str(exc)) from None
         labels.append(f"--inject {text}")
     try:
-        check_faults(specs, rig.config.devices, rig.simulation.true_params(), labels)
+        check_faults(specs, rig.config.devices, sim.true_params(), labels)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return tuple(specs), tuple(labels)
@@ -326,7 +339,10 @@ def execute(
     on_runner: Callable[[Runner], None] | None = None,
     stop_file: Path | None = None,
 ) -> tuple[RunResult, Path]:
-    """Open the bus, build drivers (and the simulated target), run, finalise the log."""
+    """Open the bus, build drivers (and the simulated target), run, finalise the log.
+
+    Long (issue 10: to split once the cycle's layout moves next to its steps): one nesting of
+    try/finally so that the buses, the recorder and the twin are closed on every exit path."""
     exp, rig = plan.experiment, plan.rig
     period = plan.period_s
     n_slots = round(duration_s * exp.rate_hz)
@@ -340,7 +356,7 @@ def execute(
     target = None
     truth_keys = None
     try:
-        if rig.simulated:
+        if rig.simulation is not None:
             target_bus = open_bus(rig, plan.mode)
             target = SimTarget(
                 target_bus,

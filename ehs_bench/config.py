@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.resources
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -149,7 +148,7 @@ def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimi
     try:
         plant.params()
     except ValueError as exc:
-        raise ConfigError(f"{path}: simulation.plant: {one_line(exc)}") from None
+        raise ConfigError(f"{path}: simulation.plant: {one_line(str(exc))}") from None
     if not plant.stroke_min_m <= sim.initial_position_m <= plant.stroke_max_m:
         raise ConfigError(
             f"{path}: simulation.initial_position_m: {sim.initial_position_m} is outside the "
@@ -183,7 +182,7 @@ def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimi
     try:
         build_load(sim.load)
     except ValueError as exc:
-        raise ConfigError(f"{path}: simulation.load: {one_line(exc)}") from None
+        raise ConfigError(f"{path}: simulation.load: {one_line(str(exc))}") from None
 
 
 def _overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
@@ -241,6 +240,19 @@ def load_rig(path: Path | str) -> Rig:
 
 
 # -- the experiment ------------------------------------------------------------------------
+CYCLE_TOLERANCE = 1e-6  # how far from a whole number of cycles a run's length may be
+
+
+def cycle_count(duration_s: float, rate_hz: float) -> int | None:
+    """The cycles in `duration_s` at `rate_hz` if a whole number (within CYCLE_TOLERANCE), at
+    least one; else None. The one rule a run's length obeys (a run is whole periods): the
+    experiment file, `run`/`check`/`sweep`'s flags (`bench.whole_cycles`) and `reproduce`'s
+    rates are checked with it, each naming its own source in the message."""
+    n = duration_s * rate_hz
+    whole = round(n)
+    return whole if abs(n - whole) <= CYCLE_TOLERANCE and whole >= 1 else None
+
+
 class ControllerChoice(Strict):
     """Which controller runs, and its gains (see `ehs-bench controllers`)."""
 
@@ -292,8 +304,8 @@ class ExperimentConfig(Strict):
 
     @model_validator(mode="after")
     def _whole_cycles(self) -> ExperimentConfig:
-        n = self.duration_s * self.rate_hz
-        if not math.isclose(n, round(n), rel_tol=0, abs_tol=1e-6) or round(n) < 1:
+        if cycle_count(self.duration_s, self.rate_hz) is None:
+            n = self.duration_s * self.rate_hz
             raise ValueError(
                 f"duration_s: {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {n:g} "
                 "cycles; expected a whole number of cycles, at least one"

@@ -7,6 +7,7 @@ import json
 import math
 import sys
 import textwrap
+from pathlib import Path
 from typing import Any
 
 from ehs_bench.cli.common import EXIT_OK, check_out_dir
@@ -18,6 +19,9 @@ from ehs_bench.reproduce import (
     CASES_DIR,
     CHAPTER_NOTES,
     CHAPTERS,
+    Claim,
+    ClaimsByRate,
+    Row,
     claims_text,
     estimates_text,
     figures,
@@ -38,8 +42,22 @@ def _check_reproduce_rates(rates: list[float], chapters: tuple[str, ...]) -> Non
                     raise ConfigError(f"--rate: {problem[1]} ({case.id}, {case.file})")
 
 
-def main(args: argparse.Namespace) -> int:
+def _print_chapter(ch: str, rate: float, out: Path, rows: list[Row], claims: list[Claim]) -> None:
+    print(f"\n{ch} at {rate:g} Hz (true position; logs and figures in {out / ch})")
+    print(table(rows))
+    if estimates_text(rows):
+        print("observers (against the plant's truth):")
+        print(estimates_text(rows))
+    for r in rows:
+        for f in r.failed_checks:
+            print(f"  note: {r.case} {r.controller}: gain condition fails: {f}")
+    print("claims:")
+    print(claims_text(claims))
+    if ch in CHAPTER_NOTES:
+        print(textwrap.fill(CHAPTER_NOTES[ch], 94, initial_indent="note: ", subsequent_indent="  "))
 
+
+def main(args: argparse.Namespace) -> int:
     try:
         rates = [float(r) for r in args.rate.split(",")]
     except ValueError:
@@ -52,7 +70,7 @@ def main(args: argparse.Namespace) -> int:
     chapters = CHAPTERS if args.chapter == "all" else (args.chapter,)
     _check_reproduce_rates(rates, chapters)
     report: dict[str, Any] = {"rates_hz": rates, "results": []}
-    verdicts: dict[tuple[str, str], dict[float, bool | None]] = {}
+    by_rate = ClaimsByRate()
     for rate in rates:
         for ch in chapters:
             out = args.out / f"{rate:g}Hz"
@@ -60,8 +78,7 @@ def main(args: argparse.Namespace) -> int:
             note = None if args.json else (lambda msg: print(f"  running {msg}", file=sys.stderr))
             rows, claims = reproduce(ch, rate, out, progress=note)
             pngs = [] if args.no_figures else figures(rows, out / ch)
-            for c in claims:
-                verdicts.setdefault((c.case, c.text), {})[rate] = c.holds
+            by_rate.add(rate, claims)
             report["results"].append(
                 {
                     "chapter": ch,
@@ -73,34 +90,10 @@ def main(args: argparse.Namespace) -> int:
                 }
             )
             if not args.json:
-                print(f"\n{ch} at {rate:g} Hz (true position; logs and figures in {out / ch})")
-                print(table(rows))
-                if estimates_text(rows):
-                    print("observers (against the plant's truth):")
-                    print(estimates_text(rows))
-                for r in rows:
-                    for f in r.failed_checks:
-                        print(f"  note: {r.case} {r.controller}: gain condition fails: {f}")
-                print("claims:")
-                print(claims_text(claims))
-                if ch in CHAPTER_NOTES:
-                    print(
-                        textwrap.fill(
-                            CHAPTER_NOTES[ch], 94, initial_indent="note: ", subsequent_indent="  "
-                        )
-                    )
-    mark = {True: "holds", False: "no", None: "?"}
-    report["claims_by_rate"] = [
-        {"case": case, "claim": text, "holds": {f"{r:g}": v for r, v in by_rate.items()}}
-        for (case, text), by_rate in verdicts.items()
-    ]
+                _print_chapter(ch, rate, out, rows, claims)
+    report["claims_by_rate"] = by_rate.as_list()
     if args.json:
         print(json.dumps(report, allow_nan=False))
     elif len(rates) > 1:
-        print("\nclaims by control rate:")
-        print("  " + " ".join(f"{r:>7g}" for r in rates) + "  Hz")
-        for (case, text), by_rate in verdicts.items():
-            print(
-                "  " + " ".join(f"{mark[by_rate.get(r)]:>7s}" for r in rates) + f"  {case}: {text}"
-            )
+        print("\n" + by_rate.text(rates))
     return EXIT_OK

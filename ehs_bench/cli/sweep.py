@@ -11,7 +11,7 @@ from typing import Any
 from ehs_bench import sweep as sw
 from ehs_bench.cli.common import EXIT_INTERNAL, EXIT_OK, EXIT_TRIPPED, check_out_dir, fail, warn
 from ehs_bench.cli.planning import load_inputs
-from ehs_bench.core.values import read_assignments, value_text
+from ehs_bench.core.values import read_assignments
 
 
 def main(args: argparse.Namespace) -> int:
@@ -25,17 +25,15 @@ def main(args: argparse.Namespace) -> int:
     else:
         out, where = sw.default_out_dir(exp, args.experiment), f"{args.experiment}: log.dir"
     check_out_dir(out, where)
-    base = [str(args.experiment)]  # the `run` flags every point shares
-    if args.rig:
-        base += ["--rig", str(args.rig)]
-    if args.controller:
-        base += ["--controller", args.controller]
-    base += [a for text in args.set for a in ("--set", text)]
-    for flag, value in (("--rate", args.rate), ("--duration", args.duration)):
-        if value is not None:
-            base += [flag, value_text(value)]
-    if args.seed is not None:
-        base += ["--seed", str(args.seed)]
+    base = sw.run_flags(
+        args.experiment,
+        rig_path=args.rig,
+        controller=args.controller,
+        sets=args.set,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        seed=args.seed,
+    )
     sweep = sw.plan_sweep(
         exp,
         args.experiment,
