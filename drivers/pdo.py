@@ -3,7 +3,7 @@ and a node's NMT supervision, heartbeats and EMCY (`NodeMonitor`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import can
@@ -11,12 +11,26 @@ import can
 from drivers.protocol import (
     EMCY_BASE,
     HEARTBEAT_BASE,
+    NEXT_COUNTER,
     NmtState,
     decode_emcy,
     decode_heartbeat,
 )
 
 INF = float("inf")
+
+
+def begin_cycle_of(clients: Iterable[TpdoClient]) -> None:
+    """A SYNC went out: no client has this cycle's frame yet."""
+    for c in clients:
+        c.fresh = False
+
+
+def end_cycle_of(clients: Iterable[TpdoClient]) -> None:
+    """The cycle's read is over: a client without a valid frame in it has gone one more cycle
+    without one."""
+    for c in clients:
+        c.stale_cycles = 0 if c.fresh else c.stale_cycles + 1
 
 
 class TpdoClient:
@@ -40,10 +54,12 @@ class TpdoClient:
         self.faults = 0  # frames whose status says the sample is not valid
 
     def begin_cycle(self) -> None:
-        self.fresh = False
+        """`begin_cycle_of` this client alone (RigDrivers does all of its clients at once)."""
+        begin_cycle_of((self,))
 
     def end_cycle(self) -> None:
-        self.stale_cycles = 0 if self.fresh else self.stale_cycles + 1
+        """`end_cycle_of` this client alone."""
+        end_cycle_of((self,))
 
     def handle(self, msg: can.Message) -> None:
         data = msg.data
@@ -59,7 +75,7 @@ class TpdoClient:
         last = self.counter
         if self.fresh or counter == last:  # a second frame this cycle, or a repeat
             self.duplicates += 1
-        elif last >= 0 and counter != (last + 1) & 0xFF:  # next_counter(last)
+        elif last >= 0 and counter != NEXT_COUNTER[last]:
             self.counter_gaps += 1
         self.counter = counter
         self.frames += 1

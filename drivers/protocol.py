@@ -1,7 +1,10 @@
 """The bench's CANopen-shaped wire format: COB-ids, frame layouts, NMT, EMCY, CiA 408 states.
 
 Shared by the drivers and the simulated device twins, so the two ends cannot drift apart.
-All multi-byte fields are little-endian, as in CANopen. Node ids are 1..127.
+All multi-byte fields are little-endian, as in CANopen. Node ids are 1..127. The process-data
+payloads meet SI units in `drivers.codec` (a codec per device, built on these layouts); the
+COB-id bases (`NMT_COB_ID`, `SYNC_COB_ID`, `EMCY_BASE`, `TPDO1_BASE`, `RPDO1_BASE`,
+`HEARTBEAT_BASE`) are public for every module that maps frames to nodes.
 
 Frames (COB-id, direction, payload):
 
@@ -86,6 +89,7 @@ Transitions:
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from enum import IntEnum, IntFlag
 
 import can
@@ -255,18 +259,24 @@ CONTROL_TARGET: tuple[ValveState, ...] = tuple(
 )
 
 
-def next_counter(counter: int) -> int:
-    """The rolling 8-bit frame counter after `counter`."""
-    return (counter + 1) & 0xFF
+# One-byte payloads (SYNC counter, heartbeat state), built once: encoding one is a lookup.
+_ONE_BYTE: tuple[bytes, ...] = tuple(bytes((b,)) for b in range(256))
+# the rolling 8-bit frame counter after each counter 0..255
+NEXT_COUNTER: tuple[int, ...] = tuple((c + 1) & 0xFF for c in range(256))
+# the CANopen sync counter after each counter 0..255 (1..240, then 1 again)
+NEXT_SYNC: tuple[int, ...] = tuple(1 if c >= SYNC_COUNTER_MAX else c + 1 for c in range(256))
 
-
-def next_sync(counter: int) -> int:
-    """The CANopen sync counter after `counter` (1..240)."""
-    return 1 if counter >= SYNC_COUNTER_MAX else counter + 1
-
-
-def encode_sync(counter: int) -> bytes:
-    return bytes((counter,))
+# Table lookups and the layouts' own bound packers: what the hot path calls is the definition.
+next_counter: Callable[[int], int] = NEXT_COUNTER.__getitem__
+next_sync: Callable[[int], int] = NEXT_SYNC.__getitem__
+encode_sync: Callable[[int], bytes] = _ONE_BYTE.__getitem__
+encode_heartbeat: Callable[[int], bytes] = _ONE_BYTE.__getitem__
+# (raw counts, status byte, counter) -> the sensor TPDO's 6 bytes
+encode_sensor: Callable[[int, int, int], bytes] = SENSOR_PDO.pack
+# (control word, setpoint counts) -> the valve RPDO's 4 bytes
+encode_setpoint: Callable[[int, int], bytes] = VALVE_SETPOINT_PDO.pack
+# (status word, actual current counts, counter) -> the valve status TPDO's 5 bytes
+encode_valve_status: Callable[[int, int, int], bytes] = VALVE_STATUS_PDO.pack
 
 
 def decode_sync(data: bytes | bytearray) -> int | None:
@@ -279,10 +289,6 @@ def decode_sync(data: bytes | bytearray) -> int | None:
     return None
 
 
-def encode_sensor(raw: int, status: int, counter: int) -> bytes:
-    return SENSOR_PDO.pack(raw, status, counter)
-
-
 def decode_sensor(data: bytes | bytearray) -> tuple[int, int, int] | None:
     """(raw, status, counter), or None if the frame has the wrong length."""
     if len(data) != SENSOR_PDO.size:
@@ -290,19 +296,11 @@ def decode_sensor(data: bytes | bytearray) -> tuple[int, int, int] | None:
     return SENSOR_PDO.unpack(data)
 
 
-def encode_setpoint(control_word: int, setpoint: int) -> bytes:
-    return VALVE_SETPOINT_PDO.pack(control_word, setpoint)
-
-
 def decode_setpoint(data: bytes | bytearray) -> tuple[int, int] | None:
     """(control word, setpoint counts), or None if the frame has the wrong length."""
     if len(data) != VALVE_SETPOINT_PDO.size:
         return None
     return VALVE_SETPOINT_PDO.unpack(data)
-
-
-def encode_valve_status(status_word: int, actual: int, counter: int) -> bytes:
-    return VALVE_STATUS_PDO.pack(status_word, actual, counter)
 
 
 def decode_valve_status(data: bytes | bytearray) -> tuple[int, int, int] | None:
@@ -332,10 +330,6 @@ def heartbeat_cob_id(node: int) -> int:
 
 def emcy_cob_id(node: int) -> int:
     return EMCY_BASE + node
-
-
-def encode_heartbeat(state: int) -> bytes:
-    return bytes((state,))
 
 
 _NMT_STATES = {int(s): s for s in NmtState}

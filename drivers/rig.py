@@ -9,7 +9,7 @@ from collections.abc import Callable
 import can
 
 from drivers.config import DevicesConfig
-from drivers.pdo import NodeMonitor, TpdoClient
+from drivers.pdo import NodeMonitor, TpdoClient, begin_cycle_of, end_cycle_of
 from drivers.protocol import (
     CW_DISABLED,
     HEARTBEAT_BASE,
@@ -131,11 +131,8 @@ class RigDrivers:
         """Start a cycle: take frames that arrived after the last cycle's read (late answers:
         their values are kept, but they do not make this cycle fresh), clear the fresh flags,
         (NMT start for nodes heard booting,) the master heartbeat if it is due, then SYNC."""
-        while (msg := self._recv(0.0)) is not None:
-            if self.dispatch(msg):
-                self.late_frames += 1
-        for c in self.clients:
-            c.fresh = False  # TpdoClient.begin_cycle
+        self.late_frames += self._drain()
+        begin_cycle_of(self.clients)
         self._stamp = stamp
         if self._to_start:
             self._start_booted(stamp)
@@ -200,24 +197,24 @@ class RigDrivers:
                 time.sleep(min(timeout, 1e-3))  # a dead link must not become a busy loop
             return None
 
-    def drain(self) -> None:
-        """Take every frame already waiting (lockstep: the twins have answered synchronously)."""
-        recv, dispatch, tap, by_id = self.bus.recv, self.dispatch, self.tap, self._by_id
+    def drain(self) -> int:
+        """Take every frame already waiting (lockstep: the twins have answered synchronously)
+        and `dispatch` each; returns how many it counted as answers (`begin_cycle` counts
+        those as late). A receive error ends the taking."""
+        recv, dispatch = self.bus.recv, self.dispatch
+        answers = 0
         while True:
-            try:  # _recv(0.0), inlined
+            try:
                 msg = recv(0.0)
             except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
                 self.rx_errors += 1
-                return
+                return answers
             if msg is None:
-                return
-            client = by_id.get(msg.arbitration_id)
-            if client is None or msg.is_error_frame or msg.is_extended_id:
-                dispatch(msg)  # not process data: heartbeat, EMCY, unexpected
-                continue
-            if tap is not None:  # dispatch(msg) for a client's frame, inlined
-                tap(msg, False)
-            client.handle(msg)
+                return answers
+            if dispatch(msg):
+                answers += 1
+
+    _drain = drain  # begin_cycle's: a wrapper set on an instance's `drain` does not see it
 
     def collect(self, deadline_ns: int) -> None:
         """Take frames until every device has answered this cycle or the deadline passes."""
@@ -314,8 +311,8 @@ class RigDrivers:
         self.write(0.0, int(CW_DISABLED) | r, stamp)
 
     def end_cycle(self) -> None:
-        for c in self.clients:  # TpdoClient.end_cycle
-            c.stale_cycles = 0 if c.fresh else c.stale_cycles + 1
+        """End the cycle's read: the clients without a valid frame in it age (`stale_cycles`)."""
+        end_cycle_of(self.clients)
 
     def write(self, current_ma: float, control_word: int, stamp: float) -> None:
         self.send(self.valve.setpoint_frame(current_ma, control_word, stamp))

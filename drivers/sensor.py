@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+from drivers.codec import SensorCodec
 from drivers.config import SensorConfig
 from drivers.pdo import TpdoClient
 from drivers.protocol import SENSOR_PDO, SensorStatus
-from drivers.scaling import LinearScale
 
 # plain ints on the hot path: IntFlag arithmetic costs a Python call per operation
 _FAULT = int(SensorStatus.FAULT)
 _RANGE = int(SensorStatus.OVER_RANGE | SensorStatus.UNDER_RANGE)
-_unpack = SENSOR_PDO.unpack
 
 
 class SensorClient(TpdoClient):
@@ -21,25 +20,26 @@ class SensorClient(TpdoClient):
     def __init__(self, name: str, cfg: SensorConfig) -> None:
         super().__init__(cfg.tpdo_cob_id)
         self.name = name
-        self.scale = scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
-        # the scale's constants, for LinearScale.to_si inlined in _accept
-        self._lo, self._upc, self._top = scale.lo, scale._units_per_count, scale.max_count
+        self.codec = codec = SensorCodec.of(cfg)
+        self.scale = codec.scale
+        self._decode = codec.decode
         self.value = float("nan")  # SI
         self.raw = -1
         self.status = 0  # the last frame's status byte (SensorStatus bits)
         self.out_of_range = 0
 
     def _accept(self, data: bytes | bytearray) -> bool | None:
-        raw, status, _ = _unpack(data)
-        if raw > self._top:
+        sample = self._decode(data)
+        if sample is None:
             return False
+        raw, status, value = sample
         self.status = status
         if status & _FAULT:
             return None  # the transducer says this sample is invalid: keep the last good one
         if status & _RANGE:
             self.out_of_range += 1  # clipped at the ADC rail: a valid but saturated sample
         self.raw = raw
-        self.value = self._lo + raw * self._upc  # LinearScale.to_si
+        self.value = value
         return True
 
     def counters(self) -> dict[str, int]:

@@ -4,26 +4,20 @@ from __future__ import annotations
 
 import can
 
+from drivers.codec import ValveCodec
 from drivers.config import ValveConfig
 from drivers.pdo import Emcy, TpdoClient
 from drivers.protocol import (
     EMCY_NO_ERROR,
     FAULT_STATES,
     STATUS_FAULT,
-    STATUS_STATE_MASK,
-    STATUS_STATE_SHIFT,
-    VALVE_SETPOINT_PDO,
-    VALVE_STATE_BY_CODE,
     VALVE_STATUS_PDO,
     ControlWord,
     ValveState,
     data_frame,
 )
-from drivers.scaling import INT16_MAX, INT16_MIN, SETPOINT_FULL_SCALE, CurrentScale
 
 _R = int(ControlWord.RESET)
-_pack_setpoint = VALVE_SETPOINT_PDO.pack
-_unpack_status = VALVE_STATUS_PDO.unpack
 
 
 class ValveAmplifierClient(TpdoClient):
@@ -43,8 +37,9 @@ class ValveAmplifierClient(TpdoClient):
         super().__init__(cfg.tpdo_cob_id)
         self.last_setpoint_ma = 0.0
         self.rpdo_cob_id = cfg.rpdo_cob_id
-        self.scale = CurrentScale(cfg.rated_current_ma)
-        self._rated_ma = self.scale.rated_ma  # for CurrentScale's conversions, inlined
+        self.codec = codec = ValveCodec.of(cfg)
+        self.scale = codec.scale
+        self._encode_setpoint, self._decode_status = codec.encode_setpoint, codec.decode_status
         self.status_word = 0
         self.state: ValveState | None = None
         self.actual_ma = float("nan")
@@ -58,11 +53,8 @@ class ValveAmplifierClient(TpdoClient):
         if control_word & _R and not self.control_word & _R:
             self.emcy_latched = False  # a fault reset is requested: the device will confirm
         self.control_word = control_word
-        rated = self._rated_ma
-        c = round(current_ma * SETPOINT_FULL_SCALE / rated)  # CurrentScale.to_raw
-        raw = INT16_MIN if c < INT16_MIN else INT16_MAX if c > INT16_MAX else c
-        self.last_setpoint_ma = raw * rated / SETPOINT_FULL_SCALE  # what the amplifier receives
-        return data_frame(self.rpdo_cob_id, _pack_setpoint(control_word, raw), stamp)
+        data, self.last_setpoint_ma = self._encode_setpoint(control_word, current_ma)
+        return data_frame(self.rpdo_cob_id, data, stamp)
 
     @property
     def faulted(self) -> bool:
@@ -76,11 +68,8 @@ class ValveAmplifierClient(TpdoClient):
         self.emcy_latched = emcy.code != EMCY_NO_ERROR
 
     def _accept(self, data: bytes | bytearray) -> bool | None:
-        status_word, actual, _ = _unpack_status(data)
-        state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
-        if state is None:
+        status = self._decode_status(data)
+        if status is None:
             return False
-        self.status_word = status_word
-        self.state = state
-        self.actual_ma = actual * self._rated_ma / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
+        self.status_word, self.state, self.actual_ma = status
         return True

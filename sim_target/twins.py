@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 import can
 import numpy as np
 
+from drivers.codec import SensorCodec, ValveCodec
 from drivers.config import SensorConfig, ValveConfig
 from drivers.protocol import (
     CONTROL_TARGET,
@@ -24,20 +25,16 @@ from drivers.protocol import (
     EMCY_OVER_CURRENT,
     FAULT_STATES,
     HEARTBEAT_BASE,
-    SENSOR_PDO,
-    VALVE_SETPOINT_PDO,
-    VALVE_STATUS_PDO,
+    NEXT_COUNTER,
     ControlWord,
     FaultReason,
     NmtCommand,
     NmtState,
-    SensorStatus,
     ValveState,
     data_frame,
     encode_emcy,
     encode_status_word,
 )
-from drivers.scaling import INT16_MAX, INT16_MIN, SETPOINT_FULL_SCALE, CurrentScale, LinearScale
 
 _NOISE_BLOCK = 4096
 
@@ -170,9 +167,9 @@ class SensorTwin:
     def __init__(self, name: str, cfg: SensorConfig, noise: NoiseSource) -> None:
         self.name = name
         self.cob_id = cfg.tpdo_cob_id
-        self.scale = scale = LinearScale(cfg.range_min, cfg.range_max, cfg.bits)
-        # the scale's constants, for LinearScale.to_raw inlined in frame()
-        self._lo, self._cpu, self._top = scale.lo, scale._counts_per_unit, scale.max_count
+        self.codec = codec = SensorCodec.of(cfg)
+        self.scale = codec.scale
+        self._encode = codec.encode
         self._next_noise = noise.draw
         self.counter = 0xFF  # the first frame carries counter 0
         self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
@@ -182,31 +179,15 @@ class SensorTwin:
         self.counter = 0xFF
 
     def frame(self, value: float, stamp: float) -> can.Message:
-        """The TPDO for a true value: noise added, quantised as `scale.to_raw` does (clipped
-        at the rails with the over/under-range status), NaN reported as a fault."""
-        value += self._next_noise()
-        if value != value:  # NaN: a transducer reports a fault, it does not crash
-            raw, status = 0, _FAULT
-        else:
-            raw = round((value - self._lo) * self._cpu)  # LinearScale.to_raw, inlined
-            if raw < 0:
-                raw, status = 0, _UNDER
-            elif raw > self._top:
-                raw, status = self._top, _OVER
-            else:
-                status = 0
-        self.counter = counter = (self.counter + 1) & 0xFF  # next_counter
-        return data_frame(self.cob_id, _pack_sensor(raw, status, counter), stamp)
+        """The TPDO for a true value: noise added, then encoded as the transducer's ADC does
+        (`SensorCodec.encode`: clipped at the rails with the over/under-range status, NaN
+        reported as a fault)."""
+        self.counter = counter = NEXT_COUNTER[self.counter]
+        data = self._encode(value + self._next_noise(), counter)
+        return data_frame(self.cob_id, data, stamp)
 
 
-_pack_sensor = SENSOR_PDO.pack
-_pack_status = VALVE_STATUS_PDO.pack
-_unpack_setpoint = VALVE_SETPOINT_PDO.unpack
-_SETPOINT_LEN = VALVE_SETPOINT_PDO.size
 _R = int(ControlWord.RESET)
-_FAULT = int(SensorStatus.FAULT)  # plain ints on the hot path (IntFlag ops are Python calls)
-_OVER = int(SensorStatus.OVER_RANGE)
-_UNDER = int(SensorStatus.UNDER_RANGE)
 _ACTIVE, _HOLD = ValveState.ACTIVE, ValveState.HOLD
 _FAULT_REACTION = ValveState.FAULT_REACTION
 _STATUS_WORD = {s: encode_status_word(s) for s in ValveState}  # without the R echo
@@ -252,8 +233,10 @@ class ValveAmplifierTwin:
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
         self.emcy_cob_id = EMCY_BASE + cfg.node_id
-        self.scale = CurrentScale(cfg.rated_current_ma)
-        self._rated_ma = self.scale.rated_ma  # for CurrentScale's conversions, inlined
+        self.codec = codec = ValveCodec.of(cfg)
+        self.scale = codec.scale
+        self._decode_setpoint, self._encode_status = codec.decode_setpoint, codec.encode_status
+        self._rated_ma = codec.scale.rated_ma  # where the output stage saturates
         self.nmt = NmtSlave(cfg.node_id, cfg.heartbeat_ms)
         self.consumer = (
             HeartbeatConsumer(master_node_id, cfg.heartbeat_consumer_ms)
@@ -303,10 +286,11 @@ class ValveAmplifierTwin:
 
     # -- the wire -------------------------------------------------------------------------
     def on_setpoint(self, data: bytes | bytearray) -> None:
-        if len(data) != _SETPOINT_LEN:  # decode_setpoint, inlined
+        setpoint = self._decode_setpoint(data)
+        if setpoint is None:
             self.malformed += 1
             return
-        cw, sp = _unpack_setpoint(data)
+        cw, sp, current = setpoint
         self.control_word, self.setpoint_raw = cw, sp
         r = bool(cw & _R)
         rising = r and not self._r_prev
@@ -319,7 +303,6 @@ class ValveAmplifierTwin:
         state = self.state = CONTROL_TARGET[cw & 0x7]
         if state is _ACTIVE:
             rated = self._rated_ma
-            current = sp * rated / SETPOINT_FULL_SCALE  # CurrentScale.to_ma
             noise = self._noise() if self._noise is not None else None  # torque-motor input
             trip = self.trip_current_ma  # on the commanded current, before the output stage
             if trip is not None:
@@ -337,11 +320,10 @@ class ValveAmplifierTwin:
             self.current_ma = 0.0
 
     def status_frame(self, stamp: float) -> can.Message:
-        self.counter = counter = (self.counter + 1) & 0xFF  # next_counter
+        self.counter = counter = NEXT_COUNTER[self.counter]
         status_word = _STATUS_WORD[self.state] | (self.control_word & _R)
-        c = round(self.current_ma * SETPOINT_FULL_SCALE / self._rated_ma)  # to_raw, inlined
-        actual = INT16_MIN if c < INT16_MIN else INT16_MAX if c > INT16_MAX else c
-        return data_frame(self.cob_id, _pack_status(status_word, actual, counter), stamp)
+        data = self._encode_status(status_word, self.current_ma, counter)
+        return data_frame(self.cob_id, data, stamp)
 
     def tick(self) -> None:
         """Once per SYNC, after the status frame: a fault reaction reported once is done."""

@@ -1,11 +1,11 @@
 """The lockstep hot path's shortcuts do exactly what the code they replace did.
 
-Frames built by `drivers.protocol.data_frame` instead of can.Message's constructor, the scale
-conversions inlined in the twins and clients, block noise drawn through C iterators, the
-loopback bus's precomputed receivers, RigDrivers.drain's inlined dispatch, the recorder's
-inlined frame record and the supervisor's inlined persistence counts: each is checked here
-against the original form (the constructor, LinearScale/CurrentScale, a reference noise
-generator, frame_record, ...). The plant's inlined stepper is checked in tests/test_plant.py.
+Frames built by `drivers.protocol.data_frame` instead of can.Message's constructor, block noise
+drawn through C iterators, the loopback bus's precomputed receivers, RigDrivers.drain's routing
+and the supervisor's inlined persistence counts: each is checked here against the original
+form (the constructor, a reference noise generator, dispatch, ...); the twins and clients,
+which speak through `drivers.codec`, against the nearest count and CurrentScale. The plant's
+inlined stepper is checked in tests/test_plant.py.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from drivers.protocol import (
     encode_sensor,
 )
 from drivers.rig import RigDrivers
-from drivers.scaling import CurrentScale, LinearScale
+from drivers.scaling import CurrentScale
 from ehs_bench.config import load_rig
 from ehs_bench.controllers import Measurement
 from ehs_bench.safety import SafetyConfig, Supervisor
@@ -158,16 +158,21 @@ def test_drivers_decode_data_frames_exactly_like_constructed_frames(devices) -> 
     slow_bus.shutdown()
 
 
-# -- the scale conversions inlined in the twins and clients ---------------------------------
-def test_sensor_twin_quantises_as_linear_scale_does(devices) -> None:
+# -- the twins and clients, through their codecs -------------------------------------------
+def test_sensor_twin_sends_the_nearest_count_and_flags_the_rails(devices) -> None:
     sensors, _ = _twins(devices)
     for twin in sensors:
-        scale: LinearScale = twin.scale
-        span = scale.hi - scale.lo
-        for value in np.linspace(scale.lo - 0.1 * span, scale.hi + 0.1 * span, 997):
+        lo, hi, top = twin.scale.lo, twin.scale.hi, (1 << twin.scale.bits) - 1
+        span = hi - lo
+        for value in np.linspace(lo - 0.1 * span, hi + 0.1 * span, 997):
             raw, status, _ = SENSOR_PDO.unpack(twin.frame(float(value), 0.0).data)
-            want, clip = scale.to_raw(float(value))
-            assert (raw, status) == (want, 0 if clip == 0 else 0x01 if clip > 0 else 0x02)
+            exact = (float(value) - lo) * top / span  # in counts, unrounded
+            if exact < -0.5:
+                assert (raw, status) == (0, 0x02)
+            elif exact > top + 0.5:
+                assert (raw, status) == (top, 0x01)
+            else:
+                assert abs(raw - exact) <= 0.5 + 1e-9 and status == 0
         raw, status, _ = SENSOR_PDO.unpack(twin.frame(math.nan, 0.0).data)
         assert (raw, status) == (0, 0x80)
 

@@ -1,13 +1,16 @@
-"""Frame codecs and raw <-> SI scaling: round trips over the full raw range."""
+"""Frame codecs and raw <-> SI scaling: round trips over the full raw range, and the per-device
+codecs against bytes written by hand or packed here with struct."""
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
 import pytest
 
 from drivers import protocol as p
+from drivers.codec import SensorCodec, ValveCodec
 from drivers.scaling import SETPOINT_FULL_SCALE, CurrentScale, LinearScale
 
 
@@ -64,6 +67,19 @@ def test_sync_counter_cycles_1_to_240_and_decodes():
 
 def test_rolling_counter_wraps_at_255():
     assert p.next_counter(254) == 255 and p.next_counter(255) == 0
+    assert [p.next_counter(c) for c in range(255)] == list(range(1, 256))
+
+
+def test_one_byte_payloads_and_cob_id_bases():
+    assert [p.encode_sync(c) for c in (1, 240)] == [b"\x01", b"\xf0"]
+    assert p.encode_heartbeat(p.NmtState.PRE_OPERATIONAL) == b"\x7f"
+    assert (p.EMCY_BASE, p.TPDO1_BASE, p.RPDO1_BASE, p.HEARTBEAT_BASE) == (
+        0x80,
+        0x180,
+        0x200,
+        0x700,
+    )
+    assert p.emcy_cob_id(3) == 0x083 and p.heartbeat_cob_id(3) == 0x703
 
 
 def test_control_words_follow_cia408_bit_order():
@@ -72,29 +88,68 @@ def test_control_words_follow_cia408_bit_order():
     assert int(p.CW_ACTIVE) == 0b0111
 
 
+def _value_of(codec: SensorCodec, count: int) -> float:
+    decoded = codec.decode(struct.pack("<IBB", count, 0, 0))
+    assert decoded is not None
+    return decoded[2]
+
+
 @pytest.mark.parametrize("bits", [12, 16])
-def test_linear_scale_round_trips_every_count(bits):
-    s = LinearScale(-0.03, 0.03, bits)
-    for c in range(1 << bits):
-        raw, clip = s.to_raw(s.to_si(c))
-        assert (raw, clip) == (c, 0)
+def test_sensor_codec_round_trips_every_count(bits):
+    c = SensorCodec(LinearScale(-0.03, 0.03, bits))
+    for count in range(1 << bits):
+        assert c.encode(_value_of(c, count), count & 0xFF) == struct.pack(
+            "<IBB", count, 0, count & 0xFF
+        )
 
 
-def test_linear_scale_quantisation_error_is_at_most_half_a_count():
+def test_sensor_codec_quantisation_error_is_at_most_half_a_count():
     s = LinearScale(0.0, 2.5e7, 16)
+    c = SensorCodec(s)
     lsb = 2.5e7 / 65535
     assert s.resolution == pytest.approx(lsb)
     for v in np.random.default_rng(1).uniform(0.0, 2.5e7, 5000):
-        raw, clip = s.to_raw(float(v))
-        assert clip == 0
-        assert abs(s.to_si(raw) - v) <= 0.5 * lsb * (1 + 1e-9)
+        raw, status, _ = struct.unpack("<IBB", c.encode(float(v), 0))
+        assert status == 0
+        assert abs(_value_of(c, raw) - v) <= 0.5 * lsb * (1 + 1e-9)
 
 
-def test_linear_scale_clips_and_flags_out_of_range():
-    s = LinearScale(-1.0, 1.0, 12)
-    assert s.to_raw(-1.5) == (0, -1)
-    assert s.to_raw(1.5) == (4095, 1)
-    assert s.to_si(0) == -1.0 and s.to_si(4095) == 1.0
+def test_sensor_codec_bytes_by_hand():
+    # 10 bits over [0, 1023]: one count per unit, so the counts are the values
+    c = SensorCodec(LinearScale(0.0, 1023.0, 10))
+    assert c.encode(5.0, 7) == bytes([5, 0, 0, 0, 0x00, 7])
+    assert c.encode(2.5, 1) == bytes([2, 0, 0, 0, 0x00, 1])  # round half to even
+    assert c.encode(515.5, 1) == bytes([4, 2, 0, 0, 0x00, 1])  # 516 = 0x204
+    assert c.encode(1023.0, 255) == bytes([0xFF, 0x03, 0, 0, 0x00, 255])
+    assert c.decode(bytes([0xFF, 0x03, 0, 0, 0x01, 9])) == (1023, 0x01, 1023.0)
+    assert c.decode(bytes([0x00, 0x04, 0, 0, 0x00, 9])) is None  # 1024: beyond 10 bits
+
+
+def test_sensor_codec_clips_and_flags_out_of_range_and_nan():
+    c = SensorCodec(LinearScale(-1.0, 1.0, 12))
+    assert c.encode(-1.5, 3) == struct.pack("<IBB", 0, 0x02, 3)  # UNDER_RANGE
+    assert c.encode(1.5, 4) == struct.pack("<IBB", 4095, 0x01, 4)  # OVER_RANGE
+    assert c.encode(math.nan, 5) == struct.pack("<IBB", 0, 0x80, 5)  # FAULT
+    assert _value_of(c, 0) == -1.0 and _value_of(c, 4095) == 1.0
+
+
+def test_valve_codec_bytes_by_hand():
+    c = ValveCodec(CurrentScale(20.0))  # 16384 counts = 20 mA
+    assert c.encode_setpoint(0x0007, 10.0) == (bytes([0x07, 0x00, 0x00, 0x20]), 10.0)
+    assert c.encode_setpoint(0x000F, -1e6) == (bytes([0x0F, 0x00, 0x00, 0x80]), -40.0)
+    assert c.encode_setpoint(0x0001, 1e6) == (bytes([0x01, 0x00, 0xFF, 0x7F]), 32767 * 20 / 16384)
+    assert c.decode_setpoint(bytes([0x0F, 0x00, 0x00, 0xE0])) == (0x000F, -8192, -10.0)
+    assert c.decode_setpoint(bytes(3)) is None and c.decode_setpoint(bytes(5)) is None
+    assert c.encode_status(0x0407, 5.0, 3) == bytes([0x07, 0x04, 0x00, 0x10, 3])
+    assert c.decode_status(bytes([0x07, 0x04, 0x00, 0x10, 3])) == (0x0407, p.ValveState.ACTIVE, 5.0)
+    assert c.decode_status(bytes([0x85, 0x05, 0x00, 0xF0, 0])) == (
+        0x0585,
+        p.ValveState.FAULT_DISABLED,
+        -5.0,
+    )
+    assert c.decode_status(bytes([0x00, 0x0F, 0, 0, 0])) is None  # state code 15: no state
+    whole = ValveCodec(CurrentScale(16384.0))  # one count per mA: the rounding shows
+    assert [whole.encode_setpoint(0, ma)[0][2] for ma in (2.5, 3.5, -0.5)] == [2, 4, 0]
 
 
 def test_linear_scale_rejects_bad_ranges():
