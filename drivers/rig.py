@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import can
 
-from drivers.config import DevicesConfig
+from drivers.config import DevicesConfig, SensorConfig, ValveConfig
 from drivers.pdo import NodeMonitor, TpdoClient, begin_cycle_of, end_cycle_of
 from drivers.protocol import (
     CW_DISABLED,
@@ -80,7 +80,10 @@ class RigDrivers:
         self.clients: list[TpdoClient] = [*self.sensors.values(), self.valve]
         self._names = [*self.sensors, "valve"]  # the clients' device names, in order
         self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
-        node_cfgs = [*devices.sensors.present().items(), ("valve", devices.valve)]
+        node_cfgs: list[tuple[str, SensorConfig | ValveConfig]] = [
+            *devices.sensors.present().items(),
+            ("valve", devices.valve),
+        ]
         self.nodes: dict[str, NodeMonitor] = {
             name: NodeMonitor(name, cfg.node_id, cfg.heartbeat_ms) for name, cfg in node_cfgs
         }

@@ -333,8 +333,9 @@ class ValveAmplifierTwin:
 
     # -- the master's heartbeat ------------------------------------------------------------
     def on_master_heartbeat(self, data: bytes | bytearray, now_ns: int) -> None:
-        """A heartbeat from the master (only called with a consumer)."""
-        self.consumer.on_heartbeat(data, now_ns)
+        """A heartbeat from the master (the target calls it only when there is a consumer)."""
+        if self.consumer is not None:
+            self.consumer.on_heartbeat(data, now_ns)
 
     def check_master(self, now_ns: int) -> None:
         """At `now_ns` on the target's clock: a master silent for the consumer time, with the
