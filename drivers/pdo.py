@@ -9,12 +9,12 @@ from typing import NamedTuple
 import can
 
 from drivers.protocol import (
-    EMCY_BASE,
-    HEARTBEAT_BASE,
     NEXT_COUNTER,
     NmtState,
     decode_emcy,
     decode_heartbeat,
+    emcy_cob_id,
+    heartbeat_cob_id,
 )
 
 INF = float("inf")
@@ -122,8 +122,8 @@ class NodeMonitor:
         self.name = name
         self.node_id = node_id
         self.heartbeat_ms = heartbeat_ms
-        self.heartbeat_cob_id = HEARTBEAT_BASE + node_id
-        self.emcy_cob_id = EMCY_BASE + node_id
+        self.heartbeat_cob_id = heartbeat_cob_id(node_id)
+        self.emcy_cob_id = emcy_cob_id(node_id)
         self.state: NmtState | None = None  # the last heartbeat's, None before the first
         self.last_heartbeat = -INF  # timestamp of the last heartbeat or boot-up
         self.heartbeats = 0  # heartbeats received, boot-ups included

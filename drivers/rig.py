@@ -12,7 +12,6 @@ from drivers.config import DevicesConfig, SensorConfig, ValveConfig
 from drivers.pdo import NodeMonitor, TpdoClient, begin_cycle_of, end_cycle_of
 from drivers.protocol import (
     CW_DISABLED,
-    HEARTBEAT_BASE,
     NMT_COB_ID,
     ControlWord,
     NmtCommand,
@@ -21,6 +20,7 @@ from drivers.protocol import (
     encode_heartbeat,
     encode_nmt,
     encode_sync,
+    heartbeat_cob_id,
     next_sync,
 )
 from drivers.sensor import SensorClient
@@ -96,7 +96,7 @@ class RigDrivers:
             self._node_frames[n.heartbeat_cob_id] = self._heartbeat_handler(n)
             self._node_frames[n.emcy_cob_id] = n.handle_emcy
         master = devices.master
-        self.heartbeat_cob_id = HEARTBEAT_BASE + master.node_id
+        self.heartbeat_cob_id = heartbeat_cob_id(master.node_id)
         self._hb_period = master.heartbeat_ms * 1e-3
         self._hb_data = encode_heartbeat(NmtState.OPERATIONAL)
         self._hb_first: float | None = None  # the first heartbeat's time (the grid's 0)

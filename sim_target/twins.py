@@ -18,13 +18,11 @@ from drivers.codec import SensorCodec, ValveCodec
 from drivers.config import SensorConfig, ValveConfig
 from drivers.protocol import (
     CONTROL_TARGET,
-    EMCY_BASE,
     EMCY_DEVICE_HARDWARE,
     EMCY_HEARTBEAT,
     EMCY_NO_ERROR,
     EMCY_OVER_CURRENT,
     FAULT_STATES,
-    HEARTBEAT_BASE,
     NEXT_COUNTER,
     ControlWord,
     FaultReason,
@@ -32,8 +30,10 @@ from drivers.protocol import (
     NmtState,
     ValveState,
     data_frame,
+    emcy_cob_id,
     encode_emcy,
     encode_status_word,
+    heartbeat_cob_id,
 )
 
 _NOISE_BLOCK = 4096
@@ -80,7 +80,7 @@ class NmtSlave:
 
     def __init__(self, node_id: int, heartbeat_ms: int) -> None:
         self.node_id = node_id
-        self.heartbeat_cob_id = HEARTBEAT_BASE + node_id
+        self.heartbeat_cob_id = heartbeat_cob_id(node_id)
         self.period_ns = heartbeat_ms * 1_000_000
         self.state = NmtState.BOOT_UP  # not powered yet: boot() starts it
         self.next_heartbeat_ns = -1  # -1: none scheduled
@@ -133,7 +133,7 @@ class HeartbeatConsumer:
 
     def __init__(self, node_id: int, time_ms: int) -> None:
         self.node_id = node_id
-        self.cob_id = HEARTBEAT_BASE + node_id
+        self.cob_id = heartbeat_cob_id(node_id)
         self.time_ns = time_ms * 1_000_000
         self.deadline_ns = -1  # -1: not monitoring
         self.heartbeats = 0
@@ -232,7 +232,7 @@ class ValveAmplifierTwin:
         self._noise = noise.draw if noise is not None else None
         self.rpdo_cob_id = cfg.rpdo_cob_id
         self.cob_id = cfg.tpdo_cob_id
-        self.emcy_cob_id = EMCY_BASE + cfg.node_id
+        self.emcy_cob_id = emcy_cob_id(cfg.node_id)
         self.codec = codec = ValveCodec.of(cfg)
         self.scale = codec.scale
         self._decode_setpoint, self._encode_status = codec.decode_setpoint, codec.encode_status
