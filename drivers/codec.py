@@ -19,11 +19,13 @@ import struct
 from drivers.config import SensorConfig, ValveConfig
 from drivers.protocol import (
     SENSOR_PDO,
+    STATUS_STATE_MASK,
+    STATUS_STATE_SHIFT,
     VALVE_SETPOINT_PDO,
+    VALVE_STATE_BY_CODE,
     VALVE_STATUS_PDO,
     SensorStatus,
     ValveState,
-    decode_status_word,
     encode_sensor,
     encode_setpoint,
     encode_valve_status,
@@ -125,7 +127,7 @@ class ValveCodec:
         """(status word, the state it reports, actual current [mA]) of a payload of
         `status_size` bytes; None for a state code no state has."""
         status_word, actual, _ = self._unpack_status(data)
-        state = decode_status_word(status_word)[0]
+        state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
         if state is None:
             return None
         return status_word, state, self._to_ma(actual)

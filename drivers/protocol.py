@@ -382,7 +382,9 @@ def encode_status_word(state: ValveState, echo: int = -1) -> int:
 
 
 def decode_status_word(status_word: int) -> tuple[ValveState | None, int, bool]:
-    """(state or None for an unknown code, echoed D/H/A/R bits, fault bit)."""
+    """(state or None for an unknown code, echoed D/H/A/R bits, fault bit). The state is
+    `VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]`, as the
+    valve codec (drivers.codec) reads it."""
     return (
         VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT],
         status_word & STATUS_ECHO_MASK,
@@ -392,7 +394,7 @@ def decode_status_word(status_word: int) -> tuple[ValveState | None, int, bool]:
 
 def valve_state(status_word: int) -> ValveState:
     """The state a status word reports; ValueError for a code no state has."""
-    state = VALVE_STATE_BY_CODE[(status_word & STATUS_STATE_MASK) >> STATUS_STATE_SHIFT]
+    state = decode_status_word(status_word)[0]
     if state is None:
         raise ValueError(f"status word 0x{status_word:04X}: unknown state code")
     return state

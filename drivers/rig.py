@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 
 import can
 
@@ -68,6 +69,7 @@ class RigDrivers:
         heartbeat_clock: Callable[[], float] | None = None,
     ) -> None:
         self.bus = bus
+        self._recv_now = partial(bus.recv, 0.0)  # what is waiting, without waiting
         self.tap = tap
         # the master heartbeat's schedule: the frames' stamps (simulated time in lockstep), or
         # this monotonic clock (realtime: a wall-clock step back must not delay a heartbeat)
@@ -175,21 +177,44 @@ class RigDrivers:
         """Hand a received frame to its client; False for a node's heartbeat or EMCY (which
         is not an answer to a SYNC) and for a frame on one of the bench's own ids (counted in
         `foreign_frames`), True for anything else."""
-        if self.tap is not None:
-            self.tap(msg, False)
-        if msg.is_error_frame or msg.is_extended_id:
+        return self._route(iter((msg, None)).__next__) == 1
+
+    def _route(self, take: Callable[[], can.Message | None]) -> int:
+        """The one dispatch loop (`dispatch`, `drain`): route each frame `take()` returns
+        until it returns None or raises (a receive error, counted); returns how many frames
+        were answers (neither a node's heartbeat or EMCY nor on one of the bench's own ids).
+
+        Each frame goes to the tap, then: an error or extended-id frame is unexpected, a
+        process-data frame goes to its client, a node's frame to its handler, anything else
+        is unexpected. The frame source is a parameter so that a frame costs no call here."""
+        tap, by_id, node_frames = self.tap, self._by_id, self._node_frames
+        answers = 0
+        while True:
+            try:
+                msg = take()
+            except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
+                self.rx_errors += 1
+                return answers
+            if msg is None:
+                return answers
+            if tap is not None:
+                tap(msg, False)
+            if msg.is_error_frame or msg.is_extended_id:
+                self.unexpected_frames += 1
+                answers += 1
+                continue
+            cob = msg.arbitration_id
+            client = by_id.get(cob)
+            if client is not None:
+                client.handle(msg)
+                answers += 1
+                continue
+            node = node_frames.get(cob)
+            if node is not None:
+                node(msg)
+                continue
             self.unexpected_frames += 1
-            return True
-        client = self._by_id.get(msg.arbitration_id)
-        if client is not None:
-            client.handle(msg)
-            return True
-        node = self._node_frames.get(msg.arbitration_id)
-        if node is not None:
-            node(msg)
-            return False
-        self.unexpected_frames += 1
-        return True
+            answers += 1
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
@@ -202,20 +227,9 @@ class RigDrivers:
 
     def drain(self) -> int:
         """Take every frame already waiting (lockstep: the twins have answered synchronously)
-        and `dispatch` each; returns how many it counted as answers (`begin_cycle` counts
+        and route it as `dispatch` does; returns how many were answers (`begin_cycle` counts
         those as late). A receive error ends the taking."""
-        recv, dispatch = self.bus.recv, self.dispatch
-        answers = 0
-        while True:
-            try:
-                msg = recv(0.0)
-            except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
-                self.rx_errors += 1
-                return answers
-            if msg is None:
-                return answers
-            if dispatch(msg):
-                answers += 1
+        return self._route(self._recv_now)
 
     _drain = drain  # begin_cycle's: a wrapper set on an instance's `drain` does not see it
 

@@ -168,3 +168,11 @@ def test_current_scale_full_scale_is_rated_current():
     for raw in range(-32768, 32768):
         assert s.to_raw(s.to_ma(raw)) == raw
     assert s.resolution_ma == pytest.approx(20.0 / 16384)
+
+
+@pytest.mark.parametrize("rated", [20.0, 10.0, 40.0, 15.0, 7.3, 1e-3, 123.456])
+def test_current_scale_to_ma_is_raw_times_rated_over_full_scale_to_the_bit(rated):
+    s = CurrentScale(rated)
+    assert [s.to_ma(raw) for raw in range(-32768, 32768)] == [
+        raw * rated / 16384 for raw in range(-32768, 32768)
+    ]
