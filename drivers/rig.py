@@ -5,14 +5,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 
 import can
 
-from drivers.config import DevicesConfig
-from drivers.pdo import NodeMonitor, TpdoClient
+from drivers.config import DevicesConfig, SensorConfig, ValveConfig
+from drivers.pdo import NodeMonitor, TpdoClient, begin_cycle_of, end_cycle_of
 from drivers.protocol import (
     CW_DISABLED,
-    HEARTBEAT_BASE,
     NMT_COB_ID,
     ControlWord,
     NmtCommand,
@@ -21,6 +21,7 @@ from drivers.protocol import (
     encode_heartbeat,
     encode_nmt,
     encode_sync,
+    heartbeat_cob_id,
     next_sync,
 )
 from drivers.sensor import SensorClient
@@ -68,6 +69,7 @@ class RigDrivers:
         heartbeat_clock: Callable[[], float] | None = None,
     ) -> None:
         self.bus = bus
+        self._recv_now = partial(bus.recv, 0.0)  # what is waiting, without waiting
         self.tap = tap
         # the master heartbeat's schedule: the frames' stamps (simulated time in lockstep), or
         # this monotonic clock (realtime: a wall-clock step back must not delay a heartbeat)
@@ -80,7 +82,10 @@ class RigDrivers:
         self.clients: list[TpdoClient] = [*self.sensors.values(), self.valve]
         self._names = [*self.sensors, "valve"]  # the clients' device names, in order
         self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
-        node_cfgs = [*devices.sensors.present().items(), ("valve", devices.valve)]
+        node_cfgs: list[tuple[str, SensorConfig | ValveConfig]] = [
+            *devices.sensors.present().items(),
+            ("valve", devices.valve),
+        ]
         self.nodes: dict[str, NodeMonitor] = {
             name: NodeMonitor(name, cfg.node_id, cfg.heartbeat_ms) for name, cfg in node_cfgs
         }
@@ -93,7 +98,7 @@ class RigDrivers:
             self._node_frames[n.heartbeat_cob_id] = self._heartbeat_handler(n)
             self._node_frames[n.emcy_cob_id] = n.handle_emcy
         master = devices.master
-        self.heartbeat_cob_id = HEARTBEAT_BASE + master.node_id
+        self.heartbeat_cob_id = heartbeat_cob_id(master.node_id)
         self._hb_period = master.heartbeat_ms * 1e-3
         self._hb_data = encode_heartbeat(NmtState.OPERATIONAL)
         self._hb_first: float | None = None  # the first heartbeat's time (the grid's 0)
@@ -131,11 +136,8 @@ class RigDrivers:
         """Start a cycle: take frames that arrived after the last cycle's read (late answers:
         their values are kept, but they do not make this cycle fresh), clear the fresh flags,
         (NMT start for nodes heard booting,) the master heartbeat if it is due, then SYNC."""
-        while (msg := self._recv(0.0)) is not None:
-            if self.dispatch(msg):
-                self.late_frames += 1
-        for c in self.clients:
-            c.fresh = False  # TpdoClient.begin_cycle
+        self.late_frames += self._drain()
+        begin_cycle_of(self.clients)
         self._stamp = stamp
         if self._to_start:
             self._start_booted(stamp)
@@ -175,21 +177,44 @@ class RigDrivers:
         """Hand a received frame to its client; False for a node's heartbeat or EMCY (which
         is not an answer to a SYNC) and for a frame on one of the bench's own ids (counted in
         `foreign_frames`), True for anything else."""
-        if self.tap is not None:
-            self.tap(msg, False)
-        if msg.is_error_frame or msg.is_extended_id:
+        return self._route(iter((msg, None)).__next__) == 1
+
+    def _route(self, take: Callable[[], can.Message | None]) -> int:
+        """The one dispatch loop (`dispatch`, `drain`): route each frame `take()` returns
+        until it returns None or raises (a receive error, counted); returns how many frames
+        were answers (neither a node's heartbeat or EMCY nor on one of the bench's own ids).
+
+        Each frame goes to the tap, then: an error or extended-id frame is unexpected, a
+        process-data frame goes to its client, a node's frame to its handler, anything else
+        is unexpected. The frame source is a parameter so that a frame costs no call here."""
+        tap, by_id, node_frames = self.tap, self._by_id, self._node_frames
+        answers = 0
+        while True:
+            try:
+                msg = take()
+            except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
+                self.rx_errors += 1
+                return answers
+            if msg is None:
+                return answers
+            if tap is not None:
+                tap(msg, False)
+            if msg.is_error_frame or msg.is_extended_id:
+                self.unexpected_frames += 1
+                answers += 1
+                continue
+            cob = msg.arbitration_id
+            client = by_id.get(cob)
+            if client is not None:
+                client.handle(msg)
+                answers += 1
+                continue
+            node = node_frames.get(cob)
+            if node is not None:
+                node(msg)
+                continue
             self.unexpected_frames += 1
-            return True
-        client = self._by_id.get(msg.arbitration_id)
-        if client is not None:
-            client.handle(msg)
-            return True
-        node = self._node_frames.get(msg.arbitration_id)
-        if node is not None:
-            node(msg)
-            return False
-        self.unexpected_frames += 1
-        return True
+            answers += 1
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
@@ -200,24 +225,13 @@ class RigDrivers:
                 time.sleep(min(timeout, 1e-3))  # a dead link must not become a busy loop
             return None
 
-    def drain(self) -> None:
-        """Take every frame already waiting (lockstep: the twins have answered synchronously)."""
-        recv, dispatch, tap, by_id = self.bus.recv, self.dispatch, self.tap, self._by_id
-        while True:
-            try:  # _recv(0.0), inlined
-                msg = recv(0.0)
-            except Exception:  # noqa: BLE001 - CanError, or OSError from a network-backed bus
-                self.rx_errors += 1
-                return
-            if msg is None:
-                return
-            client = by_id.get(msg.arbitration_id)
-            if client is None or msg.is_error_frame or msg.is_extended_id:
-                dispatch(msg)  # not process data: heartbeat, EMCY, unexpected
-                continue
-            if tap is not None:  # dispatch(msg) for a client's frame, inlined
-                tap(msg, False)
-            client.handle(msg)
+    def drain(self) -> int:
+        """Take every frame already waiting (lockstep: the twins have answered synchronously)
+        and route it as `dispatch` does; returns how many were answers (`begin_cycle` counts
+        those as late). A receive error ends the taking."""
+        return self._route(self._recv_now)
+
+    _drain = drain  # begin_cycle's: a wrapper set on an instance's `drain` does not see it
 
     def collect(self, deadline_ns: int) -> None:
         """Take frames until every device has answered this cycle or the deadline passes."""
@@ -314,8 +328,8 @@ class RigDrivers:
         self.write(0.0, int(CW_DISABLED) | r, stamp)
 
     def end_cycle(self) -> None:
-        for c in self.clients:  # TpdoClient.end_cycle
-            c.stale_cycles = 0 if c.fresh else c.stale_cycles + 1
+        """End the cycle's read: the clients without a valid frame in it age (`stale_cycles`)."""
+        end_cycle_of(self.clients)
 
     def write(self, current_ma: float, control_word: int, stamp: float) -> None:
         self.send(self.valve.setpoint_frame(current_ma, control_word, stamp))
