@@ -159,9 +159,9 @@ def human(s: dict[str, Any]) -> str:
         f"{s['status']}, {s['n_cycles']} cycles, {s['duration_s']:g} s",
     ]
     agrees = s.get("logged_summary_agrees")
-    check = {True: "; its logged summary agrees", False: "; its logged summary DIFFERS"}.get(
-        agrees, "; no logged summary"
-    )
+    check = "; no logged summary"
+    if agrees is not None:
+        check = "; its logged summary agrees" if agrees else "; its logged summary DIFFERS"
     lines.append(f"log: {s['log']} ({'complete' if s['log_complete'] else 'INCOMPLETE'}{check})")
     if "recovered" in s:
         lines.append(f"  recovered: {s['recovered']['note']}")

@@ -1,0 +1,448 @@
+"""The two ways through a log file, both on the mcap library, and what it cannot tell.
+
+`read_indexed`: a finished file. The library's summary (`SeekingReader.get_summary`) lists
+the channels, the chunks and, per chunk, where each channel's message index is; its
+metadata indexes give the metadata (`iter_metadata`); each chunk is read (`Chunk.read`) and
+decompressed (`get_chunk_data_stream`, CRC checked) by the library.
+
+`read_stream`: a file without a summary (a writer that never finished it). The library's
+`StreamReader` walks the records in order; a chunk's message index records follow it.
+
+Ours, with the reason:
+
+- Picking the wanted messages out of a decompressed chunk by its message index
+  (`Sink.chunk`, numpy over the offsets): the library's only way to a chunk's messages
+  (`breakup_chunk`, under `iter_messages`) makes a `Message` of every record in it, /can/frames
+  (8 a cycle) too: 14 s against 1 s for a 2-minute quickstart log. The library still does it
+  for a chunk that declares channels (the first) or has no index.
+- Reading a finished chunk's message index entries with numpy (`_index_offsets`): the
+  library's `MessageIndex.read` unpacks them one at a time (0.75 s against 0.01 s for that
+  log, 8 % of the whole read). (The stream reader parses them its way: it has no other.)
+- Saying where and why a file without a summary ends (`_ending`): the library raises
+  `EndOfFile`, `RecordLengthLimitExceeded` or `struct.error` with no position, so it cannot
+  tell a writer that stopped in its open chunk or between two records from a copy cut
+  inside a record, nor read on to what precedes damage (`--salvage`).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Collection, Iterable
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError, UnsupportedCompressionError
+from mcap.reader import SeekingReader
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+)
+from mcap.stream_reader import (
+    CRCValidationError,
+    StreamReader,
+    breakup_chunk,
+    get_chunk_data_stream,
+)
+from mcap.summary import Summary
+
+from ehs_bench.logread.runlog import LogError
+from ehs_bench.logread.table import Table
+from ehs_bench.recorder import TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_TIMING
+
+MAGIC = b"\x89MCAP0\r\n"
+# record opcodes (MCAP specification), for a record the library could not read
+_HEADER, _CHUNK, _MESSAGE, _MESSAGE_INDEX, _DATA_END = 1, 6, 5, 7, 0x0F
+_KNOWN_OPS = frozenset(range(1, 0x10))
+_OP_NAMES = {
+    1: "header",
+    3: "schema",
+    4: "channel",
+    _MESSAGE: "message",
+    _CHUNK: "chunk",
+    _MESSAGE_INDEX: "message index",
+    0x0C: "metadata",
+}
+_OPCODE: dict[type[McapRecord], int] = {
+    Header: 1,
+    Schema: 3,
+    Channel: 4,
+    Message: _MESSAGE,
+    Chunk: _CHUNK,
+    MessageIndex: _MESSAGE_INDEX,
+    Metadata: 0x0C,
+}
+_UNFINISHED = (1 << 64) - 1  # the length a streaming writer leaves in a chunk it never closed
+_MESSAGE_HEAD = 22  # channel id u16, sequence u32, log time u64, publish time u64
+_WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS)
+_COMPRESSIONS = ("", "zstd", "lz4")
+_U8 = struct.Struct("<BQ")
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, length of the entries
+# what the library raises on a record it cannot read (struct.error: a short read of a field)
+_UNREADABLE = (McapError, struct.error, UnicodeDecodeError, IndexError, KeyError)
+
+Payload = bytes | memoryview
+
+
+class Damaged(Exception):
+    """Raised inside a read; becomes a LogError (or, salvaging, the end of the read)."""
+
+
+def op_name(op: int) -> str:
+    return _OP_NAMES.get(op, "record")
+
+
+class Sink:
+    """What the reads fill: the tables, events, metadata and the channels' topics; how far
+    the file has been read (whole records) and how many chunks."""
+
+    def __init__(
+        self,
+        path: Path,
+        counts: dict[str, int],
+        t_range: tuple[float, float] | None,
+        signals: Collection[str] | None,
+    ) -> None:
+        self.path, self.t_range = path, t_range
+        exact = t_range is None
+        self.tables = {
+            TOPIC_CYCLE: Table(counts.get(TOPIC_CYCLE) if exact else None, signals),
+            TOPIC_TIMING: Table(counts.get(TOPIC_TIMING) if exact else None, None),
+        }
+        self.events: list[dict[str, Any]] = []
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.topics: dict[int, str] = {}  # channel id -> topic
+        self.chunks = 0
+        self.read_to = len(MAGIC)  # the file is read up to here (complete records)
+        self.last_op = _HEADER  # the last whole record read (its opcode)
+
+    def channel(self, ch: Channel) -> None:
+        if ch.topic in _WANTED and ch.message_encoding != "json":
+            raise LogError(
+                f"{self.path}: {ch.topic} is {ch.message_encoding!r}, not JSON: not an "
+                "ehs-bench log"
+            )
+        self.topics[ch.id] = ch.topic
+
+    def chunk(self, raw: bytes, indexes: dict[int, np.ndarray] | None, pos: int) -> None:
+        """The wanted messages of one decompressed chunk: through its message index (the
+        message offsets per channel id, of known channels) or, None, the library's walk over
+        its records (channel records too)."""
+        payloads: dict[str, list[Payload]] = {t: [] for t in _WANTED}
+        if indexes is not None:
+            mv, u8 = memoryview(raw), np.frombuffer(raw, np.uint8)
+            for cid, offs in indexes.items():
+                topic = self.topics[cid]
+                if topic in payloads and len(offs):
+                    payloads[topic] += _slices(raw, mv, u8, np.sort(offs), pos)
+        else:
+            plain = Chunk(
+                compression="",
+                data=raw,
+                message_end_time=0,
+                message_start_time=0,
+                uncompressed_crc=0,
+                uncompressed_size=len(raw),
+            )
+            try:
+                self.records(breakup_chunk(plain), payloads)
+            except _UNREADABLE:
+                raise Damaged(f"the chunk at byte {pos} ends inside a record") from None
+        for data in payloads[TOPIC_EVENTS]:
+            self.events.append(self.decode([data], pos)[0])
+        for topic in (TOPIC_CYCLE, TOPIC_TIMING):
+            msgs = payloads[topic]
+            if msgs and self.t_range is not None:
+                t0, t1 = self.t_range
+                first, last = self.decode([msgs[0], msgs[-1]], pos)
+                if last.get("t", t0) < t0 or first.get("t", t1) > t1:
+                    continue  # t rises through a chunk: nothing of it is in range
+            if msgs:
+                self.tables[topic].add(self.decode(msgs, pos), self.t_range)
+        self.chunks += 1
+
+    def records(self, records: Iterable[McapRecord], payloads: dict[str, list[Payload]]) -> None:
+        for r in records:
+            if isinstance(r, Message):
+                topic = self.topics.get(r.channel_id)
+                if topic in payloads:
+                    payloads[topic].append(r.data)
+            elif isinstance(r, Channel):
+                self.channel(r)
+
+    def loose(self, msg: Message, pos: int) -> None:
+        """A message record outside any chunk (our writer never writes one)."""
+        topic = self.topics.get(msg.channel_id)
+        if topic == TOPIC_EVENTS:
+            self.events.extend(self.decode([msg.data], pos))
+        elif topic in self.tables:
+            self.tables[topic].add(self.decode([msg.data], pos), self.t_range)
+
+    def decode(self, msgs: list[Payload], pos: int) -> list[dict[str, Any]]:
+        try:
+            return json.loads(b"[" + b",".join(msgs) + b"]")
+        except ValueError as exc:
+            raise Damaged(f"a message in the chunk at byte {pos} is not JSON ({exc})") from None
+
+
+def _slices(
+    raw: bytes, mv: memoryview, u8: np.ndarray, offs: np.ndarray, pos: int
+) -> list[Payload]:
+    """The payloads of the message records at `offs` (sorted) in a decompressed chunk."""
+    if offs[-1] + 9 + _MESSAGE_HEAD > len(raw) or np.any(u8[offs] != _MESSAGE):
+        raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
+    lens = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8").ravel()
+    starts = offs + 9 + _MESSAGE_HEAD
+    ends = offs + 9 + lens.astype(np.int64)
+    if ends[-1] > len(raw) or np.any(ends < starts):
+        raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
+    return [mv[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+
+
+def decompress(path: Path, chunk: Chunk, pos: int) -> bytes:
+    """The chunk's records, decompressed and CRC-checked by the library."""
+    if chunk.compression not in _COMPRESSIONS:
+        raise LogError(f"{path}: chunk compression {chunk.compression!r} is not supported")
+    try:
+        stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+        raw = stream.read(n)
+    except UnsupportedCompressionError:
+        raise LogError(
+            f"{path}: chunk compression {chunk.compression!r} is not supported"
+        ) from None
+    except CRCValidationError:
+        raise Damaged(f"the chunk at byte {pos} fails its CRC check") from None
+    except Exception as exc:  # noqa: BLE001 - zstandard and lz4 raise their own kinds
+        raise Damaged(f"the chunk at byte {pos} does not decompress ({exc})") from None
+    if len(raw) != chunk.uncompressed_size:
+        raise Damaged(f"the chunk at byte {pos} fails its CRC check")
+    return raw
+
+
+# -- a finished file: the summary's indexes ---------------------------------------------------
+def read_summary(f: BinaryIO, size: int) -> tuple[SeekingReader | None, Summary | None, str]:
+    """The library's seeking reader and the file's summary, if it has one (else None, and
+    why in words if its summary section is there but unreadable)."""
+    if size < 2 * len(MAGIC) + 29:
+        return None, None, ""
+    f.seek(size - len(MAGIC))
+    if f.read(len(MAGIC)) != MAGIC:
+        return None, None, ""
+    try:
+        f.seek(0)
+        reader = SeekingReader(f)
+        summary = reader.get_summary()
+    except Exception as exc:  # noqa: BLE001 - the mcap reader raises many kinds
+        return None, None, f"its summary section is unreadable ({type(exc).__name__}: {exc})"
+    return reader, summary, ""
+
+
+def _index_offsets(f: BinaryIO, at: int, pos: int) -> np.ndarray:
+    """The message offsets in a chunk's message index record at `at` (chunk at `pos`)."""
+    f.seek(at)
+    head = f.read(_INDEX_HEAD.size)
+    if len(head) < _INDEX_HEAD.size or head[0] != _MESSAGE_INDEX:
+        raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
+    _, _, _, n = _INDEX_HEAD.unpack(head)
+    entries = f.read(n)
+    if len(entries) != n or n % 16:
+        raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
+    return np.frombuffer(entries, "<u8").reshape(-1, 2)[:, 1].astype(np.int64)
+
+
+def read_indexed(
+    f: BinaryIO, reader: SeekingReader, summary: Summary, sink: Sink, salvage: bool
+) -> tuple[str, str]:
+    """Every chunk the summary lists, in file order; ('complete', '') or, salvaging,
+    ('damaged', the damage in words). Salvaging, the metadata is what precedes the damage,
+    as a read in file order finds it."""
+    for ch in summary.channels.values():
+        sink.channel(ch)
+    cids = {cid for cid, topic in sink.topics.items() if topic in _WANTED}
+    written: list[tuple[int, Metadata]] = []
+    pos = len(MAGIC)
+    try:
+        try:  # the library yields one record per index entry, in the index's order
+            pairs = zip(summary.metadata_indexes, reader.iter_metadata(), strict=True)
+            written = [(mi.offset, m) for mi, m in pairs]
+        except (*_UNREADABLE, ValueError) as exc:
+            raise Damaged(f"corrupted: a metadata record is malformed ({exc})") from None
+        ci: ChunkIndex
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            pos = ci.chunk_start_offset
+            try:
+                f.seek(pos + 9)
+                chunk = Chunk.read(ReadDataStream(f))
+            except _UNREADABLE as exc:
+                raise Damaged(f"corrupted: a malformed record at byte {pos} ({exc})") from None
+            raw = decompress(sink.path, chunk, pos)
+            offsets = ci.message_index_offsets
+            indexes = {c: _index_offsets(f, offsets[c], pos) for c in offsets if c in cids}
+            sink.chunk(raw, indexes if offsets else None, pos)
+            sink.read_to = pos + ci.chunk_length + ci.message_index_length
+    except Damaged as exc:
+        if not salvage:
+            raise LogError(f"{sink.path}: {exc}{before(sink)}") from None
+        _metadata(sink, written, pos)
+        return "damaged", str(exc)
+    _metadata(sink, written, None)
+    return "complete", ""
+
+
+def _metadata(sink: Sink, written: list[tuple[int, Metadata]], before: int | None) -> None:
+    for offset, m in sorted(written, key=lambda w: w[0]):
+        if before is None or offset < before:
+            sink.metadata[m.name] = m.metadata
+
+
+# -- a file without a summary: the stream reader ----------------------------------------------
+class _Pending:
+    """The last chunk read, until the records after it show its message index is whole."""
+
+    def __init__(self, sink: Sink, raw: bytes, pos: int, end: int) -> None:
+        self.sink, self.raw, self.pos, self.end = sink, raw, pos, end
+        self.indexes: dict[int, np.ndarray] = {}
+
+    def index(self, mi: MessageIndex, end: int) -> None:
+        offs = [off for _, off in mi.records]
+        self.indexes[mi.channel_id] = np.array(offs, np.int64)
+        self.end = end
+
+    def flush(self) -> None:
+        """The chunk's messages, through its index if that names only known channels."""
+        indexes: dict[int, np.ndarray] | None = self.indexes
+        if not self.indexes or any(cid not in self.sink.topics for cid in self.indexes):
+            indexes = None
+        self.sink.chunk(self.raw, indexes, self.pos)
+        self.sink.read_to = self.end
+
+
+def read_stream(f: BinaryIO, size: int, sink: Sink, salvage: bool) -> tuple[str, str]:
+    """Walk the data section once with the library's stream reader (`f` just past the
+    magic). Returns (how it ended, damage): see `_ending`."""
+    pos = len(MAGIC)
+    pending: _Pending | None = None
+    end = "boundary"
+    try:
+        try:
+            for record in StreamReader(f, skip_magic=True, emit_chunks=True).records:
+                after = f.tell()
+                if pos == len(MAGIC) and not isinstance(record, Header):
+                    raise LogError(
+                        f"{sink.path}: not an MCAP log (no header record after the magic)"
+                    )
+                if isinstance(record, MessageIndex):
+                    if pending is not None:
+                        pending.index(record, after)
+                    pos, sink.last_op = after, _MESSAGE_INDEX
+                    continue
+                if pending is not None:
+                    last, pending = pending, None
+                    last.flush()
+                if isinstance(record, (DataEnd, Footer)):
+                    end = "complete"
+                    break
+                if isinstance(record, Chunk):
+                    pending = _Pending(sink, decompress(sink.path, record, pos), pos, after)
+                elif isinstance(record, Channel):
+                    sink.channel(record)
+                elif isinstance(record, Metadata):
+                    sink.metadata[record.name] = record.metadata
+                elif isinstance(record, Message):  # a message outside any chunk
+                    sink.loose(record, pos)
+                pos, sink.last_op = after, _OPCODE.get(type(record), 0)
+                if pending is None:
+                    sink.read_to = pos
+        except _UNREADABLE as exc:
+            end = _ending(f, pos, size, exc, sink.path)
+        if pending is not None:
+            last, pending = pending, None
+            last.flush()  # the last chunk, read before the end
+    except Damaged as exc:
+        if pending is not None:
+            try:
+                pending.flush()  # the chunk read before the damage still counts
+            except Damaged:
+                pass
+        if not salvage:
+            raise LogError(f"{sink.path}: {exc}{before(sink)}") from None
+        return "damaged", str(exc)
+    return end, ""
+
+
+def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str:
+    """How a data section ends whose record at `pos` the library could not read:
+
+    complete    the file ends inside the data-end record: the data section is whole
+    open        it ends in a chunk whose length was never written: a writer that never
+                finished (a finished file has no such chunk, so a cut copy never looks so)
+    boundary    the file ends between two records: a writer stopped there (ours reaches the
+                disk a record at a time), or a cut that fell exactly there
+
+    Else `Damaged`: the file ends inside a record (a finished chunk, or any other: only a cut
+    does that, since the writer writes a chunk's length after its bytes and every other
+    record whole), or a record is corrupted.
+    """
+    f.seek(pos)
+    head = f.read(9)
+    while len(head) == 9:  # records of an unknown opcode, which the library skips unseen
+        op, length = _U8.unpack(head)
+        if op in _KNOWN_OPS or pos + 9 + length > size:
+            break
+        pos += 9 + length
+        f.seek(pos)
+        head = f.read(9)
+    if not head:
+        return "boundary"
+    if len(head) < 9:
+        if head[0] == _DATA_END:
+            return "complete"
+        raise Damaged(_cut(head[0], pos))
+    op, length = _U8.unpack(head)
+    if pos == len(MAGIC) and op != _HEADER:
+        raise LogError(f"{path}: not an MCAP log (no header record after the magic)")
+    if op == _CHUNK and length == _UNFINISHED:
+        return "open"
+    if pos + 9 + length > size:
+        if op == _CHUNK:
+            raise Damaged(
+                f"truncated: the file ends inside a chunk at byte {pos} "
+                f"({size - pos - 9} of its {length} bytes are there): it was cut "
+                "short after it was written"
+            )
+        if op not in _KNOWN_OPS:
+            raise Damaged(f"corrupted: an unknown record (opcode {op:#x}) at byte {pos}")
+        if op == _DATA_END:
+            return "complete"
+        raise Damaged(_cut(op, pos))
+    raise Damaged(f"corrupted: a malformed record at byte {pos} ({exc})")
+
+
+def _cut(op: int, pos: int) -> str:
+    return (
+        f"truncated: the file ends inside a {op_name(op)} record at byte {pos}: "
+        "it was cut short after it was written (the writer puts every record but an open "
+        "chunk on the disk whole)"
+    )
+
+
+def before(sink: Sink) -> str:
+    """What `--salvage` would read of a file refused for damage."""
+    if not sink.chunks:
+        return ""
+    n = sink.tables[TOPIC_CYCLE].n
+    return (
+        f"; the {sink.chunks} complete chunks before it ({n} cycles) can be read with "
+        "`ehs-bench replay --salvage`"
+    )
