@@ -9,7 +9,10 @@ simulated seconds per wall second (the log's duration over the wall time):
   mcap-iter    the mcap library's reader iterating /bench/cycle, /bench/timing and
                /bench/events, no JSON decoding (the baseline: any reader built on it)
   mcap+json    the same and json.loads of every message (what read_log did before)
-  read_log     ehs_bench.logread.read_log, every signal decoded into arrays
+  read_log     ehs_bench.logread.read_log, every signal decoded into arrays (the library's
+               indexed reader finds the chunks)
+  unfinished   read_log of the same log without its summary section, as a killed run leaves
+               it (the library's stream reader walks the records)
   summary      read_log of the summary's signals + replay.summarize, in this process
   replay-cli   `ehs-bench replay LOG --json` as a command (interpreter start included)
 and the log's size per minute of run. Best of N repeats (the machine is noisy).
@@ -101,6 +104,22 @@ def mcap_json(path: Path) -> int:
     return n
 
 
+def without_summary(path: Path, out: Path) -> Path:
+    """The log up to its data-end record: its data section whole, no summary (a writer that
+    stopped between two records)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        ends = [
+            c.chunk_start_offset + c.chunk_length + c.message_index_length
+            for c in summary.chunk_indexes
+        ] + [m.offset + m.length for m in summary.metadata_indexes]
+        f.seek(0)
+        out.write_bytes(f.read(max(ends)))
+    return out
+
+
 def summary_in_process(path: Path) -> dict:
     return replay.summarize(replay.load(path))
 
@@ -133,16 +152,18 @@ def main() -> None:
         size = path.stat().st_size
         print(f"log: {path.name}: {n} cycles, {sim_s:g} s simulated, {size / 1e6:.1f} MB")
         print(f"size: {size / 1e6 / (sim_s / 60):.1f} MB per minute of run")
+        unfinished = without_summary(path, Path(tmp) / "unfinished.mcap")
         results = {}
-        for name, fn in (
-            ("decompress", decompress_only),
-            ("mcap-iter", mcap_iter),
-            ("mcap+json", mcap_json),
-            ("read_log", read_log),
-            ("summary", summary_in_process),
-            ("replay-cli", replay_cli),
+        for name, fn, on in (
+            ("decompress", decompress_only, path),
+            ("mcap-iter", mcap_iter, path),
+            ("mcap+json", mcap_json, path),
+            ("read_log", read_log, path),
+            ("unfinished", read_log, unfinished),
+            ("summary", summary_in_process, path),
+            ("replay-cli", replay_cli, path),
         ):
-            wall = best(fn, path, args.repeat)
+            wall = best(fn, on, args.repeat)
             results[name] = wall
             us = wall / n * 1e6
             print(

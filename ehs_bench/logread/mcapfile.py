@@ -27,6 +27,7 @@ Ours, with the reason:
 from __future__ import annotations
 
 import json
+import os
 import struct
 from collections.abc import Collection, Iterable
 from pathlib import Path
@@ -338,6 +339,7 @@ def read_stream(f: BinaryIO, size: int, sink: Sink, salvage: bool) -> tuple[str,
         try:
             for record in StreamReader(f, skip_magic=True, emit_chunks=True).records:
                 after = f.tell()
+                pos = _known(f, pos, size)
                 if pos == len(MAGIC) and not isinstance(record, Header):
                     raise LogError(
                         f"{sink.path}: not an MCAP log (no header record after the magic)"
@@ -381,6 +383,20 @@ def read_stream(f: BinaryIO, size: int, sink: Sink, salvage: bool) -> tuple[str,
     return end, ""
 
 
+def _known(f: BinaryIO, pos: int, size: int) -> int:
+    """Where the first record at or after `pos` of a known opcode starts: the library skips
+    the others unseen (the MCAP specification lets a writer add them; none of ours does).
+    Read past the file's position, which the stream reader owns."""
+    while True:
+        head = os.pread(f.fileno(), 9, pos)
+        if len(head) < 9:
+            return pos
+        op, length = _U8.unpack(head)
+        if op in _KNOWN_OPS or pos + 9 + length > size:
+            return pos
+        pos += 9 + length
+
+
 def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str:
     """How a data section ends whose record at `pos` the library could not read:
 
@@ -394,15 +410,8 @@ def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str
     does that, since the writer writes a chunk's length after its bytes and every other
     record whole), or a record is corrupted.
     """
-    f.seek(pos)
-    head = f.read(9)
-    while len(head) == 9:  # records of an unknown opcode, which the library skips unseen
-        op, length = _U8.unpack(head)
-        if op in _KNOWN_OPS or pos + 9 + length > size:
-            break
-        pos += 9 + length
-        f.seek(pos)
-        head = f.read(9)
+    pos = _known(f, pos, size)
+    head = os.pread(f.fileno(), 9, pos)
     if not head:
         return "boundary"
     if len(head) < 9:
