@@ -17,7 +17,9 @@ Ours, with the reason:
   for a chunk that declares channels (the first) or has no index.
 - Reading a finished chunk's message index entries with numpy (`_index_offsets`): the
   library's `MessageIndex.read` unpacks them one at a time (0.75 s against 0.01 s for that
-  log, 8 % of the whole read). (The stream reader parses them its way: it has no other.)
+  log, 8 % of the whole read). The stream reader parses every chunk's index that way, the
+  /can/frames ones too, and offers no other: 2.8 s of records for that log without its
+  summary, against 0.05 s for the hand-written walk this module replaced.
 - Saying where and why a file without a summary ends (`_ending`): the library raises
   `EndOfFile`, `RecordLengthLimitExceeded` or `struct.error` with no position, so it cannot
   tell a writer that stopped in its open chunk or between two records from a copy cut
