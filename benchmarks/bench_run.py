@@ -29,12 +29,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drivers.rig import RigDrivers  # noqa: E402
-from ehs_bench.bench import execute, open_bus, plan_run  # noqa: E402
+from ehs_bench.bench import execute, open_bus  # noqa: E402
 from ehs_bench.config import load_experiment, load_rig  # noqa: E402
 from ehs_bench.controllers import ControlContext  # noqa: E402
 from ehs_bench.logwriter import writer_main  # noqa: E402
 from ehs_bench.loop import Runner, cycle_layout  # noqa: E402
 from ehs_bench.pacing import LockstepPacer  # noqa: E402
+from ehs_bench.plan import plan_run  # noqa: E402
 from ehs_bench.recorder import frame_record  # noqa: E402
 from ehs_bench.references import build_reference  # noqa: E402
 from sim_target.target import TRUTH_KEYS, SimTarget  # noqa: E402

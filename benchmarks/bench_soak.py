@@ -23,8 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import ehs_bench.recorder as recorder_mod  # noqa: E402
-from ehs_bench.bench import execute, plan_run  # noqa: E402
+from ehs_bench.bench import execute  # noqa: E402
 from ehs_bench.config import load_experiment, load_rig  # noqa: E402
+from ehs_bench.plan import plan_run  # noqa: E402
 
 EXP = ROOT / "configs" / "experiments" / "quickstart.yaml"
 

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from ehs_bench.bench import execute, plan_run, summary
+from ehs_bench.bench import execute, summary
 from ehs_bench.config import load_experiment, load_rig
 from ehs_bench.controllers import ControlContext, Measurement, build
 from ehs_bench.controllers.pi_ff import PIFFGains
+from ehs_bench.plan import plan_run
 from ehs_bench.references import Sine
 from sim_target.plant import Plant
 

@@ -1,7 +1,7 @@
 """The import contract: layers import one way (drivers at the bottom, commands on top).
 
     commands   ehs_bench.cli, sweep, reproduce, replay, rerun, export, configdoc
-    assembly   ehs_bench.config, ehs_bench.bench: files into typed config, a run assembled
+    assembly   ehs_bench.config, .plan, .bench: files into typed config, a run planned and assembled
                (the rig file's `simulation:` and the experiment's `faults:` are sim_target's types;
                the simulated target is built here and nowhere else in the bench)
     runtime    the loop, supervisor, recorder, controllers, observers, references, metrics, ...
@@ -24,7 +24,7 @@ import grimp
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ehs_bench", "drivers", "sim_target")
 COMMANDS = ("cli", "sweep", "reproduce", "replay", "rerun", "export", "configdoc")
-ASSEMBLY = ("config", "bench")
+ASSEMBLY = ("config", "plan", "bench")
 # who may import whom, directly (a layer may always import itself)
 MAY_IMPORT = {
     "drivers": set(),

@@ -16,9 +16,10 @@ import pytest
 from mcap.reader import make_reader
 
 from ehs_bench import cli, recorder
-from ehs_bench.bench import log_path, plan_run
+from ehs_bench.bench import log_path
 from ehs_bench.config import load_experiment, load_rig
 from ehs_bench.logread import read_log
+from ehs_bench.plan import plan_run
 from ehs_bench.recorder import TOPIC_CYCLE, CycleLayout, Recorder
 
 from .conftest import LENIENT_STALE, QUICKSTART, ROOT

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from drivers.rig import RigDrivers
-from ehs_bench.bench import execute, plan_run, summary
+from ehs_bench.bench import execute, summary
 from ehs_bench.config import load_experiment, load_rig
 from ehs_bench.core.loading import ConfigError
+from ehs_bench.plan import plan_run
 
 from .conftest import RIG_A
 from .logutil import decoded

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from ehs_bench import cli
-from ehs_bench.bench import open_bus, plan_run
+from ehs_bench.bench import open_bus
 from ehs_bench.config import load_experiment, load_rig
 from ehs_bench.controllers import ControlContext
 from ehs_bench.loop import Runner
 from ehs_bench.metrics import BLOCK, Histogram, TimingStats, TrackingStats, tracking_metrics
 from ehs_bench.pacing import LockstepPacer
+from ehs_bench.plan import plan_run
 from ehs_bench.references import build_reference
 
 from .conftest import LENIENT_STALE, QUICKSTART, ROOT

@@ -239,7 +239,8 @@ _DRIVER = """
 
     if __name__ == "__main__":  # the log writer process re-imports this script
         from ehs_bench import recorder
-        from ehs_bench.bench import execute, plan_run
+        from ehs_bench.bench import execute
+        from ehs_bench.plan import plan_run
         from ehs_bench.config import load_experiment, load_rig
 
         exp_path, progress = Path(sys.argv[1]), Path(sys.argv[2])

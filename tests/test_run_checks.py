@@ -191,8 +191,8 @@ def test_the_rig_integrates_in_steps_no_longer_than_the_period_or_max_step():
 def test_the_dissertations_cases_and_the_quickstart_plan_without_warnings():
     """The rate rule is quiet on the shipped experiments at reproduce's rates (their references
     are at most 3 Hz, or transitions of 0.5 s: 300 samples and more per bandwidth period)."""
-    from ehs_bench.bench import plan_run
     from ehs_bench.config import load_experiment, load_rig
+    from ehs_bench.plan import plan_run
 
     from .conftest import CONFIGS
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 import math
 
-from ehs_bench.bench import Plan, check_length, plan_run
 from ehs_bench.cli.common import check_out_dir
 from ehs_bench.config import ExperimentConfig, Rig, load_experiment, load_rig
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
+from ehs_bench.plan import Plan, check_length, plan_run
 
 
 def load_inputs(args: argparse.Namespace) -> tuple[ExperimentConfig, Rig]:

@@ -11,10 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from ehs_bench.bench import execute, finite, plan_run
+from ehs_bench.bench import execute, finite
 from ehs_bench.config import cycle_count, load_experiment, load_rig, presets_dir
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import RunLog, read_log
+from ehs_bench.plan import plan_run
 
 CASES_DIR = presets_dir() / "cases"
 RIPPLE_WINDOW_S = 0.025  # ripple = RMS of an estimate minus its centred 25 ms moving average

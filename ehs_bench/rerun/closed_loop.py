@@ -12,9 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from ehs_bench.bench import execute, plan_run, summary
+from ehs_bench.bench import execute, summary
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.logread import read_log
+from ehs_bench.plan import plan_run
 from ehs_bench.rerun.compare import Comparison, compare, label, six_digits
 from ehs_bench.rerun.fromlog import (
     REQUESTED,

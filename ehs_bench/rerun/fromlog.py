@@ -12,12 +12,12 @@ from typing import Any
 from pydantic import ValidationError
 
 from drivers.schema import Strict
-from ehs_bench.bench import Plan
 from ehs_bench.config import ExperimentConfig, Rig, RigConfig, _check_simulation
 from ehs_bench.controllers import Controller, lookup
 from ehs_bench.core.loading import ConfigError, validate
 from ehs_bench.gains import merge_gains
 from ehs_bench.logread import LogError, RunLog
+from ehs_bench.plan import Plan
 
 REQUESTED = "current.requested_ma"
 

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ehs_bench.bench import Plan, check_length, plan_run
 from ehs_bench.config import ExperimentConfig, Rig
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.core.values import read_values, split_assignment, value_text
 from ehs_bench.gains import merge_gains
+from ehs_bench.plan import Plan, check_length, plan_run
 
 MAX_POINTS = 500  # a bigger grid is almost surely a typo (and hours of runs)
 SPECIAL = ("rate_hz", "seed")  # grid axes that are not controller gains

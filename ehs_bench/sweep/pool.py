@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from multiprocessing.sharedctypes import SynchronizedString
 from typing import Any, cast
 
-from ehs_bench.bench import Plan, execute, finite, summary
+from ehs_bench.bench import execute, finite, summary
+from ehs_bench.plan import Plan
 from ehs_bench.sweep.grid import Point, Sweep
 
 
