@@ -24,7 +24,7 @@ from drivers.protocol import (
 )
 from sim_target.config import SimulationConfig, build_load
 from sim_target.faults import FaultInjector, FaultSpec
-from sim_target.plant import Plant, State
+from sim_target.plant import LoadForce, Plant, State
 from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
@@ -77,7 +77,7 @@ class SimTarget:
         self.substeps = sim.substeps(period_s)
         self.params = self._params0 = sim.true_params()
         self.faults = FaultInjector(faults, seed, devices, self.params) if faults else None
-        self._load = build_load(sim.load)
+        self._load: LoadForce | None = build_load(sim.load)
         if self.faults is not None:
             self._load = self.faults.load(self._load)
         self.fault_events: deque[dict[str, Any]] = deque()  # begin()'s, for the runner to log
@@ -201,7 +201,7 @@ class SimTarget:
             dt, u = self.period_s, self.valve.current_ma
             for _ in range(periods):
                 if faults is not None:
-                    self._fault_plant()
+                    self._fault_plant(faults)
                     u, self.x = faults.plant_input(
                         self.t, self.valve.current_ma, self.x, self.params
                     )
@@ -239,9 +239,9 @@ class SimTarget:
             out.append(self.fault_events.popleft())
         return out
 
-    def _fault_plant(self) -> None:
+    def _fault_plant(self, faults: FaultInjector) -> None:
         """The plant's parameters under the faults at self.t (supply loss, obstacle)."""
-        p = self.faults.plant_params(self.t, self._params0, self.x)
+        p = faults.plant_params(self.t, self._params0, self.x)
         if p is not self.params:
             self.params, self.plant = p, Plant(p, self._load)
 
@@ -249,15 +249,16 @@ class SimTarget:
         """The answer to a SYNC with faults: events, plant, valve, sensors, then the bus."""
         t = self.t
         self.fault_events.extend(faults.begin(t))
-        self._fault_plant()  # the supply transducer sees the faulted Ps
+        self._fault_plant(faults)  # the supply transducer sees the faulted Ps
         frames = faults.valve(t, self.valve)  # its EMCY goes out through valve.outbox
         if self._pdo_sensors:
             values = self.sensor_values()
             for name, twin in self._pdo_sensors:
-                frame = twin.frame(faults.sensor_value(name, t, values[name]), stamp)
-                frame = faults.sensor_frame(name, t, frame)
-                if frame is not None:
-                    frames.append(frame)
+                sent = faults.sensor_frame(
+                    name, t, twin.frame(faults.sensor_value(name, t, values[name]), stamp)
+                )
+                if sent is not None:
+                    frames.append(sent)
         if self._valve_pdo:
             frames.append(self.valve.status_frame(stamp))
         for frame in faults.outgoing(t, frames, stamp):
@@ -279,11 +280,9 @@ class SimTarget:
 
     def _send(self, cob: int, data: bytes, stamp: float) -> None:
         msg = can.Message(timestamp=stamp, arbitration_id=cob, data=data, is_extended_id=False)
-        if self.faults is not None:
-            msg = self.faults.transmit(self.t, msg)
-            if msg is None:
-                return
-        self.bus.send(msg)
+        sent = msg if self.faults is None else self.faults.transmit(self.t, msg)
+        if sent is not None:
+            self.bus.send(sent)
 
     def power_up(self) -> None:
         """Power the devices up: each boots (boot-up heartbeat) into PRE-OPERATIONAL.
