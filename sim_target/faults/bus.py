@@ -6,7 +6,7 @@ corrupted_frame and frame_loss (alter_frame: each sees every frame), then frame_
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import can
 from pydantic import Field
@@ -25,6 +25,13 @@ from sim_target.faults.base import (
 )
 
 
+def _only_device() -> Any:
+    """The bus kinds' `sensor` field (pydantic's Field is typed Any)."""
+    return Field(
+        default=None, description="only this device's frames (a sensor or valve); null: all"
+    )
+
+
 def _length_of(name: str) -> int:
     """The correct length of a device's TPDO [bytes]."""
     return VALVE_STATUS_PDO.size if name == "valve" else SENSOR_PDO.size
@@ -36,9 +43,7 @@ class FrameLossFault(LastingFault):
 
     kind: Literal["frame_loss"] = Field(description="selects random frame loss")
     p: float = Field(default=0.1, ge=0, le=1, description="probability that a frame is lost [-]")
-    sensor: DeviceName | None = Field(
-        default=None, description="only this device's frames (a sensor or valve); null: all"
-    )
+    sensor: DeviceName | None = _only_device()
 
     def alter_frame(
         self, st: FaultState, f: can.Message, device: str | None, tpdo: bool
@@ -60,9 +65,7 @@ class FrameDelayFault(LastingFault):
 
     kind: Literal["frame_delay"] = Field(description="selects delayed frames")
     cycles: int = Field(default=1, ge=1, le=10000, description="delay [SYNC cycles]")
-    sensor: DeviceName | None = Field(
-        default=None, description="only this device's frames (a sensor or valve); null: all"
-    )
+    sensor: DeviceName | None = _only_device()
 
     def take_frame(
         self, st: FaultState, f: can.Message, device: str | None, bus: FrameHolder
@@ -85,9 +88,7 @@ class CorruptedFrameFault(LastingFault):
         description="length: the frame has the wrong length (`dlc`); counter: its rolling "
         "counter is offset by `jump` (one counter gap at the start, one at the end)",
     )
-    sensor: DeviceName | None = Field(
-        default=None, description="only this device's frames (a sensor or valve); null: all"
-    )
+    sensor: DeviceName | None = _only_device()
     dlc: int | None = Field(
         default=None,
         ge=0,

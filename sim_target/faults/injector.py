@@ -26,6 +26,7 @@ from sim_target.faults.base import (
 from sim_target.faults.spec import check_faults, rig_view
 from sim_target.plant import LoadForce, State
 
+LoadHook = Callable[[FaultState, "LoadForce | None"], "LoadForce | None"]
 ValueHook = Callable[[FaultState, float, float], float]
 FrameHook = Callable[[FaultState, float, can.Message, SensorLine], "can.Message | None"]
 AlterHook = Callable[[FaultState, can.Message, "str | None", bool], "can.Message | None"]
@@ -85,35 +86,26 @@ class FaultInjector:
         for spec, st in pairs:
             spec.prepare(st, rig)
 
-        def acting(hook: str) -> list[tuple[Fault, FaultState]]:
-            return [(s, st) for s, st in pairs if overrides(type(s), hook)]
+        def acting(hook: str) -> list[tuple[Callable[..., Any], FaultState]]:
+            """(the bound hook, its state) of each fault whose kind overrides `hook`."""
+            return [(getattr(s, hook), st) for s, st in pairs if overrides(type(s), hook)]
 
-        self._loads = [(s.load, st) for s, st in acting("load")]
-        self._params: list[tuple[ParamsHook, FaultState]] = [
-            (s.plant_params, st) for s, st in acting("plant_params")
-        ]
-        self._inputs: list[tuple[InputHook, FaultState]] = [
-            (s.plant_input, st) for s, st in acting("plant_input")
-        ]
-        self._valves: list[tuple[ValveHook, FaultState]] = [
-            (s.valve, st) for s, st in acting("valve")
-        ]
-        self._silence: list[tuple[SilenceHook, FaultState]] = [
-            (s.bus_silence, st) for s, st in acting("bus_silence")
-        ]
-        self._alter: list[tuple[AlterHook, FaultState]] = [
-            (s.alter_frame, st) for s, st in acting("alter_frame")
-        ]
-        self._take: list[tuple[TakeHook, FaultState]] = [
-            (s.take_frame, st) for s, st in acting("take_frame")
-        ]
+        self._loads: list[tuple[LoadHook, FaultState]] = acting("load")
+        self._params: list[tuple[ParamsHook, FaultState]] = acting("plant_params")
+        self._inputs: list[tuple[InputHook, FaultState]] = acting("plant_input")
+        self._valves: list[tuple[ValveHook, FaultState]] = acting("valve")
+        self._silence: list[tuple[SilenceHook, FaultState]] = acting("bus_silence")
+        self._alter: list[tuple[AlterHook, FaultState]] = acting("alter_frame")
+        self._take: list[tuple[TakeHook, FaultState]] = acting("take_frame")
         self._bus = bool(self._silence or self._alter or self._take)
         self._values: dict[str, list[tuple[ValueHook, FaultState]]] = {}
-        for s, st in acting("sensor_value"):
-            self._values.setdefault(_sensor(s), []).append((s.sensor_value, st))
+        for s, st in pairs:
+            if overrides(type(s), "sensor_value"):
+                self._values.setdefault(_sensor(s), []).append((s.sensor_value, st))
         framed: dict[str, list[tuple[Fault, FaultState]]] = {}
-        for s, st in acting("sensor_frame"):
-            framed.setdefault(_sensor(s), []).append((s, st))
+        for s, st in pairs:
+            if overrides(type(s), "sensor_frame"):
+                framed.setdefault(_sensor(s), []).append((s, st))
         self._frames: dict[str, tuple[SensorLine, list[tuple[FrameHook, FaultState, bool]]]] = {}
         for name, faults in framed.items():
             faults.sort(key=lambda p: (type(p[0]).frame_rank, p[1].index))
