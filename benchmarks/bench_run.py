@@ -69,7 +69,7 @@ def loop_only(plan, interface: str, capture: _Capture | None = None) -> float:
     rig = plan.rig
     if interface != rig.config.bus.interface:
         bus_cfg = rig.config.bus.model_copy(update={"interface": interface})
-        rig = type(rig)(rig.config.model_copy(update={"bus": bus_cfg}), rig.path, rig.simulation)
+        rig = type(rig)(rig.config.model_copy(update={"bus": bus_cfg}), rig.path)
     bus, tbus = open_bus(rig, "lockstep"), open_bus(rig, "lockstep")
     try:
         runner = _runner(plan, rig, bus, tbus, capture)
