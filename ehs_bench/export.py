@@ -400,6 +400,22 @@ class PlaybackResult:
         return "\n".join(lines)
 
 
+def _open_bus(interface: str, channel: str, kwargs: dict[str, Any] | None) -> can.BusABC:
+    try:
+        return can.Bus(interface=interface, channel=channel, **(kwargs or {}))
+    except (can.CanError, ImportError, OSError, ValueError, TypeError) as exc:
+        raise ConfigError(f"--to-bus: cannot open {interface}:{channel}: {exc}") from None
+
+
+def _lateness_us(late_ns: list[int]) -> dict[str, float]:
+    """How late the frames were sent [us]: p50, p99, max, mean (empty: none sent)."""
+    if not late_ns:
+        return {}
+    us = np.asarray(late_ns, dtype=np.float64) * 1e-3
+    p50, p99 = np.percentile(us, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(us.max()), "mean": float(us.mean())}
+
+
 def to_bus(
     log_path: Path | str,
     interface: str,
@@ -423,12 +439,8 @@ def to_bus(
         raise ConfigError(f"--speed: expected a positive factor, got {speed}")
     frames = _load(log_path, only_rx)
     own = bus is None
-    if own:
-        try:
-            bus = can.Bus(interface=interface, channel=channel, **(bus_kwargs or {}))
-        except (can.CanError, ImportError, OSError, ValueError, TypeError) as exc:
-            raise ConfigError(f"--to-bus: cannot open {interface}:{channel}: {exc}") from None
-    assert bus is not None
+    if bus is None:
+        bus = _open_bus(interface, channel, bus_kwargs)
     n = len(frames)
     late_ns: list[int] = []
     sent = skipped = send_errors = 0
@@ -475,16 +487,6 @@ def to_bus(
             gc.enable()
         if own:
             close_bus(bus)
-    lateness: dict[str, float] = {}
-    if late_ns:
-        us = np.asarray(late_ns, dtype=np.float64) * 1e-3
-        p50, p99 = np.percentile(us, [50, 99])
-        lateness = {
-            "p50": float(p50),
-            "p99": float(p99),
-            "max": float(us.max()),
-            "mean": float(us.mean()),
-        }
     return PlaybackResult(
         interface=interface,
         channel=channel,
@@ -495,6 +497,6 @@ def to_bus(
         send_errors=send_errors,
         span_s=(t[-1] - t_first) if n else 0.0,
         wall_s=(last_send - first_send) * 1e-9,
-        lateness_us=lateness,
+        lateness_us=_lateness_us(late_ns),
         first_error=first_error,
     )

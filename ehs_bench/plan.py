@@ -24,7 +24,7 @@ class Plan:
     experiment_path: Path
     rig: Rig
     controller_cls: type[Controller]
-    gains: Any
+    gains: Strict  # an instance of controller_cls.Gains
     mode: str  # lockstep | realtime
     out_dir: Path
     name: str

@@ -47,6 +47,36 @@ def _empty() -> np.ndarray:
     return np.zeros(0)
 
 
+def _timing(log: RunLog, overruns: int, skipped: int) -> dict[str, Any]:
+    """The summary's `timing`, from /bench/timing (realtime: the deadline figures too)."""
+    tm, rate = log.timing, log.rate_hz
+    realtime = log.run.get("mode") == "realtime"
+    compute = tm.get("compute_us", _empty())
+    late_us = tm.get("lateness_us", _empty()) if realtime else _empty()
+    starts_ns = _empty().astype(np.int64)
+    if realtime and len(late_us):  # the runner's cycle starts: slot x period + lateness [ns]
+        slots = np.rint(tm["t"] * rate).astype(np.int64)
+        starts_ns = slots * round(1.0 / rate * 1e9) + np.rint(late_us * 1e3).astype(np.int64)
+    return timing_stats(compute, late_us, starts_ns).result(overruns, skipped, realtime)
+
+
+def _integrity(log: RunLog, n: int) -> dict[str, Any]:
+    """`log_complete` and, for a log that is not, what was `recovered` of it."""
+    c = log.cycles
+    integrity = log.integrity
+    out: dict[str, Any] = {"log_complete": bool(integrity and integrity.complete)}
+    if integrity is not None and not integrity.complete:
+        out["recovered"] = {
+            "cycles": n,
+            "t_end_s": float(c["t"][-1]) if n else None,
+            "chunks": integrity.chunks,
+            "summary_section": integrity.summary_section,
+            "skipped_bytes": integrity.skipped_bytes,
+            "note": integrity.note,
+        }
+    return out
+
+
 def summarize(log: RunLog) -> dict[str, Any]:
     """The run's summary recomputed from its log: the keys of `run --json` that the log holds
     (NaN as None), what the log says about the run, and how complete the log was."""
@@ -86,14 +116,7 @@ def summarize(log: RunLog) -> dict[str, Any]:
     if simulated:
         truth = c.get("plant.x1", _empty())
         out["metrics_true"] = tracking_metrics(truth - xd, applied, saturated)
-    realtime = run.get("mode") == "realtime"
-    compute = tm.get("compute_us", _empty())
-    late_us = tm.get("lateness_us", _empty()) if realtime else _empty()
-    starts_ns = _empty().astype(np.int64)
-    if realtime and len(late_us):  # the runner's cycle starts: slot x period + lateness [ns]
-        slots = np.rint(tm["t"] * rate).astype(np.int64)
-        starts_ns = slots * round(1.0 / rate * 1e9) + np.rint(late_us * 1e3).astype(np.int64)
-    out["timing"] = timing_stats(compute, late_us, starts_ns).result(overruns, skipped, realtime)
+    out["timing"] = _timing(log, overruns, skipped)
     out["trips"] = log.trips
     message = (stop or {}).get("message", "")
     reason = message.removeprefix("run ended: ")
@@ -106,17 +129,7 @@ def summarize(log: RunLog) -> dict[str, Any]:
     if log.faults:
         out["faults"] = log.faults
     out["log"] = str(log.path)
-    integrity = log.integrity
-    out["log_complete"] = bool(integrity and integrity.complete)
-    if integrity is not None and not integrity.complete:
-        out["recovered"] = {
-            "cycles": n,
-            "t_end_s": float(c["t"][-1]) if n else None,
-            "chunks": integrity.chunks,
-            "summary_section": integrity.summary_section,
-            "skipped_bytes": integrity.skipped_bytes,
-            "note": integrity.note,
-        }
+    out |= _integrity(log, n)
     error = log.metadata.get("log_error", {}).get("error")
     if error:  # the writer ended the file early, e.g. on a full disk
         out["log_error"] = f"log: {error}"

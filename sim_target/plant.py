@@ -231,7 +231,11 @@ def _no_load(t: float, x1: float, x2: float) -> float:
 
 
 def _make_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
-    """Build the RK4 stepper as a closure over local constants (the hot path)."""
+    """Build the RK4 stepper as a closure over local constants (the hot path).
+
+    One long function on purpose: every parameter and helper the step uses is a local of this
+    closure, so the per-step code reads fast locals instead of attributes (about a third of the
+    plant's time); split into functions, the constants would be looked up again each call."""
     sqrt = math.sqrt
     tanh = math.tanh
     copysign = math.copysign

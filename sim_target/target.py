@@ -60,7 +60,7 @@ class SimTarget:
     (ValveAmplifierTwin.check_master) within the consumer time.
     """
 
-    truth_keys = TRUTH_KEYS  # the names of truth()'s values, for the log's plant group
+    truth_keys: tuple[str, ...] = TRUTH_KEYS  # the names of truth()'s values (log: plant group)
 
     def __init__(
         self,

@@ -6,6 +6,7 @@ import argparse
 import json
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 from ehs_bench import sweep as sw
@@ -14,8 +15,8 @@ from ehs_bench.cli.planning import load_inputs
 from ehs_bench.core.values import read_assignments
 
 
-def main(args: argparse.Namespace) -> int:
-    """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
+def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int]:
+    """Every point planned and validated before any runs; the sweep's folder and workers."""
     sets = read_assignments(args.set)
     grid = sw.parse_grid(args.grid)
     sw.resolve_metric(args.sort)
@@ -48,12 +49,14 @@ def main(args: argparse.Namespace) -> int:
         force_gains=args.force_gains,
         base_args=base,
     )
-    jobs = sw.default_jobs(sweep, args.jobs, rig)
-    n = len(sweep.points)
-    warn(w for p in sweep.points for w in p.plan.warnings)
+    return sweep, out, sw.default_jobs(sweep, args.jobs, rig)
 
-    def on_done(o: Any, done: int, total: int) -> None:
-        if args.json:
+
+def _run(sweep: sw.Sweep, jobs: int, quiet: bool) -> tuple[sw.SweepRunner, list[sw.Outcome]]:
+    """The points on `jobs` worker processes; SIGINT/SIGTERM stop it (what ran is kept)."""
+
+    def on_done(o: sw.Outcome, done: int, total: int) -> None:
+        if quiet:
             return
         s = o.summary or {}
         rms = (s.get("metrics_true") or s.get("metrics") or {}).get("rms_error_m")
@@ -61,23 +64,65 @@ def main(args: argparse.Namespace) -> int:
         what += f": {o.error}" if o.error else ""
         print(f"  [{done}/{total}] #{o.point.index} {o.point.label()}: {what}", file=sys.stderr)
 
+    runner = sw.SweepRunner(sweep, jobs, on_done=on_done)
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        outcomes = runner.run()
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return runner, outcomes
+
+
+def _print(
+    sweep: sw.Sweep,
+    outcomes: list[sw.Outcome],
+    report: dict[str, Any],
+    runner: sw.SweepRunner,
+    out: Path,
+    jobs: int,
+    sort: str,
+) -> None:
+    n = len(sweep.points)
+    dims = " x ".join(sweep.grid)
+    each = sweep.points[0].duration_s
+    print(
+        f"sweep {sweep.name}: {sweep.controller} on {sweep.rig}, {n} point"
+        f"{'s' if n > 1 else ''} ({dims}), "
+        f"{each:g} s each; sorted by {report['sort']}, best first"
+    )
+    print(sw.table(sweep, outcomes, sort))
+    if report["best"] is not None:
+        b = report["best"]
+        label = next(o.point.label() for o in outcomes if o.point.index == b["index"])
+        print(f"best: #{b['index']} {label}: {b['command']}")
+    else:
+        print("best: none (no point completed)")
+    ran = sum(o.status != "not run" for o in outcomes)
+    if runner.stop_reason:
+        print(f"interrupted ({runner.stop_reason}): {ran} of {n} points ran")
+    print(
+        f"logs and sweep.json in {out} ({ran} runs in {runner.wall_s:.1f} s on {jobs} "
+        f"process{'es' if jobs > 1 else ''})"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
+    sweep, out, jobs = _plan(args)
+    n = len(sweep.points)
+    warn(w for p in sweep.points for w in p.plan.warnings)
     if not args.json:
         print(
             f"sweep: {n} point{'s' if n > 1 else ''} of {sweep.controller} on {sweep.rig}, "
             f"{jobs} worker process{'es' if jobs > 1 else ''}; logs in {out}",
             file=sys.stderr,
         )
-    runner = sw.SweepRunner(sweep, jobs, on_done=on_done)
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        outcomes = runner.run()
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    runner, outcomes = _run(sweep, jobs, args.json)
     report = sw.report(
         sweep,
         outcomes,
@@ -90,27 +135,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, allow_nan=False))
     else:
-        dims = " x ".join(sweep.grid)
-        each = sweep.points[0].duration_s
-        print(
-            f"sweep {sweep.name}: {sweep.controller} on {sweep.rig}, {n} point"
-            f"{'s' if n > 1 else ''} ({dims}), "
-            f"{each:g} s each; sorted by {report['sort']}, best first"
-        )
-        print(sw.table(sweep, outcomes, args.sort))
-        if report["best"] is not None:
-            b = report["best"]
-            label = next(o.point.label() for o in outcomes if o.point.index == b["index"])
-            print(f"best: #{b['index']} {label}: {b['command']}")
-        else:
-            print("best: none (no point completed)")
-        ran = sum(o.status != "not run" for o in outcomes)
-        if runner.stop_reason:
-            print(f"interrupted ({runner.stop_reason}): {ran} of {n} points ran")
-        print(
-            f"logs and sweep.json in {out} ({ran} runs in {runner.wall_s:.1f} s on {jobs} "
-            f"process{'es' if jobs > 1 else ''})"
-        )
+        _print(sweep, outcomes, report, runner, out, jobs, args.sort)
     errors = [o for o in outcomes if o.status == "error"]
     if report["status"] == "completed":
         return EXIT_OK

@@ -284,24 +284,22 @@ def plan_sweep(
             merge_gains(cls, raw_gains, {key: v}, flag="--grid")
     _check_lengths(base, axes, duration, rate_flag=rate_flag, duration_s=duration_s)
 
-    points: list[Point] = []
-    keys = list(axes)
-    for index, combo in enumerate(itertools.product(*axes.values())):
-        values = dict(zip(keys, combo, strict=True))
-        plan = _plan_point(
+    points = [
+        _point(
             base,
             experiment,
             index,
-            values,
+            dict(zip(axes, combo, strict=True)),
             raw_gains,
             sets,
             controller=controller,
             rate_flag=rate_flag,
             force_gains=force_gains,
+            seed=seed,
+            duration=duration,
         )
-        failed = tuple(c.name for c in plan.failed_checks())
-        point_seed = values.get("seed", experiment.seed if seed is None else seed)
-        points.append(Point(index, values, plan, int(point_seed), duration, failed))
+        for index, combo in enumerate(itertools.product(*axes.values()))
+    ]
     _refuse_failing(points, force_gains)
     return Sweep(
         experiment_path,
@@ -313,6 +311,37 @@ def plan_sweep(
         out_dir,
         tuple(base_args),
     )
+
+
+def _point(
+    base: Plan,
+    experiment: ExperimentConfig,
+    index: int,
+    values: dict[str, Any],
+    raw_gains: dict[str, Any],
+    sets: dict[str, Any],
+    *,
+    controller: str | None,
+    rate_flag: bool,
+    force_gains: bool,
+    seed: int | None,
+    duration: float,
+) -> Point:
+    """One point of the grid: its plan, its seed and the gain conditions it fails."""
+    plan = _plan_point(
+        base,
+        experiment,
+        index,
+        values,
+        raw_gains,
+        sets,
+        controller=controller,
+        rate_flag=rate_flag,
+        force_gains=force_gains,
+    )
+    failed = tuple(c.name for c in plan.failed_checks())
+    point_seed = values.get("seed", experiment.seed if seed is None else seed)
+    return Point(index, values, plan, int(point_seed), duration, failed)
 
 
 def _refuse_failing(points: Sequence[Point], force_gains: bool) -> None:
