@@ -69,6 +69,20 @@ class RecorderError(RuntimeError):
     """The log could not be written."""
 
 
+def _writer_context() -> mp.context.BaseContext:
+    """Where writer processes come from: a fork server (started once per bench process, the
+    writer's modules preloaded in it) forks each in about 10 ms, where spawning one re-imports
+    Python, numpy and the MCAP writer (0.2-0.5 s a run: most of a short run's wall time, and of
+    a sweep's). Like spawn, nothing of the bench's own state is inherited; a writer forked
+    from it outlives the bench (it finalises the log when the bench dies). Spawn where the
+    platform has no fork server."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["ehs_bench.logwriter", "foxglove"])
+    return ctx
+
+
 @dataclass
 class Recorder:
     """The loop's handle on the log: cheap appends, batches shipped every FLUSH_EVERY cycles.
@@ -96,7 +110,7 @@ class Recorder:
     _events: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        ctx = mp.get_context("spawn")
+        ctx = _writer_context()
         # two one-way OS pipes: batches out (enlarged, so a realtime loop rarely waits on it),
         # replies back (ready, failed, done, errors)
         inbox, self._conn = ctx.Pipe(duplex=False)

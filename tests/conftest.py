@@ -67,3 +67,11 @@ def write_experiment(tmp_path: Path):
         return path
 
     return write
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Wall-clock tests share one xdist worker (`--dist loadgroup`): they never run two at a
+    time, whatever else runs beside them."""
+    for item in items:
+        if item.get_closest_marker("realtime"):
+            item.add_marker(pytest.mark.xdist_group("realtime"))

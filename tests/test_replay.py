@@ -401,6 +401,7 @@ def _layout(data: bytes) -> tuple[list[tuple[int, int, int]], int]:
     raise AssertionError("no data-end record")
 
 
+@pytest.mark.slow  # hundreds of cuts; test_truncated_garbage_and_corrupted_files covers each kind once
 def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, tmp_path):
     """150 seeded cuts of a finished log. Inside any record of the data section: refused as
     cut short (--salvage reads the chunks before it); exactly between two records: read, the
@@ -438,6 +439,7 @@ def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, 
     assert {"data whole", "boundary", 6, 7} <= seen  # chunks and their message indexes
 
 
+@pytest.mark.slow  # many kills; test_whole_bench_killed_replay covers one
 def test_a_writer_killed_at_any_moment_is_read_as_unfinished_never_as_cut(tmp_path):
     """The writer process SIGKILLed at seeded random moments while batches stream in (16 KiB
     chunks, so it is often between a chunk and its message indexes): every file reads, as a

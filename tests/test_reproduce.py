@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import json
 
 from ehs_bench import cli
@@ -124,6 +126,7 @@ def test_json_report_shape(tmp_path, monkeypatch, capsys):
     assert report["claims_by_rate"][0]["holds"].keys() == {"1000"}
 
 
+@pytest.mark.slow  # renders a chapter's figures; test_replay covers the plotting code
 def test_figures_give_each_estimating_run_its_own_panel(tmp_path):
     import matplotlib.image
 
