@@ -69,7 +69,7 @@ class RecorderError(RuntimeError):
     """The log could not be written."""
 
 
-def _writer_context() -> mp.context.BaseContext:
+def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
     """Where writer processes come from: a fork server (started once per bench process, the
     writer's modules preloaded in it) forks each in about 10 ms, where spawning one re-imports
     Python, numpy and the MCAP writer (0.2-0.5 s a run: most of a short run's wall time, and of

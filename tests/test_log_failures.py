@@ -136,6 +136,7 @@ def test_log_names_are_created_exclusively(tmp_path, monkeypatch):
     assert tmp_path / "quickstart-pi_ff-20260101-000000-s0-39.mcap" in picked
 
 
+@pytest.mark.slow  # four CLI processes; the naming itself: test_log_names_are_created_exclusively
 def test_two_runs_started_together_both_log(tmp_path):
     out = tmp_path / "logs"
     args = [sys.executable, "-m", "ehs_bench.cli", "run", str(QUICKSTART), "--duration", "0.5"]

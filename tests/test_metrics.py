@@ -100,6 +100,7 @@ def _runner(n_cycles: int, progress) -> tuple[Runner, list]:
     return runner, buses
 
 
+@pytest.mark.slow  # 40 000 cycles; benchmarks/bench_soak.py measures an hour
 def test_runner_memory_does_not_grow_with_the_number_of_cycles():
     """A lockstep run without a log: the Python objects alive at cycle 10 000 and at cycle
     40 000 are as many (per-cycle lists would hold ~4 floats per cycle: ~120 000 more)."""

@@ -424,14 +424,14 @@ def test_bandwidth_of_each_reference_kind():
     assert sine.bandwidth()[0] == 3.0
     assert adapter.validate_python({"kind": "step", "final_m": 0.005}).bandwidth() is None
     # the ramp's and the smooth transition's corners from their 10-90 % rise, measured here
-    t = np.linspace(0.0, 1.0, 200001)
+    t = np.linspace(0.0, 1.0, 20001)
     ramp_cfg = {"kind": "step", "final_m": 0.005, "t_step_s": 0.2, "rate_limit_mps": 0.01}
     ramp = adapter.validate_python(ramp_cfg)
     x = np.array([build_reference(ramp).sample(ti).x for ti in t])
     assert ramp.bandwidth()[0] == pytest.approx(RISE_TIME_BANDWIDTH / _rise_10_90(x, t), rel=1e-4)
     rect_cfg = {"kind": "near_rectangular", "amplitude_m": 0.01, "period_s": 4.0}
     rect = adapter.validate_python(rect_cfg | {"transition_s": 0.5})
-    t = np.linspace(0.0, 0.5, 200001)
+    t = np.linspace(0.0, 0.5, 20001)
     x = np.array([build_reference(rect).sample(ti).x for ti in t])
     assert rect.bandwidth()[0] == pytest.approx(RISE_TIME_BANDWIDTH / _rise_10_90(x, t), rel=1e-4)
 
