@@ -25,7 +25,10 @@ from ehs_bench.recorder import TOPIC_CYCLE, CycleLayout, Recorder
 from .conftest import LENIENT_STALE, QUICKSTART, ROOT
 from .logutil import decoded
 
-LIMIT = 150_000  # bytes: the quickstart's first chunk fits, its second (1 MiB raw) does not
+# bytes: the quickstart's first chunk (1 MiB raw) fits, what follows it does not. That chunk
+# compresses to 142-147 kB (the measured compute_us/lateness_us differ run to run) after a
+# 4.3 kB header, so a limit of 150 kB sometimes cut the first chunk itself: no cycles kept
+LIMIT = 180_000
 
 
 def _run_out_of_space(capsys, monkeypatch, exp: Path, out: Path) -> tuple[int, dict, str]:
