@@ -70,8 +70,10 @@ def write_experiment(tmp_path: Path):
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Wall-clock tests share one xdist worker (`--dist loadgroup`): they never run two at a
-    time, whatever else runs beside them."""
+    """xdist groups (`--dist loadgroup`): the wall-clock tests share one worker, so they never
+    run two at a time; every other test runs with its module, whose module-scoped fixtures
+    (a run's log, a reference solution) are then built once, not once per worker."""
     for item in items:
-        if item.get_closest_marker("realtime"):
-            item.add_marker(pytest.mark.xdist_group("realtime"))
+        realtime = item.get_closest_marker("realtime") is not None
+        group = "realtime" if realtime else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
