@@ -325,6 +325,7 @@ def _stream_reader_cycles(path: Path) -> int:
     return n
 
 
+@pytest.mark.realtime  # a realtime run, killed
 def test_whole_bench_killed_replay_recovers_the_complete_chunks(
     tmp_path, write_rig, write_experiment, capsys
 ):
@@ -346,6 +347,7 @@ def test_whole_bench_killed_replay_recovers_the_complete_chunks(
     assert f"recovered {n} cycles" in out and "summary section was missing" in out
 
 
+@pytest.mark.realtime  # a realtime run, killed
 def test_bench_process_killed_the_writer_still_finalises_the_log(
     tmp_path, write_rig, write_experiment, capsys
 ):

@@ -339,6 +339,7 @@ def _written(out: Path) -> int:
     return n
 
 
+@pytest.mark.realtime  # the stop lands at a wall-clock moment of the sweep
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 @pytest.mark.parametrize("how", ["SIGTERM to the bench", "SIGINT to the process group"])
 def test_interrupted_sweep_exits_3_and_reports_what_ran(tmp_path: Path, how: str) -> None:
