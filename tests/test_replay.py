@@ -403,7 +403,7 @@ def _layout(data: bytes) -> tuple[list[tuple[int, int, int]], int]:
     raise AssertionError("no data-end record")
 
 
-@pytest.mark.slow  # hundreds of cuts; test_truncated_garbage_and_corrupted_files covers each kind once
+@pytest.mark.slow  # 150 cuts; test_truncated_garbage_and_corrupted_files has each kind once
 def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, tmp_path):
     """150 seeded cuts of a finished log. Inside any record of the data section: refused as
     cut short (--salvage reads the chunks before it); exactly between two records: read, the

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import pytest
-
 import json
+
+import pytest
 
 from ehs_bench import cli
 from ehs_bench.reproduce import CASES, CASES_DIR, Row, claims_ch5, reproduce
