@@ -47,6 +47,17 @@ def _empty() -> np.ndarray:
     return np.zeros(0)
 
 
+def outcome_lines(s: dict[str, Any]) -> list[str]:
+    """How a run ended, for a summary (`run` and `replay` alike): its trips as sentences, the
+    devices quiet at the end, the stop reason."""
+    lines = [f"  {trip_text(trip)}" for trip in s["trips"]]
+    if s.get("silent_at_end"):
+        lines.append(f"  quiet at the end: {silent_text(s['silent_at_end'])}")
+    if s.get("stop_reason"):
+        lines.append(f"  stopped: {s['stop_reason']}")
+    return lines
+
+
 def _timing(log: RunLog, overruns: int, skipped: int) -> dict[str, Any]:
     """The summary's `timing`, from /bench/timing (realtime: the deadline figures too)."""
     tm, rate = log.timing, log.rate_hz
@@ -207,12 +218,7 @@ def human(s: dict[str, Any]) -> str:
     )
     for f in s.get("faults", []):
         lines.append(f"  fault: t = {f.get('t', float('nan')):g} s: {f.get('message', f)}")
-    for trip in s["trips"]:
-        lines.append(f"  {trip_text(trip)}")
-    if s.get("silent_at_end"):
-        lines.append(f"  quiet at the end: {silent_text(s['silent_at_end'])}")
-    if s.get("stop_reason"):
-        lines.append(f"  stopped: {s['stop_reason']}")
+    lines += outcome_lines(s)
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     return "\n".join(lines)

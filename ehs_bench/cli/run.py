@@ -12,9 +12,8 @@ from ehs_bench.bench import execute, summary
 from ehs_bench.cli.common import EXIT_OK, EXIT_TRIPPED, fail, warn
 from ehs_bench.cli.planning import plan_with_length
 from ehs_bench.core.values import number_text
-from ehs_bench.loop import silent_text
 from ehs_bench.progress import ProgressBar
-from ehs_bench.safety import trip_text
+from ehs_bench.replay import outcome_lines
 
 
 def _n(value: float | None, scale: float = 1.0, fmt: str = ".4f") -> str:
@@ -69,12 +68,7 @@ def human(s: dict[str, Any]) -> str:
         )
     if s.get("realtime"):
         lines.append("  realtime: " + "; ".join(f"{k} {v}" for k, v in s["realtime"].items()))
-    for trip in s["trips"]:
-        lines.append(f"  {trip_text(trip)}")
-    if s.get("silent_at_end"):
-        lines.append(f"  quiet at the end: {silent_text(s['silent_at_end'])}")
-    if s.get("stop_reason"):
-        lines.append(f"  stopped: {s['stop_reason']}")
+    lines += outcome_lines(s)
     lines.append(f"  log: {s['log']}")
     return "\n".join(lines)
 

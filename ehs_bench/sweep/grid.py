@@ -183,7 +183,7 @@ def _check_lengths(
         check_length(duration, rate, where, base.faults, base.fault_labels)
 
 
-def _plan_point(
+def _point(
     base: Plan,
     experiment: ExperimentConfig,
     index: int,
@@ -194,9 +194,12 @@ def _plan_point(
     controller: str | None,
     rate_flag: bool,
     force_gains: bool,
-) -> Plan:
+    seed: int | None,
+    duration: float,
+) -> Point:
     """One point planned as `ehs-bench run` with its values would plan it (`experiment` is the
-    sweep's, lockstep); ConfigError naming the point (`--grid kp=1500, ki=200: ...`)."""
+    sweep's, lockstep), with its seed and the gain conditions it fails; ConfigError naming the
+    point (`--grid kp=1500, ki=200: ...`)."""
     gains = {k: v for k, v in values.items() if k not in SPECIAL}
     exp = experiment
     if "rate_hz" in values:
@@ -223,7 +226,10 @@ def _plan_point(
             text if text.startswith("--grid ") else f"--grid {label}: {text}"
         ) from None
     # one log name per point: parallel runs never race for the same file name
-    return dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)
+    plan = dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)
+    point_seed = values.get("seed", experiment.seed if seed is None else seed)
+    failed = tuple(c.name for c in plan.failed_checks())
+    return Point(index, values, plan, int(point_seed), duration, failed)
 
 
 def plan_sweep(
@@ -311,37 +317,6 @@ def plan_sweep(
         out_dir,
         tuple(base_args),
     )
-
-
-def _point(
-    base: Plan,
-    experiment: ExperimentConfig,
-    index: int,
-    values: dict[str, Any],
-    raw_gains: dict[str, Any],
-    sets: dict[str, Any],
-    *,
-    controller: str | None,
-    rate_flag: bool,
-    force_gains: bool,
-    seed: int | None,
-    duration: float,
-) -> Point:
-    """One point of the grid: its plan, its seed and the gain conditions it fails."""
-    plan = _plan_point(
-        base,
-        experiment,
-        index,
-        values,
-        raw_gains,
-        sets,
-        controller=controller,
-        rate_flag=rate_flag,
-        force_gains=force_gains,
-    )
-    failed = tuple(c.name for c in plan.failed_checks())
-    point_seed = values.get("seed", experiment.seed if seed is None else seed)
-    return Point(index, values, plan, int(point_seed), duration, failed)
 
 
 def _refuse_failing(points: Sequence[Point], force_gains: bool) -> None:
