@@ -144,8 +144,9 @@ def loop_parts(plan) -> tuple[float, dict[str, float]]:
             ("write", "write"),
         ):
             setattr(drv, name, _timed(acc, key, getattr(drv, name)))
-        ctl.step = _timed(acc, "controller", ctl.step)  # the runner binds these in run()
+        ctl.step = _timed(acc, "controller", ctl.step)
         runner.supervisor.step = _timed(acc, "supervisor", runner.supervisor.step)
+        runner._bind()  # the runner binds its parts' methods once: again, to take the timers
         t = time.perf_counter()
         runner.run()
         wall = time.perf_counter() - t
