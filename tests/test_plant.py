@@ -46,6 +46,47 @@ def rhs_2_39(p: PlantParams, FL: float, t: float, y: np.ndarray, u: float) -> np
     return out
 
 
+def jac_2_39(p: PlantParams, t: float, y: np.ndarray, u: float) -> np.ndarray:
+    """The Jacobian of `rhs_2_39` by hand (Radau's Newton iterations; a numerical one costs
+    five more right-hand sides per evaluation). The orifice term's derivative is taken away
+    from dp = 0 and x4 = 0, where its sign switches."""
+    x1, x2, x3, x4, x5 = y
+    if not p.valve_dynamics:
+        x4 = p.kv * u
+    J = np.zeros((5, 5))
+    J[0, 1] = 1.0
+    J[1, 0] = -p.k / p.m
+    sech2 = 1.0 - np.tanh(x2 / p.friction_smoothing_mps) ** 2
+    J[1, 1] = (-p.b - p.coulomb_N / p.friction_smoothing_mps * sech2) / p.m
+    J[1, 2] = p.Ap / p.m
+    dp = p.Ps - np.sign(x4) * x3
+    root = np.sqrt(abs(dp))
+    J[2, 1] = -p.h1
+    J[2, 2] = -p.h2 - (p.h3 * abs(x4) / (2.0 * root) if root > 0 else 0.0)
+    if p.valve_dynamics:
+        J[2, 3] = p.h3 * np.sign(dp) * root
+        J[3, 4] = 1.0
+        J[4, 3] = -(p.wn**2)
+        J[4, 4] = -2 * p.zeta * p.wn
+    return J
+
+
+def test_the_hand_jacobian_is_the_rhs_derivative() -> None:
+    """Against central differences, at states on both sides of the orifice switch."""
+    for p in (rig_a_params(), rig_b_params()):
+        for y, u in (
+            (np.array([1e-3, 0.01, 2e6, 1e-4, 0.1]), 3.0),
+            (np.array([-2e-3, -0.02, -3e6, -2e-4, -0.2]), -5.0),
+        ):
+            J = jac_2_39(p, 0.0, y, u)
+            for j in range(5):
+                h = 1e-6 * max(abs(y[j]), 1e-6)
+                e = np.zeros(5)
+                e[j] = h
+                num = (rhs_2_39(p, 0.0, 0.0, y + e, u) - rhs_2_39(p, 0.0, 0.0, y - e, u)) / (2 * h)
+                assert np.allclose(J[:, j], num, rtol=1e-5, atol=1e-8 * np.abs(num).max()), j
+
+
 def current_profile(n: int) -> list[float]:
     """u = 8 sin(2 pi 2 t) mA sampled at 1 kHz (zero-order hold): both flow directions."""
     return [8.0 * math.sin(2.0 * math.pi * 2.0 * i * DT) for i in range(n)]
@@ -61,6 +102,7 @@ def radau_reference(p: PlantParams, FL: float, us: list[float]) -> np.ndarray:
             (i * DT, (i + 1) * DT),
             x,
             method="Radau",
+            jac=lambda t, y, u=u: jac_2_39(p, t, y, u),
             rtol=1e-9,
             atol=ATOL,
         )
