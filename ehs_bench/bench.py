@@ -152,8 +152,9 @@ def execute(
         layout = cycle_layout(sensor_names, controller, TRUTH_KEYS if target else None)
         recorder, path = _open_recorder(plan, seed, duration_s, layout)
         try:
-            runner = _runner(plan, bus, controller, target, recorder, duration_s)
-            runner.progress, runner.stop_file = progress, stop_file  # the caller's, per run
+            runner = _runner(
+                plan, bus, controller, target, recorder, duration_s, progress, stop_file
+            )
             _log_plan(plan, recorder)
             if on_runner is not None:
                 on_runner(runner)
@@ -202,6 +203,8 @@ def _runner(
     target: SimTarget | None,
     recorder: Recorder,
     duration_s: float,
+    progress: Callable[[int, int], None] | None,
+    stop_file: Path | None,
 ) -> Runner:
     """Drivers, pacer and supervisor for the rig, and the runner that owns the cycle."""
     devices, realtime = plan.rig.config.devices, plan.mode == "realtime"
@@ -228,7 +231,9 @@ def _runner(
         pacer=RealtimePacer(plan.period_s) if realtime else LockstepPacer(),
         target=target,
         recorder=recorder,
+        progress=progress,
         supervisor=supervisor,
+        stop_file=stop_file,
     )
 
 
