@@ -313,7 +313,9 @@ def _open_recorder(
             run_metadata(plan, seed, duration_s),
             compression=exp.log.compression,
             chunk_size=exp.log.chunk_kib * 1024,
-            record_frames=exp.log.frames,
+            frames=exp.log.frames,
+            frames_window_s=exp.log.frames_window_s,
+            cycle_every=exp.log.cycle_every,
             # small batches on the wall clock (realtime, or paced for a watcher)
             flush_every=FLUSH_EVERY_REALTIME if realtime or paced else FLUSH_EVERY,
             wait_for_writer=not realtime,
@@ -342,7 +344,7 @@ def _runner(
     drivers = RigDrivers(
         bus,
         devices,
-        tap=recorder.frame,
+        tap=recorder.frame if recorder.frames != "none" else None,
         heartbeat_clock=time.monotonic if realtime else None,
     )
     network = sdo_network(drivers, target, realtime)

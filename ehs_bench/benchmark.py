@@ -25,7 +25,7 @@ from ehs_bench.logwriter import writer_main
 from ehs_bench.loop import Runner, cycle_layout
 from ehs_bench.pacing import LockstepPacer
 from ehs_bench.plan import Plan, plan_run
-from ehs_bench.recorder import frame_record
+from ehs_bench.recorder import FLUSH_EVERY, Batcher
 from ehs_bench.references import build_reference
 from sim_target.config import build_load
 from sim_target.plant import Plant
@@ -56,30 +56,20 @@ def quickstart_plan(out_dir: Path) -> Plan:
     return plan_run(exp, path, load_rig(rig_path), out_dir=out_dir)
 
 
-class Capture:
-    """Stands in for the Recorder: keeps what the loop hands it, to feed the writer alone."""
+class Capture(Batcher):
+    """Stands in for the Recorder: packs what the loop hands it as the Recorder does, and keeps
+    the batches to feed the writer alone."""
 
-    def __init__(self, layout: CycleLayout | None = None) -> None:
+    def __init__(self, layout: CycleLayout) -> None:
         self.layout = layout  # the Runner checks it against its own
-        self.frames: list[Any] = []
-        self.cycles: list[tuple[int, Any]] = []
-        self.timings: list[tuple[int, Any]] = []
+        self.frames, self.frames_window_s, self.cycle_every = "all", 5.0, 1
+        self.flush_every = FLUSH_EVERY
         self.on_failure: Callable[[str], None] | None = None
+        self.batches: list[tuple[Any, ...]] = []
+        self._init_batches()
 
-    def frame(self, msg: can.Message, is_tx: bool) -> None:
-        self.frames.append(frame_record(msg, is_tx))
-
-    def cycle(self, ns: int, values: Any) -> None:
-        self.cycles.append((ns, values))
-
-    def timing(self, ns: int, values: Any) -> None:
-        self.timings.append((ns, values))
-
-    def event(self, *args: Any, **kwargs: Any) -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
+    def _send(self, msg: tuple) -> None:
+        self.batches.append(msg)
 
 
 def layout_of(plan: Plan) -> CycleLayout:
@@ -204,20 +194,10 @@ class _Feed:
 
 
 def writer_only(plan: Plan, capture: Capture, path: Path) -> float:
-    """Wall time [s] of the writer (encoding + MCAP) alone on a captured run, in batches of
-    100 cycles as the recorder hands them over."""
-    per = len(capture.frames) // max(1, len(capture.cycles))
-    batches: list[tuple[Any, ...]] = [
-        (
-            "batch",
-            capture.frames[i * per : (i + 100) * per],
-            capture.cycles[i : i + 100],
-            capture.timings[i : i + 100],
-            [],
-        )
-        for i in range(0, len(capture.cycles), 100)
-    ]
-    feed = _Feed(batches)
+    """Wall time [s] of the writer (slicing + MCAP) alone on a captured run's batches, as the
+    recorder hands them over."""
+    capture.flush()
+    feed = _Feed(capture.batches)
     path.unlink(missing_ok=True)
     t = time.perf_counter()
     writer_main(str(path), layout_of(plan), {}, "zstd", 1 << 20, feed, feed)

@@ -277,11 +277,33 @@ class LogConfig(Strict):
     """Where and how the run's MCAP log is written."""
 
     dir: str = Field(default="logs", description="run output folder, relative to the cwd")
-    frames: bool = Field(default=True, description="record every CAN frame on /can/frames")
+    frames: Literal["all", "none", "around_trips"] = Field(
+        default="all",
+        description="CAN frames on /can/frames: every one, none, or around_trips: the last "
+        "`frames_window_s` of frames kept in memory and written when a safety rule fires (a trip "
+        "or a warning), with the frames of the window after it (true/false: all/none)",
+    )
+    frames_window_s: float = Field(
+        default=5.0, gt=0, description="around_trips: seconds of frames before and after"
+    )
+    cycle_every: int = Field(
+        default=1,
+        ge=1,
+        description="keep every Nth cycle on /bench/cycle and /bench/timing (1: every cycle; "
+        "the run's summary is still computed from every cycle)",
+    )
     chunk_kib: int = Field(default=1024, ge=16, description="MCAP chunk size [KiB]")
     compression: Literal["zstd", "lz4", "none"] = Field(
         default="zstd", description="chunk compression"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _frames_bool(cls, data: Any) -> Any:
+        """`frames: true/false` (the key's first form) still means all/none."""
+        if isinstance(data, dict) and isinstance(data.get("frames"), bool):
+            data = {**data, "frames": "all" if data["frames"] else "none"}
+        return data
 
 
 class ExperimentConfig(Strict):

@@ -50,8 +50,8 @@ from mcap.reader import make_reader
 from drivers.dbc import DbcError, FrameDecoder, load_dbc
 from ehs_bench.bench import close_bus
 from ehs_bench.core.loading import ConfigError
+from ehs_bench.logformat import TOPIC_FRAMES, decode_frames
 from ehs_bench.logread import LogError
-from ehs_bench.recorder import TOPIC_FRAMES
 
 __all__ = [
     "FORMATS",
@@ -81,10 +81,9 @@ def _open(path: Path) -> Any:
         raise LogError(f"{path}: cannot open: {exc.strerror}") from None
 
 
-def count_frames(log_path: Path | str) -> int:
-    """How many frames the log recorded (from its summary); LogError if none, or if it is not
-    a finished MCAP log."""
-    path = Path(log_path)
+def _frames_summary(path: Path) -> tuple[list[int], str, int]:
+    """The /can/frames channel ids of a finished log, their encoding, their message count;
+    LogError if there are none, or if it is not a finished MCAP log."""
     with _open(path) as f:
         try:
             summary = make_reader(f).get_summary()
@@ -97,8 +96,17 @@ def count_frames(log_path: Path | str) -> int:
     ids = [c for c, ch in summary.channels.items() if ch.topic == TOPIC_FRAMES]
     n = sum(summary.statistics.channel_message_counts.get(c, 0) for c in ids)
     if n == 0:
-        raise LogError(f"{path}: no frames on {TOPIC_FRAMES} (was the run's log.frames false?)")
-    return n
+        raise LogError(f"{path}: no frames on {TOPIC_FRAMES} (was the run's log.frames none?)")
+    return ids, summary.channels[ids[0]].message_encoding, n
+
+
+def count_frames(log_path: Path | str) -> int:
+    """How many frames the log recorded; LogError if none, or if it is not a finished log."""
+    path = Path(log_path)
+    _, encoding, n = _frames_summary(path)
+    if encoding == "json":  # a log written before CDR: a message a frame
+        return n
+    return sum(1 for _ in iter_frames(path))
 
 
 def _message(d: dict[str, Any]) -> can.Message:
@@ -114,15 +122,36 @@ def _message(d: dict[str, Any]) -> can.Message:
     )
 
 
+def _cdr_messages(data: bytes, only_rx: bool) -> Iterator[can.Message]:
+    """The frames of one CDR /can/frames message (FRAME_ENTRY entries)."""
+    for e in decode_frames(data).tolist():
+        ts, cob, dlc, tx, ext, rtr, err, payload = e
+        if only_rx and tx:
+            continue
+        yield can.Message(
+            timestamp=ts,
+            arbitration_id=cob,
+            is_extended_id=ext,
+            is_remote_frame=rtr,
+            is_error_frame=err,
+            dlc=dlc,
+            data=b"" if rtr else bytes(payload[: min(dlc, 8)]),
+            is_rx=not tx,
+        )
+
+
 def iter_frames(log_path: Path | str, *, only_rx: bool = False) -> Iterator[can.Message]:
     """The logged frames as `can.Message`s, in the order they were logged (`is_rx`: the bench
     received the frame, i.e. the rig sent it). `only_rx`: only those."""
     path = Path(log_path)
-    count_frames(path)  # the channel exists, and the file is a finished log
+    _, encoding, _ = _frames_summary(path)  # the channel exists, and the log is finished
     with _open(path) as f:
         reader = make_reader(f)
         for _, _, message in reader.iter_messages(topics=[TOPIC_FRAMES], log_time_order=False):
             try:
+                if encoding != "json":
+                    yield from _cdr_messages(message.data, only_rx)
+                    continue
                 d = json.loads(message.data)
                 if only_rx and d["direction"] != "rx":
                     continue

@@ -1,187 +1,328 @@
-"""What the log holds: its topics, the JSON Schema of every channel, and the encoders from the
-loop's tuples to the JSON bytes the writer process logs.
+"""What the log holds: its topics, and every channel's CDR layout and ros2msg schema.
 
-The loop side ships tuples (cheap to build and to pickle); the writer turns them into JSON
-with %-templates compiled once from the layout (a third of json.dumps' cost).
+Every topic is CDR (XCDR1 little-endian behind the 4-byte encapsulation header 00 01 00 00,
+as ROS 2 writes it) with a ros2msg schema in the file, which Foxglove decodes natively
+(benchmarks/bench_encoding.py measured it against JSON, protobuf and flatbuffers):
+
+- /bench/cycle and /bench/timing are fixed layouts (`FixedLayout`): every field a primitive at
+  a fixed offset, CDR's alignment padding included. The loop packs a cycle with one struct
+  compiled once from the layout; a reader views a chunk's messages as one numpy record array
+  with the dtype compiled from the same layout.
+- /can/frames carries the frames of one cycle as a sequence of fixed 32-byte entries
+  (`FRAME_ENTRY`): one message a cycle rather than one a frame, since MCAP's per-message
+  overhead (a 31-byte record, a 16-byte index entry) would be larger than the frame.
+- /bench/events (a few a run) carries strings: the kind, the message, the data as JSON text.
 """
 
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable
+import re
+import struct
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from functools import cached_property
+from typing import Any
 
-if TYPE_CHECKING:
-    import can
+import numpy as np
 
 TOPIC_FRAMES = "/can/frames"
 TOPIC_CYCLE = "/bench/cycle"
 TOPIC_TIMING = "/bench/timing"
 TOPIC_EVENTS = "/bench/events"
 
-TIMING_FIELDS = ("t", "cycle", "compute_us", "lateness_us", "overruns", "skipped_cycles")
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR_LE encapsulation (representation id 0x0001)
+_SEPARATOR = "=" * 80
+# ros2msg field names (rosidl): lowercase, digits and single underscores, starting with a letter
+_FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+
+# kind -> (ros2msg type, struct code, numpy type, size = CDR alignment)
+_KINDS = {
+    "number": ("float64", "d", "<f8", 8),
+    "integer": ("int64", "q", "<i8", 8),
+    "boolean": ("bool", "?", "?", 1),
+}
+_KIND_OF_TYPE = {t: k for k, (t, _, _, _) in _KINDS.items()}
+
+Fields = tuple[tuple[str, str], ...]  # (name, kind)
+
+
+class SchemaError(ValueError):
+    """A schema this reader cannot take as a fixed layout."""
 
 
 @dataclass(frozen=True)
-class CycleLayout:
-    """The fields of a /bench/cycle message: named groups of (field, kind), flattened in order.
+class FixedLayout:
+    """A message of primitives in named groups, at fixed CDR offsets: its ros2msg schema, the
+    struct that packs its body and the numpy dtype that reads whole payloads.
 
-    kind is "number", "integer" or "boolean". The flat values always start with t and cycle.
+    `top` fields come first, then each group as a nested message (path `group.field`).
+    kind is "number" (float64), "integer" (int64) or "boolean".
     """
 
-    groups: tuple[tuple[str, tuple[tuple[str, str], ...]], ...]
+    name: str  # the ros2msg type, e.g. ehs_bench/Cycle
+    top: Fields
+    groups: tuple[tuple[str, Fields], ...]
+
+    def __post_init__(self) -> None:
+        for n, _ in self.flat():
+            for part in n.split("."):
+                if not _FIELD_NAME.match(part):
+                    raise ValueError(
+                        f"{self.name}: field {n!r}: a ros2msg field name is lowercase letters, "
+                        "digits and single underscores, starting with a letter"
+                    )
+
+    def flat(self) -> list[tuple[str, str]]:
+        """(flat name, kind) of every field in payload order."""
+        return [*self.top, *((f"{g}.{n}", k) for g, fields in self.groups for n, k in fields)]
 
     def names(self) -> list[str]:
-        return ["t", "cycle"] + [f"{g}.{n}" for g, fields in self.groups for n, _ in fields]
+        return [n for n, _ in self.flat()]
 
-    def json_schema(self) -> dict[str, Any]:
-        kinds = {"number": ["number", "null"], "integer": "integer", "boolean": "boolean"}
-        props: dict[str, Any] = {
-            "t": {"type": "number", "description": "control time [s] (cycle / rate)"},
-            "cycle": {"type": "integer"},
-        }
+    def schema(self) -> str:
+        """The ros2msg definition, nested groups as their own messages after separators."""
+        pkg, _, base = self.name.partition("/")
+
+        def lines(fields: Fields) -> list[str]:
+            return [f"{_KINDS[k][0]} {n}" for n, k in fields]
+
+        main = lines(self.top)
+        subs: list[str] = []
         for g, fields in self.groups:
-            props[g] = {
-                "type": "object",
-                "properties": {n: {"type": kinds[k]} for n, k in fields},
-                "required": [n for n, _ in fields],
+            sub = f"{pkg}/{base}{g.title().replace('_', '')}"
+            main.append(f"{sub} {g}")
+            subs += [_SEPARATOR, f"MSG: {sub}", *lines(fields)]
+        return "\n".join([*main, *subs]) + "\n"
+
+    @cached_property
+    def _compiled(self) -> tuple[struct.Struct, np.dtype]:
+        fmt, names, formats, offsets = ["<"], [], [], []
+        off = 0
+        for n, k in self.flat():
+            _, code, np_type, size = _KINDS[k]
+            pad = -off % size  # CDR aligns a primitive to its size, from the body's start
+            if pad:
+                fmt.append(f"{pad}x")
+            off += pad
+            fmt.append(code)
+            names.append(n)
+            formats.append(np_type)
+            offsets.append(len(CDR_HEADER) + off)
+            off += size
+        body = struct.Struct("".join(fmt))
+        dtype = np.dtype(
+            {
+                "names": names,
+                "formats": formats,
+                "offsets": offsets,
+                "itemsize": len(CDR_HEADER) + body.size,
             }
-        return {
-            "title": "ehs_bench.Cycle",
-            "type": "object",
-            "properties": props,
-            "required": list(props),
-        }
+        )
+        return body, dtype
 
-    def nest(self, values: tuple) -> dict[str, Any]:
-        """The message as a dict, non-finite numbers as null (JSON cannot carry NaN)."""
-        it = iter(values)
-        out: dict[str, Any] = {"t": _finite(next(it)), "cycle": next(it)}
-        for g, fields in self.groups:
-            out[g] = {n: _finite(next(it)) if k == "number" else next(it) for n, k in fields}
+    @property
+    def body(self) -> struct.Struct:
+        """Packs a message's values (in `flat` order) into its body, the header left off."""
+        return self._compiled[0]
+
+    @property
+    def dtype(self) -> np.dtype:
+        """A whole payload (header included) as one numpy record."""
+        return self._compiled[1]
+
+    @property
+    def size(self) -> int:
+        """Bytes of every payload, header included."""
+        return self.dtype.itemsize
+
+    def encode(self, values: tuple) -> bytes:
+        return CDR_HEADER + self.body.pack(*values)
+
+    def decode(self, payload: bytes) -> dict[str, Any]:
+        """One payload as the nested dict Foxglove shows (tests and tools; readers use dtype)."""
+        if len(payload) != self.size or payload[:4] != CDR_HEADER:
+            raise ValueError(f"not a {self.name} payload ({len(payload)} bytes)")
+        rec = np.frombuffer(payload, self.dtype)[0]
+        out: dict[str, Any] = {}
+        for n, _ in self.flat():
+            v = rec[n].item()
+            g, dot, sub = n.partition(".")
+            if dot:
+                out.setdefault(g, {})[sub] = v
+            else:
+                out[n] = v
         return out
 
-    def template(self) -> tuple[str, list[int]]:
-        """A %-format string giving the message's JSON, and the indices of the booleans."""
-        fmt = {"number": "%r", "integer": "%d", "boolean": "%s"}
-        parts = ['{"t":%r,"cycle":%d']
-        bools: list[int] = []
-        i = 2
-        for g, fields in self.groups:
-            inner = ",".join(f'"{n}":{fmt[k]}' for n, k in fields)
-            parts.append(f',"{g}":{{{inner}}}')
-            bools.extend(i + j for j, (_, k) in enumerate(fields) if k == "boolean")
-            i += len(fields)
-        parts.append("}")
-        return "".join(parts), bools
+    @classmethod
+    def from_schema(cls, name: str, text: str) -> FixedLayout:
+        """The layout a ros2msg schema of this form describes (one level of nested groups, the
+        kinds above); SchemaError if it is not one."""
+        sections = [s.strip() for s in text.split(_SEPARATOR)]
+        subs: dict[str, Fields] = {}
+        for sec in sections[1:]:
+            head, _, rest = sec.partition("\n")
+            if not head.startswith("MSG: "):
+                raise SchemaError(f"{name}: a nested definition without its MSG: line")
+            subs[head[5:].strip()] = _fields(name, rest)
+        top: list[tuple[str, str]] = []
+        groups: list[tuple[str, Fields]] = []
+        for t, n in _pairs(name, sections[0]):
+            if t in _KIND_OF_TYPE:
+                if groups:
+                    raise SchemaError(f"{name}: field {n!r} after the groups")
+                top.append((n, _KIND_OF_TYPE[t]))
+            elif t in subs:
+                groups.append((n, subs[t]))
+            else:
+                raise SchemaError(f"{name}: field {n!r} has type {t!r}, not a fixed one")
+        return cls(name, tuple(top), tuple(groups))
 
 
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
+def _pairs(name: str, text: str) -> list[tuple[str, str]]:
+    out = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            raise SchemaError(f"{name}: cannot read the schema line {line!r}")
+        out.append((parts[0], parts[1]))
+    return out
 
 
-FRAME_SCHEMA = {
-    "title": "ehs_bench.CanFrame",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "number", "description": "bus timestamp [s]"},
-        "id": {"type": "integer", "description": "arbitration id"},
-        "direction": {
-            "type": "string",
-            "enum": ["tx", "rx"],
-            "description": "as seen by the bench",
-        },
-        "dlc": {"type": "integer"},
-        "data": {"type": "string", "description": "payload bytes, hex"},
-        "extended": {"type": "boolean"},
-        "remote": {"type": "boolean"},
-        "error": {"type": "boolean"},
-    },
-    "required": ["timestamp", "id", "direction", "dlc", "data"],
-}
-TIMING_SCHEMA = {
-    "title": "ehs_bench.Timing",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number", "description": "control time [s]"},
-        "cycle": {"type": "integer"},
-        "compute_us": {"type": "number", "description": "SYNC sent to setpoint sent [us]"},
-        "lateness_us": {"type": "number", "description": "cycle start after its slot [us]"},
-        "overruns": {"type": "integer", "description": "cycles so far that missed their deadline"},
-        "skipped_cycles": {"type": "integer", "description": "slots skipped so far"},
-    },
-    "required": list(TIMING_FIELDS),
-}
-EVENT_SCHEMA = {
-    "title": "ehs_bench.Event",
-    "type": "object",
-    "properties": {
-        "t": {"type": "number"},
-        "cycle": {"type": "integer"},
-        "kind": {"type": "string", "description": "start, stop, warning, trip, ..."},
-        "message": {"type": "string"},
-        "data": {"type": "object"},
-    },
-    "required": ["t", "cycle", "kind", "message"],
-}
+def _fields(name: str, text: str) -> Fields:
+    fields = []
+    for t, n in _pairs(name, text):
+        if t not in _KIND_OF_TYPE:
+            raise SchemaError(f"{name}: field {n!r} has type {t!r}, not a fixed one")
+        fields.append((n, _KIND_OF_TYPE[t]))
+    return tuple(fields)
 
 
-def frame_record(msg: can.Message, is_tx: bool) -> tuple:
-    """What the log keeps of a frame, in the order the writer's frame encoder takes it."""
-    return (
-        msg.timestamp,
-        msg.arbitration_id,
-        is_tx,
-        msg.dlc,
-        bytes(msg.data),
-        msg.is_extended_id,
-        msg.is_remote_frame,
-        msg.is_error_frame,
-    )
+_CYCLE_TOP: Fields = (("t", "number"), ("cycle", "integer"))
 
 
-class Encoders(NamedTuple):
-    """The writer's encoders, one per topic, each giving a message's JSON bytes."""
+class CycleLayout(FixedLayout):
+    """The fields of a /bench/cycle message: t [s] (cycle / rate) and cycle, then named groups
+    of (field, kind)."""
 
-    frame: Callable[..., bytes]  # frame_record's fields, in its order
-    cycle: Callable[[tuple], bytes]
-    timing: Callable[[tuple], bytes]
-    event: Callable[[dict], bytes]
+    def __init__(self, groups: tuple[tuple[str, Fields], ...]) -> None:
+        super().__init__("ehs_bench/Cycle", _CYCLE_TOP, groups)
+
+    def __reduce__(self) -> tuple[Any, ...]:  # pickled to the writer process
+        return (CycleLayout, (self.groups,))
 
 
-def encoders(layout: CycleLayout) -> Encoders:
-    """Encoders from the loop's tuples to JSON bytes, as %-templates (a third of json.dumps)."""
-    template, bool_idx = layout.template()
-    timing_t = (
-        '{"t":%r,"cycle":%d,"compute_us":%r,"lateness_us":%r,"overruns":%d,"skipped_cycles":%d}'
-    )
-    frame_t = (
-        '{"timestamp":%r,"id":%d,"direction":"%s","dlc":%d,"data":"%s",'
-        '"extended":%s,"remote":%s,"error":%s}'
-    )
-    b = {True: "true", False: "false"}
+TIMING_FIELDS = ("t", "cycle", "compute_us", "lateness_us", "overruns", "skipped_cycles")
+TIMING = FixedLayout(
+    "ehs_bench/Timing",
+    (
+        ("t", "number"),  # control time [s]
+        ("cycle", "integer"),
+        ("compute_us", "number"),  # SYNC sent to setpoint sent [us]
+        ("lateness_us", "number"),  # cycle start after its slot [us]
+        ("overruns", "integer"),  # cycles so far that missed their deadline
+        ("skipped_cycles", "integer"),  # slots skipped so far
+    ),
+    (),
+)
 
-    def frame(
-        ts: float, cob: int, tx: bool, dlc: int, data: bytes, ext: bool, rtr: bool, err: bool
-    ) -> bytes:
-        return (
-            frame_t % (ts, cob, "tx" if tx else "rx", dlc, data.hex(), b[ext], b[rtr], b[err])
-        ).encode()
+# -- /can/frames: one cycle's frames ----------------------------------------------------------
+FRAMES_SCHEMA_NAME = "ehs_bench/CanFrames"
+FRAMES_SCHEMA = f"""\
+# the CAN frames of one cycle (or of a pre-flight), in bus order, as the bench saw them
+ehs_bench/CanFrame[] frames
+{_SEPARATOR}
+MSG: ehs_bench/CanFrame
+float64 timestamp  # bus timestamp [s]
+uint32 id  # arbitration id
+uint8 dlc
+bool tx  # sent by the bench (else received)
+bool extended
+bool remote
+bool error
+uint8[8] data  # the first dlc bytes are the payload
+"""
+# one entry: CDR-aligned from an 8-aligned start (timestamp), 7 bytes of padding to the next
+FRAME_ENTRY = struct.Struct("<dIB????8s7x")
+FRAME_DTYPE = np.dtype(
+    {
+        "names": ["timestamp", "id", "dlc", "tx", "extended", "remote", "error", "data"],
+        "formats": ["<f8", "<u4", "u1", "?", "?", "?", "?", ("u1", 8)],
+        "offsets": [0, 8, 12, 13, 14, 15, 16, 17],
+        "itemsize": FRAME_ENTRY.size,
+    }
+)
+_FRAMES_HEAD = struct.Struct("<4sI4x")  # header, sequence length, padding to the first entry
 
-    def cycle(values: tuple) -> bytes:
-        if math.isfinite(sum(values)):  # fast path; NaN/inf go through json as null
-            vals = list(values)
-            for i in bool_idx:
-                vals[i] = b[vals[i]]
-            return (template % tuple(vals)).encode()
-        return json.dumps(layout.nest(values), separators=(",", ":")).encode()
 
-    def timing(values: tuple) -> bytes:
-        return (timing_t % values).encode()
+def frames_head(n: int) -> bytes:
+    """What precedes `n` packed FRAME_ENTRY entries in a /can/frames payload."""
+    return _FRAMES_HEAD.pack(CDR_HEADER, n)
 
-    def event(ev: dict) -> bytes:
-        return json.dumps(ev, separators=(",", ":"), default=str).encode()
 
-    return Encoders(frame, cycle, timing, event)
+def decode_frames(payload: bytes | memoryview) -> np.ndarray:
+    """A /can/frames payload as a FRAME_DTYPE record array."""
+    if len(payload) < _FRAMES_HEAD.size or bytes(payload[:4]) != CDR_HEADER:
+        raise ValueError("not a CDR frames message")
+    (n,) = struct.unpack_from("<I", payload, 4)
+    if len(payload) != _FRAMES_HEAD.size + n * FRAME_ENTRY.size:
+        raise ValueError(f"a frames message of {n} frames has {len(payload)} bytes")
+    return np.frombuffer(payload, FRAME_DTYPE, n, _FRAMES_HEAD.size)
+
+
+# -- /bench/events ----------------------------------------------------------------------------
+EVENT_SCHEMA_NAME = "ehs_bench/Event"
+EVENT_SCHEMA = """\
+float64 t  # control time [s]
+int64 cycle
+string kind  # start, stop, warning, trip, fault, sdo, ...
+string message
+string data  # a JSON object ("" when the event has none)
+"""
+_EVENT_HEAD = struct.Struct("<4sdq")
+_U32 = struct.Struct("<I")
+
+
+def _cdr_string(s: str, off: int) -> bytes:
+    """A CDR string at body offset `off`: aligned length (with its NUL), bytes, NUL."""
+    raw = s.encode()
+    return b"\0" * (-off % 4) + _U32.pack(len(raw) + 1) + raw + b"\0"
+
+
+def encode_event(ev: dict[str, Any]) -> bytes:
+    data = ev.get("data")
+    out = [_EVENT_HEAD.pack(CDR_HEADER, ev["t"], ev["cycle"])]
+    off = _EVENT_HEAD.size - len(CDR_HEADER)
+    for s in (
+        str(ev["kind"]),
+        str(ev["message"]),
+        "" if data is None else json.dumps(data, separators=(",", ":"), default=str),
+    ):
+        out.append(_cdr_string(s, off))
+        off += len(out[-1])
+    return b"".join(out)
+
+
+def decode_event(payload: bytes | memoryview) -> dict[str, Any]:
+    """An event payload as the dict the loop logged (data parsed back from its JSON)."""
+    buf = bytes(payload)
+    if buf[:4] != CDR_HEADER:
+        raise ValueError("not a CDR event")
+    _, t, cycle = _EVENT_HEAD.unpack_from(buf)
+    pos = _EVENT_HEAD.size
+    strings = []
+    for _ in range(3):
+        pos += -(pos - 4) % 4
+        (n,) = _U32.unpack_from(buf, pos)
+        if n < 1 or pos + 4 + n > len(buf):
+            raise ValueError("an event's string runs past its end")
+        strings.append(buf[pos + 4 : pos + 3 + n].decode())
+        pos += 4 + n
+    ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": strings[0], "message": strings[1]}
+    if strings[2]:
+        ev["data"] = json.loads(strings[2])
+    return ev

@@ -12,27 +12,35 @@ connected clients, from this process, so the loop pays nothing for it.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
+import struct
 from collections.abc import Callable
 from typing import Any, Protocol
 
 from ehs_bench import __version__
 from ehs_bench.logfile import LogFile, end_damaged
 from ehs_bench.logformat import (
+    CDR_HEADER,
     EVENT_SCHEMA,
-    FRAME_SCHEMA,
-    TIMING_SCHEMA,
+    EVENT_SCHEMA_NAME,
+    FRAME_ENTRY,
+    FRAMES_SCHEMA,
+    FRAMES_SCHEMA_NAME,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    TIMING,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
     TOPIC_TIMING,
     CycleLayout,
-    encoders,
+    encode_event,
+    frames_head,
 )
 
 Log = Callable[[bytes, int], None]  # a channel's log(data, log_time_ns)
+_STAMP = struct.Struct("<d")  # a frame entry starts with its bus timestamp [s]
 
 
 class Connection(Protocol):
@@ -42,14 +50,12 @@ class Connection(Protocol):
     def send(self, obj: Any) -> None: ...
 
 
-def _channel(foxglove: Any, ctx: Any, topic: str, schema: dict[str, Any]) -> Log:
-    """A JSON channel with its JSON Schema; returns its fastest log function."""
+def _channel(foxglove: Any, ctx: Any, topic: str, name: str, schema: str) -> Log:
+    """A CDR channel with its ros2msg schema; returns its fastest log function."""
     ch = foxglove.Channel(
         topic,
-        schema=foxglove.Schema(
-            name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-        ),
-        message_encoding="json",
+        schema=foxglove.Schema(name=name, encoding=SCHEMA_ENCODING, data=schema.encode()),
+        message_encoding=MESSAGE_ENCODING,
         context=ctx,
     )
     # Channel.log type-checks every message in Python; its native `base.log` takes bytes
@@ -67,34 +73,47 @@ class _Session:
         self, foxglove: Any, ctx: Any, writer: Any, out: LogFile, path: str, layout: CycleLayout
     ) -> None:
         self.writer, self.out, self.path = writer, out, path
-        self.frames = _channel(foxglove, ctx, TOPIC_FRAMES, FRAME_SCHEMA)
-        self.cycles = _channel(foxglove, ctx, TOPIC_CYCLE, layout.json_schema())
-        self.timings = _channel(foxglove, ctx, TOPIC_TIMING, TIMING_SCHEMA)
-        self.events = _channel(foxglove, ctx, TOPIC_EVENTS, EVENT_SCHEMA)
-        self.enc = encoders(layout)
+        self.frames = _channel(foxglove, ctx, TOPIC_FRAMES, FRAMES_SCHEMA_NAME, FRAMES_SCHEMA)
+        self.cycles = _channel(foxglove, ctx, TOPIC_CYCLE, layout.name, layout.schema())
+        self.timings = _channel(foxglove, ctx, TOPIC_TIMING, TIMING.name, TIMING.schema())
+        self.events = _channel(foxglove, ctx, TOPIC_EVENTS, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
+        self.cycle_size = layout.body.size
+        self.heads: dict[int, bytes] = {}  # frames_head by frame count
         self.counts = dict.fromkeys((TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
         self.reported = False
 
-    def write_batch(self, frames: list, cycles: list, timings: list, events: list) -> None:
-        frame, cycle, timing, event = self.enc
-        frames_ch, cycle_ch, timing_ch, events_ch = (
-            self.frames,
-            self.cycles,
-            self.timings,
-            self.events,
-        )
-        for f in frames:
-            frames_ch(frame(*f), int(f[0] * 1e9))
-        for ns, values in cycles:
-            cycle_ch(cycle(values), ns)
-        for ns, values in timings:
-            timing_ch(timing(values), ns)
+    def write_batch(
+        self,
+        frames: bytes,
+        groups: list[int],
+        cycle_ns: list[int],
+        cycles: bytes,
+        timing_ns: list[int],
+        timings: bytes,
+        events: list,
+    ) -> None:
+        """A batch from the Recorder: packed bodies, sliced into messages here."""
+        frames_ch, heads, entry = self.frames, self.heads, FRAME_ENTRY.size
+        mv = memoryview(frames)
+        off = 0
+        for k in groups:
+            end = off + k * entry
+            head = heads.get(k) or heads.setdefault(k, frames_head(k))
+            frames_ch(head + mv[off:end], int(_STAMP.unpack_from(frames, off)[0] * 1e9))
+            off = end
+        for ch, stamps, bodies, size in (
+            (self.cycles, cycle_ns, cycles, self.cycle_size),
+            (self.timings, timing_ns, timings, TIMING.body.size),
+        ):
+            mv = memoryview(bodies)
+            for i, ns in enumerate(stamps):
+                ch(CDR_HEADER + mv[i * size : (i + 1) * size], ns)
         for ns, ev in events:
-            events_ch(event(ev), ns)
+            self.events(encode_event(ev), ns)
         counts = self.counts
-        counts[TOPIC_FRAMES] += len(frames)
-        counts[TOPIC_CYCLE] += len(cycles)
-        counts[TOPIC_TIMING] += len(timings)
+        counts[TOPIC_FRAMES] += off // entry
+        counts[TOPIC_CYCLE] += len(cycle_ns)
+        counts[TOPIC_TIMING] += len(timing_ns)
         counts[TOPIC_EVENTS] += len(events)
 
     def report(self, outbox: Connection) -> None:
@@ -175,6 +194,8 @@ def writer_main(
         ],
         chunk_size=chunk_size,
         profile="ehs-bench",
+        # one thread: the loop has the other core (zstd's own threads would take it)
+        compression_threads=0,
     )
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: an error, not death
     try:

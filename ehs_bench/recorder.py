@@ -1,18 +1,25 @@
 """The loop's side of the MCAP log of a run, written by a separate process so the loop never
 waits on the disk.
 
-The loop side (`Recorder`) only appends tuples to lists and ships them in batches over a pipe;
-the writer process (`ehs_bench.logwriter.writer_main`) encodes JSON and writes a chunked,
-compressed, indexed MCAP file with a JSON Schema for every channel (`ehs_bench.logformat`), so
-Foxglove and the mcap readers open it. A separate process rather than a thread keeps JSON
-encoding and compression off the loop's GIL (a writer thread can delay a 1 kHz cycle by a whole
-interpreter switch interval). If the loop's process dies, the writer sees the pipe close and
-still finalises the file (`ehs_bench.logfile`).
+The loop side (`Recorder`) packs each cycle, its timing and every frame into CDR bodies with
+structs compiled once from the layouts (`ehs_bench.logformat`), and ships them in batches over a
+pipe as a few byte strings: cheaper for the loop than building tuples and pickling them, and
+the writer process (`ehs_bench.logwriter.writer_main`) only slices and logs them into a
+chunked, compressed, indexed MCAP file with a ros2msg schema for every channel, so Foxglove and
+the mcap readers open it. A separate process rather than a thread keeps compression off the
+loop's GIL (a writer thread can delay a 1 kHz cycle by a whole interpreter switch interval). If
+the loop's process dies, the writer sees the pipe close and still finalises the file
+(`ehs_bench.logfile`).
+
+What it keeps: every cycle, or every `cycle_every`-th (`log.cycle_every`); every frame
+(`frames="all"`), none, or (`"around_trips"`) a ring of the last `frames_window_s` of frames
+that is written when a safety rule fires, with the frames of the window after it.
 """
 
 from __future__ import annotations
 
 import fcntl
+import math
 import multiprocessing as mp
 import os
 import select
@@ -20,19 +27,20 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ehs_bench.logformat import (
+    FRAME_ENTRY,
+    TIMING,
     TIMING_FIELDS,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
     TOPIC_TIMING,
     CycleLayout,
-    frame_record,
 )
 from ehs_bench.logwriter import writer_main
 
@@ -48,8 +56,9 @@ __all__ = [
     "CycleLayout",
     "Recorder",
     "RecorderError",
-    "frame_record",
 ]
+FRAMES_MODES = ("all", "none", "around_trips")
+_RULE_EVENTS = frozenset(("trip", "warning"))  # a safety rule fired: around_trips writes
 
 FLUSH_EVERY = 100  # cycles per batch shipped to the writer (lockstep: fewer, larger sends)
 FLUSH_EVERY_REALTIME = 10  # small batches: pickling one costs the loop ~50 us, not ~0.5 ms
@@ -69,6 +78,17 @@ class RecorderError(RuntimeError):
     """The log could not be written."""
 
 
+def _last_stamp(entries: list[bytes]) -> float | None:
+    """The bus timestamp of the last packed frame in `entries` (None if there is none)."""
+    for buf in reversed(entries):
+        if buf:
+            return float(_STAMP.unpack_from(buf, len(buf) - FRAME_ENTRY.size)[0])
+    return None
+
+
+_STAMP = struct.Struct("<d")  # a packed frame entry starts with its timestamp
+
+
 def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
     """Where writer processes come from: a fork server (started once per bench process, the
     writer's modules preloaded in it) forks each in about 10 ms, where spawning one re-imports
@@ -83,8 +103,150 @@ def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
     return ctx
 
 
+class Batcher:
+    """The loop side of the log: a cycle, its timing and every frame packed into CDR bodies
+    as they come (structs compiled once from the layouts), shipped as batches of a few byte
+    strings every `flush_every` cycles through `_send` (the Recorder's pipe)."""
+
+    layout: CycleLayout
+    frames: str  # FRAMES_MODES
+    frames_window_s: float  # around_trips: the frames kept before and after a rule fires
+    cycle_every: int  # keep every Nth cycle on /bench/cycle and /bench/timing
+    flush_every: int
+
+    def _init_batches(self) -> None:
+        if self.frames not in FRAMES_MODES:
+            raise ValueError(
+                f"frames must be one of {', '.join(FRAMES_MODES)}, not {self.frames!r}"
+            )
+        if self.cycle_every < 1:
+            raise ValueError(f"cycle_every must be >= 1, not {self.cycle_every}")
+        self._pack_cycle = self.layout.body.pack
+        self._pack_timing = TIMING.body.pack
+        self._pack_frame = FRAME_ENTRY.pack
+        self._record_frames = self.frames != "none"
+        self._frames: list[bytes] = []  # packed FRAME_ENTRY entries
+        self._groups: list[int] = []  # frames per /can/frames message
+        self._cut_at = 0  # frames before this index are in a group already
+        self._cycle_ns: list[int] = []
+        self._cycles: list[bytes] = []  # packed cycle bodies
+        self._timing_ns: list[int] = []
+        self._timings: list[bytes] = []
+        self._events: list[tuple[int, dict[str, Any]]] = []
+        self._since_flush = 0  # cycles since the last batch
+        # around_trips: batches of frames (last timestamp, entries, groups), the newest last,
+        # and the bus time until which frames are written (a rule fired)
+        self._ring: deque[tuple[float, bytes, list[int]]] = deque()
+        self._open_until = -math.inf
+
+    def _send(self, msg: tuple) -> None:
+        raise NotImplementedError
+
+    def frame(self, msg: can.Message, is_tx: bool) -> None:  # the drivers' FrameTap
+        if self._record_frames:
+            self._frames.append(
+                self._pack_frame(
+                    msg.timestamp,
+                    msg.arbitration_id,
+                    msg.dlc,
+                    is_tx,
+                    msg.is_extended_id,
+                    msg.is_remote_frame,
+                    msg.is_error_frame,
+                    msg.data,
+                )
+            )
+
+    def _cut(self) -> None:
+        """The frames since the last cut become one /can/frames message."""
+        n = len(self._frames)
+        if n != self._cut_at:
+            self._groups.append(n - self._cut_at)
+            self._cut_at = n
+
+    def cycle(self, log_time_ns: int, values: tuple) -> None:
+        """A cycle's values in the layout's order; the frames since the last cycle are its
+        frames (SYNC, the answers, the setpoint)."""
+        self._cut()
+        self._since_flush += 1
+        if self.cycle_every == 1 or values[1] % self.cycle_every == 0:
+            self._cycle_ns.append(log_time_ns)
+            self._cycles.append(self._pack_cycle(*values))
+
+    def timing(self, log_time_ns: int, values: tuple) -> None:
+        if self.cycle_every == 1 or values[1] % self.cycle_every == 0:
+            self._timing_ns.append(log_time_ns)
+            self._timings.append(self._pack_timing(*values))
+        if self._since_flush >= self.flush_every:
+            self.flush()
+
+    def event(
+        self,
+        log_time_ns: int,
+        t: float,
+        cycle: int,
+        kind: str,
+        message: str,
+        data: dict | None = None,
+    ) -> None:
+        ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": kind, "message": message}
+        if data is not None:
+            ev["data"] = data
+        self._events.append((log_time_ns, ev))
+        if kind in _RULE_EVENTS and self.frames == "around_trips":
+            self._fired()
+
+    def _fired(self) -> None:
+        """A rule fired: the ring's frames go out, and the frames of the next window too."""
+        self._cut()
+        last = _last_stamp(self._frames)
+        if last is None:
+            last = self._ring[-1][0] if self._ring else -math.inf
+        was_open = self._open_until >= last
+        self._open_until = last + self.frames_window_s
+        if not was_open and self._ring:
+            for _, entries, groups in self._ring:
+                self._send(("batch", entries, groups, [], b"", [], b"", []))
+            self._ring.clear()
+
+    def flush(self) -> None:
+        self._cut()
+        self._since_flush = 0
+        frames, groups = b"".join(self._frames), self._groups
+        if self._frames:
+            self._frames, self._groups, self._cut_at = [], [], 0
+            if self.frames == "around_trips" and not self._keep(frames, groups):
+                frames, groups = b"", []
+        if groups or self._cycles or self._timings or self._events:
+            batch = (
+                "batch",
+                frames,
+                groups,
+                self._cycle_ns,
+                b"".join(self._cycles),
+                self._timing_ns,
+                b"".join(self._timings),
+                self._events,
+            )
+            self._cycle_ns, self._cycles, self._timing_ns, self._timings = [], [], [], []
+            self._events = []
+            self._send(batch)
+
+    def _keep(self, frames: bytes, groups: list[int]) -> bool:
+        """around_trips: whether these frames go out now (a rule fired within the window
+        before them); if not, they join the ring, which keeps the last frames_window_s."""
+        if self._open_until >= _STAMP.unpack_from(frames)[0]:  # the window covers some of them
+            return True
+        last = float(_STAMP.unpack_from(frames, len(frames) - FRAME_ENTRY.size)[0])
+        ring = self._ring
+        ring.append((last, frames, groups))
+        while ring and ring[0][0] < last - self.frames_window_s:
+            ring.popleft()
+        return False
+
+
 @dataclass
-class Recorder:
+class Recorder(Batcher):
     """The loop's handle on the log: cheap appends, batches shipped every FLUSH_EVERY cycles.
 
     A write error in the writer, a writer that died or one that takes nothing for
@@ -97,7 +259,9 @@ class Recorder:
     metadata: dict[str, dict[str, str]]
     compression: str = "zstd"
     chunk_size: int = 1 << 20
-    record_frames: bool = True
+    frames: str = "all"  # FRAMES_MODES
+    frames_window_s: float = 5.0  # around_trips: the frames kept before and after a rule fires
+    cycle_every: int = 1  # keep every Nth cycle on /bench/cycle and /bench/timing
     flush_every: int = FLUSH_EVERY
     on_failure: Callable[[str], None] | None = None
     # lockstep: wait for room in the pipe (the writer paces a loop faster than it); realtime:
@@ -107,12 +271,9 @@ class Recorder:
     # (host, port): the writer also serves the log's channels to Foxglove clients (--live);
     # `live_port` is the port it bound (port 0: any free one)
     live: tuple[str, int] | None = None
-    _frames: list = field(default_factory=list)
-    _cycles: list = field(default_factory=list)
-    _timings: list = field(default_factory=list)
-    _events: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self._init_batches()
         ctx = _writer_context()
         # two one-way OS pipes: batches out (enlarged, so a realtime loop rarely waits on it),
         # replies back (ready, failed, done, errors)
@@ -169,41 +330,9 @@ class Recorder:
             raise RecorderError(f"log writer did not start: {reply[1]}")
         self.live_port: int | None = reply[1] if len(reply) > 1 else None
 
-    def frame(self, msg: can.Message, is_tx: bool) -> None:  # the drivers' FrameTap
-        if self.record_frames:
-            self._frames.append(frame_record(msg, is_tx))
-
-    def cycle(self, log_time_ns: int, values: tuple) -> None:
-        self._cycles.append((log_time_ns, values))
-
-    def timing(self, log_time_ns: int, values: tuple) -> None:
-        self._timings.append((log_time_ns, values))
-        if len(self._timings) >= self.flush_every:
-            self.flush()
-
-    def event(
-        self,
-        log_time_ns: int,
-        t: float,
-        cycle: int,
-        kind: str,
-        message: str,
-        data: dict | None = None,
-    ) -> None:
-        ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": kind, "message": message}
-        if data is not None:
-            ev["data"] = data
-        self._events.append((log_time_ns, ev))
-
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self.flush()
         self._send(("metadata", name, data))
-
-    def flush(self) -> None:
-        if self._frames or self._cycles or self._timings or self._events:
-            batch = ("batch", self._frames, self._cycles, self._timings, self._events)
-            self._frames, self._cycles, self._timings, self._events = [], [], [], []
-            self._send(batch)
 
     def _fail(self, reason: str) -> None:
         if not self.failed:

@@ -320,9 +320,9 @@ def _draw(ax: Axes, log: RunLog, panel: str) -> None:
             _line(ax, t, c["plant.x3"] * 1e-6, alpha=0.8, label="true x3 (plant)")
         ax.set_ylabel("load pressure [MPa]")
     elif panel == "d_hat":
-        if "plant.FL" in c:
+        if "plant.f_l" in c:
             _line(
-                ax, t, c["plant.FL"], color="k", lw=1.6, alpha=0.45, label="load force FL (plant)"
+                ax, t, c["plant.f_l"], color="k", lw=1.6, alpha=0.45, label="load force FL (plant)"
             )
         _line(ax, t, c["controller.d_hat"], label="d_hat (controller)")
         ax.set_ylabel("load force [N]")

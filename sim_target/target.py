@@ -29,7 +29,7 @@ from sim_target.nodes import SensorNode, SimNetwork, TwinNode, ValveNode
 from sim_target.plant import LoadForce, Plant, State
 from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
-TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "FL", "FF", "u_ma")
+TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "f_l", "f_f", "u_ma")  # F_L, F_F of (2.39)
 SENSOR_KEYS = ("lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell")
 MAX_CATCH_UP_PERIODS = 50  # realtime: a longer gap between SYNCs is not simulated in full
 _ARMED = (ValveState.HOLD, ValveState.ACTIVE)  # the plant's clock starts in these states

@@ -25,10 +25,10 @@ from ehs_bench.recorder import TOPIC_CYCLE, CycleLayout, Recorder
 from .conftest import LENIENT_STALE, QUICKSTART, ROOT
 from .logutil import decoded
 
-# bytes: the quickstart's first chunk (1 MiB raw) fits, what follows it does not. That chunk
-# compresses to 142-147 kB (the measured compute_us/lateness_us differ run to run) after a
-# 4.3 kB header, so a limit of 150 kB sometimes cut the first chunk itself: no cycles kept
-LIMIT = 180_000
+# bytes: the quickstart's first chunk (1 MiB raw, ~1640 cycles of CDR) fits, what follows it
+# does not. That chunk compresses to ~325 kB (the measured compute_us/lateness_us differ run to
+# run), its message index is ~70 kB, after a 4.7 kB header; the second ends near 810 kB
+LIMIT = 550_000
 
 
 def _run_out_of_space(capsys, monkeypatch, exp: Path, out: Path) -> tuple[int, dict, str]:
@@ -66,7 +66,7 @@ def test_a_full_disk_in_lockstep_ramps_down_and_aborts(
     _check_stopped_for_the_log(code, s, err, out)
     # the writer's failure is seen at a batch hand-off (100 cycles in lockstep) a few batches
     # after it happened; then the operator-stop ramp (50 ms) runs: far short of 30 s
-    assert 100 < s["n_cycles"] < 5000
+    assert 100 < s["n_cycles"] < 10_000
     assert s["n_cycles"] % 100 == 50  # a hand-off, then the 50-cycle ramp
 
 

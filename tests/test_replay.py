@@ -35,12 +35,13 @@ def _main(capsys, *args: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, tuple[dict, Path]]:
-    """`run --json` and its log: the quickstart (1 s) and the quickstart with an LVDT dropout
-    at 0.5 s, which trips (stale LVDT, stop)."""
+    """`run --json` and its log: the quickstart (3 s: more than one chunk) and the quickstart
+    with an LVDT dropout at 0.5 s, which trips (stale LVDT, stop)."""
     out = tmp_path_factory.mktemp("runs")
     made = {}
     for name, extra in (("quickstart", []), ("tripped", ["--inject", "lvdt_dropout@0.5"])):
-        args = ["run", str(QUICKSTART), "--duration", "1", "--json", "--out", str(out / name)]
+        duration = "1" if extra else "3"
+        args = ["run", str(QUICKSTART), "--duration", duration, "--json", "--out", str(out / name)]
         proc = subprocess.run(
             [sys.executable, "-m", "ehs_bench.cli", *args, *extra],
             capture_output=True,
@@ -91,13 +92,13 @@ def test_read_log_arrays_match_the_mcap_reader_and_select_by_time(runs):
     _, path = runs["quickstart"]
     log = read_log(path)
     cycles = decoded(path, "/bench/cycle")
-    assert len(log.cycles["t"]) == len(cycles) == 1000
+    assert len(log.cycles["t"]) == len(cycles) == 3000
     for name, arr in log.cycles.items():
         group, _, key = name.partition(".")
         want = np.array([c[group][key] if key else c[group] for c in cycles], dtype=arr.dtype)
         assert np.array_equal(arr, want, equal_nan=arr.dtype == np.float64), name
     assert log.cycles["cycle"].dtype == np.int64 and log.cycles["stale.lvdt"].dtype == bool
-    assert log.timing["compute_us"].dtype == np.float64 and len(log.timing["t"]) == 1000
+    assert log.timing["compute_us"].dtype == np.float64 and len(log.timing["t"]) == 3000
     assert log.integrity.complete and log.integrity.note == ""
     assert log.experiment["controller"]["name"] == "pi_ff" and "simulation" in log.rig
     part = read_log(path, (0.25, 0.5), signals=["plant"])
@@ -190,7 +191,9 @@ def test_truncated_garbage_and_corrupted_files_give_one_line_and_exit_2(runs, tm
     _, path = runs["quickstart"]
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    chunks = [pos for op, pos, _ in _records(data) if op == 6]
+    assert len(chunks) >= 2
+    cut.write_bytes(data[: chunks[1] + 1000])  # inside the second chunk: the first is whole
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(os.urandom(50_000))
     # zero bytes inside the first chunk's compressed data (past its header)
@@ -227,7 +230,7 @@ def test_truncated_garbage_and_corrupted_files_give_one_line_and_exit_2(runs, tm
     code, out, _ = _main(capsys, "replay", cut, "--json", "--salvage")
     assert code == cli.EXIT_OK
     s = json.loads(out)
-    assert not s["log_complete"] and 0 < s["recovered"]["cycles"] < 1000
+    assert not s["log_complete"] and 0 < s["recovered"]["cycles"] < 3000  # of 3000
     assert "truncated" in s["recovered"]["note"] and s["status"] == "unfinished"
     with pytest.raises(LogError):
         read_log(corrupted)

@@ -60,7 +60,18 @@ from mcap.stream_reader import (
 )
 from mcap.summary import Summary
 
-from ehs_bench.logformat import TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_TIMING
+from ehs_bench.logformat import (
+    CDR_HEADER,
+    EVENT_SCHEMA_NAME,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_TIMING,
+    FixedLayout,
+    SchemaError,
+    decode_event,
+)
 from ehs_bench.logread.runlog import LogError
 from ehs_bench.logread.table import Table
 
@@ -126,29 +137,61 @@ class Sink:
         self.events: list[dict[str, Any]] = []
         self.metadata: dict[str, dict[str, str]] = {}
         self.topics: dict[int, str] = {}  # channel id -> topic
+        self.schemas: dict[int, Schema] = {}
+        self.fixed: dict[str, FixedLayout] = {}  # CDR topics of a fixed layout
+        self.cdr_events = False
         self.chunks = 0
         self.read_to = len(MAGIC)  # the file is read up to here (complete records)
         self.last_op = _HEADER  # the last whole record read (its opcode)
 
+    def schema(self, sc: Schema) -> None:
+        self.schemas[sc.id] = sc
+
     def channel(self, ch: Channel) -> None:
-        if ch.topic in _WANTED and ch.message_encoding != "json":
-            raise LogError(
-                f"{self.path}: {ch.topic} is {ch.message_encoding!r}, not JSON: not an "
-                "ehs-bench log"
-            )
+        """A channel; the wanted topics are JSON (the logs written before CDR: still read)
+        or CDR with our ros2msg schemas, the cycle's and timing's as fixed layouts."""
         self.topics[ch.id] = ch.topic
+        if ch.topic not in _WANTED:
+            return
+        enc = ch.message_encoding
+        if enc == "json":
+            return
+        sc = self.schemas.get(ch.schema_id)
+        if enc != MESSAGE_ENCODING or sc is None or sc.encoding != SCHEMA_ENCODING:
+            raise LogError(
+                f"{self.path}: {ch.topic} is {enc!r} "
+                f"({sc.encoding if sc is not None else 'no'} schema), not the bench's CDR "
+                "with a ros2msg schema, nor JSON: not an ehs-bench log"
+            )
+        if ch.topic == TOPIC_EVENTS:
+            if sc.name != EVENT_SCHEMA_NAME:
+                raise LogError(f"{self.path}: {ch.topic} has schema {sc.name!r}, not an event")
+            self.cdr_events = True
+            return
+        try:
+            self.fixed[ch.topic] = FixedLayout.from_schema(sc.name, sc.data.decode())
+        except (SchemaError, ValueError, UnicodeDecodeError) as exc:
+            raise LogError(
+                f"{self.path}: {ch.topic}: its schema is not a fixed layout ({exc})"
+            ) from None
 
     def chunk(self, raw: bytes, indexes: dict[int, np.ndarray] | None, pos: int) -> None:
         """The wanted messages of one decompressed chunk: through its message index (the
         message offsets per channel id, of known channels) or, None, the library's walk over
-        its records (channel records too)."""
+        its records (channel records too). A fixed layout's messages come out as one numpy
+        record array (one fancy-index over the chunk's bytes)."""
         payloads: dict[str, list[Payload]] = {t: [] for t in _WANTED}
+        blocks: dict[str, np.ndarray] = {}
         if indexes is not None:
             mv, u8 = memoryview(raw), np.frombuffer(raw, np.uint8)
             for cid, offs in indexes.items():
                 topic = self.topics[cid]
                 if topic in payloads and len(offs):
-                    payloads[topic] += _slices(raw, mv, u8, np.sort(offs), pos)
+                    layout = self.fixed.get(topic)
+                    if layout is not None:
+                        blocks[topic] = _records(u8, np.sort(offs), layout, pos)
+                    else:
+                        payloads[topic] += _slices(raw, mv, u8, np.sort(offs), pos)
         else:
             plain = Chunk(
                 compression="",
@@ -162,10 +205,25 @@ class Sink:
                 self.records(breakup_chunk(plain), payloads)
             except _UNREADABLE:
                 raise Damaged(f"the chunk at byte {pos} ends inside a record") from None
+        self.add(payloads, blocks, pos)
+        self.chunks += 1
+
+    def add(
+        self, payloads: dict[str, list[Payload]], blocks: dict[str, np.ndarray], pos: int
+    ) -> None:
+        """Decoded messages into the events and the tables."""
         for data in payloads[TOPIC_EVENTS]:
-            self.events.append(self.decode([data], pos)[0])
+            self.events.append(self.event(data, pos))
         for topic in (TOPIC_CYCLE, TOPIC_TIMING):
             msgs = payloads[topic]
+            layout = self.fixed.get(topic)
+            if layout is not None:
+                block = blocks.get(topic)
+                if block is None and msgs:
+                    block = _joined(msgs, layout, pos)
+                if block is not None and len(block):
+                    self.tables[topic].add_records(block, self.t_range)
+                continue
             if msgs and self.t_range is not None:
                 t0, t1 = self.t_range
                 first, last = self.decode([msgs[0], msgs[-1]], pos)
@@ -173,7 +231,6 @@ class Sink:
                     continue  # t rises through a chunk: nothing of it is in range
             if msgs:
                 self.tables[topic].add(self.decode(msgs, pos), self.t_range)
-        self.chunks += 1
 
     def records(self, records: Iterable[McapRecord], payloads: dict[str, list[Payload]]) -> None:
         for r in records:
@@ -181,22 +238,59 @@ class Sink:
                 topic = self.topics.get(r.channel_id)
                 if topic in payloads:
                     payloads[topic].append(r.data)
+            elif isinstance(r, Schema):
+                self.schema(r)
             elif isinstance(r, Channel):
                 self.channel(r)
 
     def loose(self, msg: Message, pos: int) -> None:
         """A message record outside any chunk (our writer never writes one)."""
         topic = self.topics.get(msg.channel_id)
-        if topic == TOPIC_EVENTS:
-            self.events.extend(self.decode([msg.data], pos))
-        elif topic in self.tables:
-            self.tables[topic].add(self.decode([msg.data], pos), self.t_range)
+        if topic in _WANTED:
+            payloads: dict[str, list[Payload]] = {t: [] for t in _WANTED}
+            payloads[topic].append(msg.data)
+            self.add(payloads, {}, pos)
+
+    def event(self, data: Payload, pos: int) -> dict[str, Any]:
+        if not self.cdr_events:
+            return self.decode([data], pos)[0]
+        try:
+            return decode_event(data)
+        except (ValueError, struct.error, UnicodeDecodeError) as exc:
+            raise Damaged(f"an event in the chunk at byte {pos} is malformed ({exc})") from None
 
     def decode(self, msgs: list[Payload], pos: int) -> list[dict[str, Any]]:
+        """JSON messages (a log written before CDR)."""
         try:
             return json.loads(b"[" + b",".join(msgs) + b"]")
         except ValueError as exc:
             raise Damaged(f"a message in the chunk at byte {pos} is not JSON ({exc})") from None
+
+
+def _records(u8: np.ndarray, offs: np.ndarray, layout: FixedLayout, pos: int) -> np.ndarray:
+    """The fixed-layout messages at `offs` (sorted) of a decompressed chunk, as records."""
+    size = layout.size
+    if offs[-1] + 9 + _MESSAGE_HEAD + size > len(u8) or np.any(u8[offs] != _MESSAGE):
+        raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
+    lens = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8").ravel()
+    if np.any(lens != _MESSAGE_HEAD + size):
+        raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not {size} bytes")
+    rows = u8[(offs + 9 + _MESSAGE_HEAD)[:, None] + np.arange(size)]
+    if np.any(rows[:, :4] != np.frombuffer(CDR_HEADER, np.uint8)):
+        raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not CDR")
+    return rows.view(layout.dtype).ravel()
+
+
+def _joined(msgs: list[Payload], layout: FixedLayout, pos: int) -> np.ndarray:
+    """Fixed-layout payloads (the library's walk) as records."""
+    if any(len(m) != layout.size for m in msgs):
+        raise Damaged(
+            f"a {layout.name} message in the chunk at byte {pos} is not {layout.size} bytes"
+        )
+    rows = np.frombuffer(b"".join(msgs), np.uint8).reshape(len(msgs), layout.size)
+    if np.any(rows[:, :4] != np.frombuffer(CDR_HEADER, np.uint8)):
+        raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not CDR")
+    return rows.view(layout.dtype).ravel()
 
 
 def _slices(
@@ -270,6 +364,8 @@ def read_indexed(
     """Every chunk the summary lists, in file order; ('complete', '') or, salvaging,
     ('damaged', the damage in words). Salvaging, the metadata is what precedes the damage,
     as a read in file order finds it."""
+    for sc in summary.schemas.values():
+        sink.schema(sc)
     for ch in summary.channels.values():
         sink.channel(ch)
     cids = {cid for cid, topic in sink.topics.items() if topic in _WANTED}
@@ -359,6 +455,8 @@ def read_stream(f: BinaryIO, size: int, sink: Sink, salvage: bool) -> tuple[str,
                     break
                 if isinstance(record, Chunk):
                     pending = _Pending(sink, decompress(sink.path, record, pos), pos, after)
+                elif isinstance(record, Schema):
+                    sink.schema(record)
                 elif isinstance(record, Channel):
                     sink.channel(record)
                 elif isinstance(record, Metadata):

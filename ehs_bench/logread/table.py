@@ -1,9 +1,10 @@
 """Per-signal arrays filled a block (one chunk's messages) at a time.
 
-A /bench/cycle or /bench/timing message is a JSON object of numbers and one level of groups
-(`{"t": .., "measurement": {"position_m": ..}}`); its fields flatten to `group.field`. A block
-of messages of one layout becomes one float array in one `np.array` call, then its columns go
-into preallocated (or doubling) per-field arrays of the first message's kinds.
+A /bench/cycle or /bench/timing message is numbers and one level of groups; its fields flatten
+to `group.field`. A block of CDR messages arrives as one numpy record array (`add_records`);
+a block of JSON messages (logs written before CDR) becomes one float array in one `np.array`
+call (`add`). Either way its columns go into preallocated (or doubling) per-field arrays of
+the first block's kinds.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ def _names(msg: dict[str, Any]) -> list[str]:
     return out
 
 
+# signals renamed since (JSON logs): plant.FL, plant.FF became ros2msg-valid names
+_LEGACY = {"plant.FL": "plant.f_l", "plant.FF": "plant.f_f"}
+
+
 def _kind(value: Any) -> type:
     if isinstance(value, bool):
         return bool
@@ -52,15 +57,16 @@ class Table:
         self.cols: dict[str, np.ndarray] = {}
         self.n = 0
 
-    def _start(self, first: dict[str, Any]) -> None:
-        self.names = _names(first)
-        kinds = dict(zip(self.names, map(_kind, _row(first)), strict=True))
-        for name in self.names:
+    def _start(self, names: list[str], kinds: list[Any]) -> None:
+        self.names = names
+        for name, kind in zip(names, kinds, strict=True):
             group, _, sub = name.partition(".")
-            if self.keep is None or name in self.keep or group in self.keep or name == "t":
+            shown = _LEGACY.get(name, name)
+            keep = self.keep
+            if keep is None or shown in keep or group in keep or name == "t":
                 self.kept.append(name)
                 self.picks.append((group, sub or None))
-                self.cols[name] = np.empty(self.capacity or 1024, kinds[name])
+                self.cols[shown] = np.empty(self.capacity or 1024, kind)
 
     def _block(self, msgs: list[dict[str, Any]]) -> np.ndarray | None:
         """The kept fields of every message as a float array, or None if the messages are
@@ -79,10 +85,11 @@ class Table:
         return block if block.ndim == 2 and block.shape[1] == len(self.kept) else None
 
     def add(self, msgs: list[dict[str, Any]], t_range: tuple[float, float] | None) -> None:
+        """JSON messages (dicts)."""
         if not msgs:
             return
         if self.names is None:
-            self._start(msgs[0])
+            self._start(_names(msgs[0]), [_kind(v) for v in _row(msgs[0])])
         block = self._block(msgs)
         if block is None:  # not one layout: field by field, by name (slow, never for ours)
             block = np.array(
@@ -91,16 +98,31 @@ class Table:
         if t_range is not None:
             t = block[:, self.kept.index("t")]
             block = block[(t >= t_range[0]) & (t <= t_range[1])]
-        k = len(block)
-        if not k:
-            return
-        rows = block.T.copy()  # one copy, then a contiguous row per column
+        if len(block):
+            rows = block.T.copy()  # one copy, then a contiguous row per column
+            self._append([rows[j] for j in range(len(self.kept))], len(block))
+
+    def add_records(self, block: np.ndarray, t_range: tuple[float, float] | None) -> None:
+        """CDR messages of one fixed layout, as one record array."""
+        names = list(block.dtype.names or ())
+        if self.names is None:
+            self._start(names, [block.dtype.fields[n][0] for n in names])
+        elif names != self.names:
+            raise ValueError("a block of another layout")
+        if t_range is not None:
+            t = block["t"]
+            block = block[(t >= t_range[0]) & (t <= t_range[1])]
+        if len(block):
+            self._append([block[name] for name in self.kept], len(block))
+
+    def _append(self, columns: list[np.ndarray], k: int) -> None:
         need = self.n + k
-        for j, name in enumerate(self.kept):
-            col = self.cols[name]
+        for name, values in zip(self.kept, columns, strict=True):
+            shown = _LEGACY.get(name, name)
+            col = self.cols[shown]
             if need > len(col):
-                col = self.cols[name] = np.resize(col, max(need, 2 * len(col)))
-            col[self.n : need] = rows[j]
+                col = self.cols[shown] = np.resize(col, max(need, 2 * len(col)))
+            col[self.n : need] = values
         self.n = need
 
     def arrays(self) -> dict[str, np.ndarray]:

@@ -216,8 +216,8 @@ def _extra(log: RunLog, dt: float) -> dict[str, float]:
         if hat is not None:
             out[f"ripple_{name}"] = _ripple(hat, dt)
     if "controller.d_hat" in c:
-        # chapter 4: the DOB estimates the load d that the plant applies (plant.FL)
-        d = c["plant.FL"]
+        # chapter 4: the DOB estimates the load d that the plant applies (plant.f_l)
+        d = c["plant.f_l"]
         out["rms_d"] = float(np.sqrt(np.mean(np.square(d))))
         out["rms_d_est_error"] = float(np.sqrt(np.mean(np.square(c["controller.d_hat"] - d))))
     return out

@@ -65,7 +65,7 @@ def figures(rows: list[Row], out_dir: Path) -> list[Path]:
             )
         for ax, (r, lg) in zip(axes[3:], est_runs, strict=True):
             name, c = est[0], lg.cycles
-            truth = {"d_hat": "plant.FL", "x3_hat": "plant.x3", "x2_hat": "plant.x2"}.get(name)
+            truth = {"d_hat": "plant.f_l", "x3_hat": "plant.x3", "x2_hat": "plant.x2"}.get(name)
             if truth in c:  # the plant's value the estimate is after (d2 is not logged)
                 ax.plot(c["t"], c[truth], "k", lw=0.8, alpha=0.6, label=f"{truth} (truth)")
             ax.plot(c["t"], c[f"controller.{name}"], lw=0.8, label=f"{r.controller} {name}")
