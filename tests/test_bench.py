@@ -68,14 +68,17 @@ def test_quickstart_log_has_every_cycle_frames_schemas_and_metadata(tmp_path):
     # bench's own heartbeat every 100 ms, from the pre-flight's first SYNC (t = 0) to t = 4.9 s;
     # and bring-up: the NMT pre-operational, then each SDO request and its answer (a transfer
     # of more than 4 bytes, the sensors' REAL64 ranges, takes one request per 7-byte segment)
-    assert counts["/can/frames"] == 8 * 5000 + 1 + 6 + 1 + 6 * 49 + 8 + 50 + 1 + 2 * sdo_requests(
-        path
-    )
+    frames = decoded(path, "/can/frames")
+    assert len(frames) == 8 * 5000 + 1 + 6 + 1 + 6 * 49 + 8 + 50 + 1 + 2 * sdo_requests(path)
+    # a /can/frames message a cycle (from after the last cycle's record to its own: its SYNC
+    # to its setpoint; the first one's also holds the bring-up and the pre-flight), and one for
+    # the frames after the last (DISABLED)
+    assert counts["/can/frames"] == 5000 + 1
     assert counts["/bench/events"] >= 2
     for ch in mcap_summary.channels.values():
         schema = mcap_summary.schemas[ch.schema_id]
-        assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
-        assert json.loads(schema.data)["type"] == "object"
+        assert ch.message_encoding == "cdr" and schema.encoding == "ros2msg"
+        assert schema.name.startswith("ehs_bench/")
     assert mcap_summary.chunk_indexes and all(
         ci.compression == "zstd" for ci in mcap_summary.chunk_indexes
     )
@@ -91,7 +94,6 @@ def test_quickstart_log_has_every_cycle_frames_schemas_and_metadata(tmp_path):
     errs = [c["measurement"]["position_m"] - c["reference"]["x"] for c in cycles]
     assert max(map(abs, errs)) == pytest.approx(s["metrics"]["max_abs_error_m"], rel=1e-12)
     assert set(c["plant"]) >= {"x1", "x2", "x3", "x4", "x5"}
-    frames = decoded(path, "/can/frames")
     assert {f["direction"] for f in frames} == {"tx", "rx"}
     assert frames[-1]["id"] == 0x201 and frames[-1]["data"][:4] == "0100"  # DISABLED, 0 mA
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -101,7 +102,7 @@ def test_nan_request_trips_in_the_same_cycle_and_never_reaches_the_valve(
     assert trip["limit"] == "controller_output" and trip["cycle"] == 20 and trip["action"] == "stop"
     cycles = decoded(s["log"], "/bench/cycle")
     assert len(cycles) == 21  # the tripping cycle is logged, and the run ends with it
-    assert cycles[-1]["current"]["requested_ma"] is None  # NaN is logged as null
+    assert math.isnan(cycles[-1]["current"]["requested_ma"])  # NaN is logged as it is
     assert cycles[-1]["current"]["applied_ma"] == 0.0
     frames = decoded(s["log"], "/can/frames")
     setpoints = [f for f in frames if f["id"] == 0x201]

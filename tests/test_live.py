@@ -20,12 +20,15 @@ from typing import Any
 
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from ehs_bench.cli.parser import live_address
 from ehs_bench.logread import read_log
 from tests.conftest import CONFIGS
+from tests.logutil import _plain
 
 LAYOUT = CONFIGS / "foxglove" / "bench.json"
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
@@ -100,6 +103,15 @@ def _watch(port: int) -> tuple[dict[str, Any], list[tuple[int, dict[str, Any]]],
                 {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel["id"]}]}
             )
         )
+        # the advertised ros2msg schema, decoded by an independent CDR reader (mcap_ros2's)
+        schema = Schema(
+            id=1,
+            name=channel["schemaName"],
+            encoding=channel["schemaEncoding"],
+            data=channel["schema"].encode(),
+        )
+        decode = DecoderFactory().decoder_for(channel["encoding"], schema)
+        assert decode is not None
         got: list[tuple[int, dict[str, Any]]] = []
         first = b""
         try:
@@ -110,7 +122,7 @@ def _watch(port: int) -> tuple[dict[str, Any], list[tuple[int, dict[str, Any]]],
                     assert sub == 7
                     payload = frame[13:]
                     first = first or payload
-                    got.append((log_ns, json.loads(payload)))
+                    got.append((log_ns, _plain(decode(payload))))
         except ConnectionClosed:
             pass
     return channel, got, first
@@ -132,10 +144,10 @@ def test_live_client_receives_the_logged_cycles(tmp_path: Path) -> None:
     assert summary["status"] == "completed"
     assert wall >= 0.9 * DURATION_S, f"--live-pace: {DURATION_S} s simulated took {wall:.2f} s"
 
-    assert channel["encoding"] == "json"
-    assert channel["schemaEncoding"] == "jsonschema"
-    assert json.loads(channel["schema"])["properties"]["measurement"]
-    assert first.startswith(b"{")
+    assert channel["encoding"] == "cdr"
+    assert channel["schemaEncoding"] == "ros2msg"
+    assert "ehs_bench/CycleMeasurement measurement" in channel["schema"]
+    assert first.startswith(b"\x00\x01\x00\x00")  # CDR, little-endian
 
     log = read_log(summary["log"])
     n_logged = len(log.cycles["cycle"])
@@ -152,7 +164,7 @@ def test_live_client_receives_the_logged_cycles(tmp_path: Path) -> None:
         assert set(flat) == set(log.cycles), set(flat) ^ set(log.cycles)
         for name, value in flat.items():
             logged = log.cycles[name][n]
-            if value is None:
+            if isinstance(value, float) and math.isnan(value):
                 assert math.isnan(logged), name
             else:
                 assert value == logged, (name, n, value, logged)

@@ -588,3 +588,30 @@ def test_foreign_mcap_files_are_one_line_naming_the_file_and_the_field(runs, tmp
             assert len(err.splitlines()) == 1 and f"{f}: " in err and what in err, err
         code, out, err = _main(capsys, "compare", good, f)
         assert code == cli.EXIT_CONFIG and f"{f}: " in err and what in err, err
+
+
+LEGACY = ROOT / "tests" / "data" / "legacy_json_quickstart.mcap"
+
+
+def test_a_json_log_from_before_cdr_still_replays_and_exports(capsys, tmp_path):
+    """tests/data holds a 0.2 s quickstart log (an LVDT spike at 0.1 s) written by the bench
+    before its logs were CDR (JSON with JSON Schemas, commit 863b4f6), and what that run printed
+    (`run --json`, its log path and wall time left out): the encoding is told from the file, the
+    replay gives what the run printed, and the old signal names read as today's."""
+    run_s = json.loads((ROOT / "tests" / "data" / "legacy_json_quickstart.run.json").read_text())
+    code, out, err = _main(capsys, "replay", LEGACY, "--json")
+    assert code == cli.EXIT_OK, err
+    s = json.loads(out)
+    for group in ("metrics", "metrics_true"):
+        assert s[group] == pytest.approx(run_s[group], rel=1e-12), group
+    assert {k: s[k] for k in SAME} == {k: run_s[k] for k in SAME}
+    assert s["log_complete"] and s["logged_summary_agrees"] is True
+    log = read_log(LEGACY)
+    assert len(log.cycles["t"]) == run_s["n_cycles"] == 200
+    assert "plant.f_l" in log.cycles and "plant.FL" not in log.cycles  # renamed since
+    assert any(e["kind"] == "fault" for e in log.events)
+    out_csv = tmp_path / "frames.csv"
+    code, _, err = _main(capsys, "export", LEGACY, out_csv, "--format", "csv")
+    assert code == cli.EXIT_OK, err
+    rows = out_csv.read_text().splitlines()
+    assert len(rows) > 8 * 200  # a header and every frame: 8 a cycle and the bring-up's
