@@ -205,8 +205,10 @@ class Batcher:
         was_open = self._open_until >= last
         self._open_until = last + self.frames_window_s
         if not was_open and self._ring:
-            for _, entries, groups in self._ring:
-                self._send(("batch", entries, groups, [], b"", [], b"", []))
+            since = last - self.frames_window_s
+            for newest, entries, groups in self._ring:
+                if newest >= since:  # a batch with frames within the window before
+                    self._send(("batch", entries, groups, [], b"", [], b"", []))
             self._ring.clear()
 
     def flush(self) -> None:
