@@ -267,15 +267,23 @@ class Sink:
             raise Damaged(f"a message in the chunk at byte {pos} is not JSON ({exc})") from None
 
 
+def _windows(u8: np.ndarray, width: int) -> np.ndarray:
+    """Every `width`-byte window of a chunk, as rows of a read-only view (no copy): indexing
+    it with offsets gathers their records in one call."""
+    n = len(u8) - width + 1
+    return np.lib.stride_tricks.as_strided(u8, (max(n, 0), width), (1, 1), writeable=False)
+
+
 def _records(u8: np.ndarray, offs: np.ndarray, layout: FixedLayout, pos: int) -> np.ndarray:
     """The fixed-layout messages at `offs` (sorted) of a decompressed chunk, as records."""
     size = layout.size
-    if offs[-1] + 9 + _MESSAGE_HEAD + size > len(u8) or np.any(u8[offs] != _MESSAGE):
+    head = 9 + _MESSAGE_HEAD
+    if offs[-1] + head + size > len(u8) or np.any(u8[offs] != _MESSAGE):
         raise Damaged(f"the message index of the chunk at byte {pos} is wrong")
-    lens = u8[offs[:, None] + np.arange(1, 9)].copy().view("<u8").ravel()
+    lens = _windows(u8, 9)[offs][:, 1:].copy().view("<u8").ravel()
     if np.any(lens != _MESSAGE_HEAD + size):
         raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not {size} bytes")
-    rows = u8[(offs + 9 + _MESSAGE_HEAD)[:, None] + np.arange(size)]
+    rows = _windows(u8, size)[offs + head]
     if np.any(rows[:, :4] != np.frombuffer(CDR_HEADER, np.uint8)):
         raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not CDR")
     return rows.view(layout.dtype).ravel()
