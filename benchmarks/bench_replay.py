@@ -8,7 +8,8 @@ simulated seconds per wall second (the log's duration over the wall time):
   decompress   read and decompress every chunk, nothing parsed (the floor of any reader)
   mcap-iter    the mcap library's reader iterating /bench/cycle, /bench/timing and
                /bench/events, no JSON decoding (the baseline: any reader built on it)
-  mcap+json    the same and json.loads of every message (what read_log did before)
+  mcap+decode  the same, every message decoded by the library's decoder (mcap_ros2 for CDR,
+               json.loads for a JSON log): what a user's own script on the mcap libraries does
   read_log     ehs_bench.logread.read_log, every signal decoded into arrays (the library's
                indexed reader finds the chunks)
   unfinished   read_log of the same log without its summary section, as a killed run leaves
@@ -92,16 +93,22 @@ def mcap_iter(path: Path) -> int:
         return sum(1 for _ in make_reader(f).iter_messages(topics=topics, log_time_order=False))
 
 
-def mcap_json(path: Path) -> int:
-    """What read_log did before: the mcap reader, then json.loads message by message."""
+def mcap_decode(path: Path) -> int:
+    """The mcap reader with its decoders: mcap_ros2's for CDR, json.loads for a JSON log."""
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     topics = ["/bench/cycle", "/bench/timing", "/bench/events"]
-    n = 0
     with open(path, "rb") as f:
-        for _, _, m in make_reader(f).iter_messages(topics=topics, log_time_order=False):
-            n += len(json.loads(m.data))
-    return n
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        if summary is not None and all(
+            c.message_encoding == "json" for c in summary.channels.values()
+        ):
+            its = reader.iter_messages(topics=topics, log_time_order=False)
+            return sum(len(json.loads(m.data)) for _, _, m in its)
+        its = reader.iter_decoded_messages(topics=topics, log_time_order=False)
+        return sum(1 for _ in its)
 
 
 def without_summary(path: Path, out: Path) -> Path:
@@ -157,7 +164,7 @@ def main() -> None:
         for name, fn, on in (
             ("decompress", decompress_only, path),
             ("mcap-iter", mcap_iter, path),
-            ("mcap+json", mcap_json, path),
+            ("mcap+decode", mcap_decode, path),
             ("read_log", read_log, path),
             ("unfinished", read_log, unfinished),
             ("summary", summary_in_process, path),

@@ -312,6 +312,7 @@ def _open_recorder(
             layout,
             run_metadata(plan, seed, duration_s),
             compression=exp.log.compression,
+            compression_level=exp.log.compression_level,
             chunk_size=exp.log.chunk_kib * 1024,
             frames=exp.log.frames,
             frames_window_s=exp.log.frames_window_s,

@@ -296,6 +296,13 @@ class LogConfig(Strict):
     compression: Literal["zstd", "lz4", "none"] = Field(
         default="zstd", description="chunk compression"
     )
+    compression_level: int = Field(
+        default=0,
+        ge=0,
+        le=19,
+        description="zstd's level: 0 its default (3); 1 the fastest (the writer's time is "
+        "mostly compression), higher a little smaller and much slower",
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -172,6 +172,7 @@ def writer_main(
     outbox: Connection,
     limit: int | None = None,
     live: tuple[str, int] | None = None,
+    level: int = 0,
 ) -> None:
     """The writer process: receive batches until 'close' or the pipe closes, then finalise.
 
@@ -196,6 +197,7 @@ def writer_main(
         profile="ehs-bench",
         # one thread: the loop has the other core (zstd's own threads would take it)
         compression_threads=0,
+        compression_level=level,  # zstd's; 0: its default (3)
     )
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit: an error, not death
     try:

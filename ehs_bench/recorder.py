@@ -260,6 +260,7 @@ class Recorder(Batcher):
     layout: CycleLayout
     metadata: dict[str, dict[str, str]]
     compression: str = "zstd"
+    compression_level: int = 0  # zstd's level (0: its default, 3)
     chunk_size: int = 1 << 20
     frames: str = "all"  # FRAMES_MODES
     frames_window_s: float = 5.0  # around_trips: the frames kept before and after a rule fires
@@ -300,6 +301,7 @@ class Recorder(Batcher):
                 outbox,
                 LOG_BYTES_LIMIT,
                 self.live,
+                self.compression_level,
             ),
             name="ehs-bench-log-writer",
             daemon=False,
