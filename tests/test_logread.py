@@ -180,7 +180,9 @@ def test_an_unknown_compression_and_a_foreign_encoding_are_one_line(tmp_path):
     bare = tmp_path / "bare.mcap"
     bare.write_bytes(_data_whole(cbor.read_bytes()))
     for p in (cbor, bare):  # the summary's channel, and the one in the first chunk
-        with pytest.raises(LogError, match=rf"^{p}: /bench/cycle is 'cbor' .*not an ehs-bench log$"):
+        with pytest.raises(
+            LogError, match=rf"^{p}: /bench/cycle is 'cbor' .*not an ehs-bench log$"
+        ):
             read_log(p)
 
 

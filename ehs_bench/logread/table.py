@@ -106,7 +106,7 @@ class Table:
         """CDR messages of one fixed layout, as one record array."""
         names = list(block.dtype.names or ())
         if self.names is None:
-            self._start(names, [block.dtype.fields[n][0] for n in names])
+            self._start(names, [block.dtype[n] for n in names])
         elif names != self.names:
             raise ValueError("a block of another layout")
         if t_range is not None:
