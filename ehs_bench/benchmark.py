@@ -20,7 +20,7 @@ from drivers.rig import RigDrivers
 from ehs_bench.bench import execute, open_bus
 from ehs_bench.config import Rig, load_experiment, load_rig, presets_dir
 from ehs_bench.controllers import ControlContext, Measurement
-from ehs_bench.logformat import CycleLayout
+from ehs_bench.logformat import FRAME_ENTRY, CycleLayout
 from ehs_bench.logwriter import writer_main
 from ehs_bench.loop import Runner, cycle_layout
 from ehs_bench.pacing import LockstepPacer
@@ -302,6 +302,7 @@ class Figures:
     parts_wall: float = math.inf  # that run's wall s (with its timers)
     log_bytes: int = 0
     bare_bytes: int = 0
+    cycle_message_bytes: int = 0  # a /bench/cycle payload, before compression
 
     def keep(self, name: str, wall: float) -> None:
         self.wall[name] = min(self.wall.get(name, math.inf), wall)
@@ -344,6 +345,7 @@ def measure(
             log.unlink()
             fig.keep("no-log", loop_only(plan, "ehs_loopback", n_cycles=n))
             capture = Capture(layout_of(plan))
+            fig.cycle_message_bytes = capture.layout.size
             loop_only(plan, "ehs_loopback", capture, n_cycles=n)
             fig.keep("writer", writer_only(plan, capture, folder / "writer.mcap"))
             wall, parts = loop_parts(plan, n)
@@ -396,6 +398,9 @@ def figures_dict(fig: Figures) -> dict[str, Any]:
         },
         "log": {
             "mb_per_minute": fig.log_bytes * per_min / 1e6,
+            "bytes_per_cycle": fig.log_bytes / n,
+            "cycle_message_bytes": fig.cycle_message_bytes,
+            "frame_bytes": FRAME_ENTRY.size,
             "bare_mb_per_minute": fig.bare_bytes * per_min / 1e6,
             "x_bare_size": fig.log_bytes / fig.bare_bytes,
         },

@@ -52,7 +52,16 @@ def test_json_has_every_figure_positive_and_finite(capsys: pytest.CaptureFixture
         assert set(f[key]) >= {"sim_s_per_wall_s", "us_per_cycle", "x_bare_time"}
     for key in ("writer", "replay"):
         assert set(f[key]) == {"sim_s_per_wall_s", "bare_sim_s_per_wall_s", "x_bare_time"}
-    assert set(f["log"]) == {"mb_per_minute", "bare_mb_per_minute", "x_bare_size"}
+    assert set(f["log"]) == {
+        "mb_per_minute",
+        "bare_mb_per_minute",
+        "x_bare_size",
+        "bytes_per_cycle",
+        "cycle_message_bytes",
+        "frame_bytes",
+    }
+    # a CDR frame entry: f64 timestamp, u32 id, u8 dlc, 4 bools, 8 data bytes, padded to 8
+    assert f["log"]["frame_bytes"] == 32
     parts = [key for key, _ in PARTS]
     assert set(f["parts_us_per_cycle"]) == {"with_timers", *parts}
     assert set(f["parts_x_bare_cycle"]) == set(parts)

@@ -95,7 +95,7 @@ def table(f: dict[str, Any]) -> str:
             _x(f["writer"]["x_bare_time"], "time"),
         ),
         (
-            f"log size at {khz:g} kHz",
+            f"log size at {khz:g} kHz (5)",
             f"{f['log']['mb_per_minute']:.1f} MB/min",
             f"{f['log']['bare_mb_per_minute']:.2f} MB/min (1)",
             _x(f["log"]["x_bare_size"], "size"),
@@ -126,6 +126,9 @@ def table(f: dict[str, Any]) -> str:
         f"{cyc['start_and_end_ms']:.0f} ms",
         "(4) the run's wall time as `run` reports it (wall_s); no log: the same loop without a "
         "recorder (nor bring-up)",
+        f"(5) {f['log']['bytes_per_cycle']:.0f} bytes a cycle on disk, compressed and indexed; "
+        f"before compression a /bench/cycle message is {f['log']['cycle_message_bytes']} bytes, "
+        f"a frame {f['log']['frame_bytes']} bytes in its cycle's /can/frames message",
         "",
         f"no-log cycle by part (with timers: {p['with_timers']:.1f} us a cycle; "
         f"bare loop: {bare['us_per_cycle']:.1f} us)",
