@@ -16,7 +16,7 @@ import os
 import signal
 import struct
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from ehs_bench import __version__
 from ehs_bench.logfile import LogFile, end_damaged
@@ -39,7 +39,7 @@ from ehs_bench.logformat import (
     frames_head,
 )
 
-Log = Callable[[bytes, int], None]  # a channel's log(data, log_time_ns)
+Log = Callable[[bytes, int, None], None]  # a channel's log(data, log_time_ns, None)
 _STAMP = struct.Struct("<d")  # a frame entry starts with its bus timestamp [s]
 
 
@@ -51,7 +51,8 @@ class Connection(Protocol):
 
 
 def _channel(foxglove: Any, ctx: Any, topic: str, name: str, schema: str) -> Log:
-    """A CDR channel with its ros2msg schema; returns its fastest log function."""
+    """A CDR channel with its ros2msg schema; returns its fastest log function, called as
+    log(data, log_time_ns, None)."""
     ch = foxglove.Channel(
         topic,
         schema=foxglove.Schema(name=name, encoding=SCHEMA_ENCODING, data=schema.encode()),
@@ -62,8 +63,8 @@ def _channel(foxglove: Any, ctx: Any, topic: str, name: str, schema: str) -> Log
     # as they are and is twice as fast. Fall back to the public method if that changes.
     base = getattr(ch, "base", None)
     if base is not None and hasattr(base, "log"):
-        return lambda data, log_time: base.log(data, log_time, None)
-    return lambda data, log_time: ch.log(data, log_time=log_time)
+        return cast(Log, base.log)
+    return lambda data, log_time, _: ch.log(data, log_time=log_time)
 
 
 class _Session:
@@ -94,22 +95,25 @@ class _Session:
     ) -> None:
         """A batch from the Recorder: packed bodies, sliced into messages here."""
         frames_ch, heads, entry = self.frames, self.heads, FRAME_ENTRY.size
-        mv = memoryview(frames)
+        stamp, mv = _STAMP.unpack_from, memoryview(frames)
         off = 0
         for k in groups:
             end = off + k * entry
-            head = heads.get(k) or heads.setdefault(k, frames_head(k))
-            frames_ch(head + mv[off:end], int(_STAMP.unpack_from(frames, off)[0] * 1e9))
+            head = heads.get(k)
+            if head is None:
+                head = heads[k] = frames_head(k)
+            frames_ch(head + mv[off:end], int(stamp(frames, off)[0] * 1e9), None)
             off = end
+        hdr = CDR_HEADER
         for ch, stamps, bodies, size in (
             (self.cycles, cycle_ns, cycles, self.cycle_size),
             (self.timings, timing_ns, timings, TIMING.body.size),
         ):
             mv = memoryview(bodies)
-            for i, ns in enumerate(stamps):
-                ch(CDR_HEADER + mv[i * size : (i + 1) * size], ns)
+            for ns, a in zip(stamps, range(0, len(bodies), size), strict=True):
+                ch(hdr + mv[a : a + size], ns, None)
         for ns, ev in events:
-            self.events(encode_event(ev), ns)
+            self.events(encode_event(ev), ns, None)
         counts = self.counts
         counts[TOPIC_FRAMES] += off // entry
         counts[TOPIC_CYCLE] += len(cycle_ns)
