@@ -19,7 +19,8 @@ Candidates:
   json-batched   the templates with a cycle's frames in one message ({"frames": [...]}): what
                  batching alone does to JSON
   cdr            ehs_bench.logformat (XCDR1 LE, ros2msg schemas): its encoders and decoders
-  cdr-unpack     the same, a cycle and a timing decoded to a dict by the body's unpack_from
+  cdr-unpack     the same, a cycle and a timing decoded to a dict by the body's unpack_from,
+                 the frames to dicts (cdr's decode_frames gives a numpy record array)
   cdr-mcap_ros2  the same schemas through mcap_ros2's pure-Python encoder and decoder: what a
                  user's `mcap_ros2.reader` costs, and a check that cdr's bytes are CDR
   protobuf       proto3 messages, a FileDescriptorSet built at run time with descriptor_pb2
@@ -34,8 +35,10 @@ tuples; a dict for events), decode [us/message] to dicts (cdr: logformat's own d
 frames come as a numpy record array), a chunk's /bench/cycle messages (--cycles) to numpy
 columns, raw bytes per message, and per cycle after zstd 1/3/6 over 1 MiB chunks of the
 interleaved mix with MCAP's 31-byte message record header (compressed with the data) and the
-16-byte message index entry a message (not compressed). Times are the best of --rounds rounds,
-candidates alternating within each round; x is the ratio to json measured in the same run.
+16-byte message index entry a message (not compressed). Times are the thread's CPU time
+(time.thread_time, GC off as in timeit: on a shared machine wall time counts other processes'
+turns), the best of --rounds rounds, candidates alternating within each round; x is the ratio
+to json measured in the same run.
 
 Before anything is timed, every candidate's decode is checked against the values it encoded,
 and cdr's bytes against mcap_ros2's encoder's for every message of the run.
@@ -44,6 +47,7 @@ and cdr's bytes against mcap_ros2's encoder's for every message of the run.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import re
@@ -428,7 +432,8 @@ class Cdr:
 
 class CdrUnpack(Cdr):
     """cdr, but a fixed layout decoded to a dict by its body struct's unpack_from (the
-    layout's own decode goes through numpy, for tools): what a fast dict reader costs."""
+    layout's own decode goes through numpy, for tools), and a cycle's frames to a list of
+    dicts (from decode_frames' records): what a reader of dicts costs."""
 
     name = "cdr-unpack"
 
@@ -441,6 +446,8 @@ class CdrUnpack(Cdr):
         )
         dec[CYCLE] = lambda b: nest(cycle(b, 4))
         dec[TIMING] = lambda b: dict(zip(TIMING_KEYS, timing(b, 4), strict=True))
+        frames, names = self.lf.decode_frames, self.lf.FRAME_DTYPE.names
+        dec[FRAMES] = lambda b: [dict(zip(names, r, strict=True)) for r in frames(b).tolist()]
         return dec
 
 
@@ -1124,10 +1131,14 @@ def check(cands: list[Any], sample: Sample) -> dict[str, int]:
 
 def _time(fn: Callable, items: list) -> float:
     """Seconds a call of fn over items (a real run's values, not one value repeated)."""
-    t0 = time.perf_counter()
-    for x in items:
-        fn(x)
-    return (time.perf_counter() - t0) / len(items)
+    gc.disable()  # as timeit does: a collection lands on whichever call is running
+    try:
+        t0 = time.thread_time()  # CPU time: the machine is shared, waits are not ours
+        for x in items:
+            fn(x)
+        return (time.thread_time() - t0) / len(items)
+    finally:
+        gc.enable()
 
 
 def timings(cands: list[Any], sample: Sample, n_cycles: int, rounds: int) -> dict:
@@ -1154,9 +1165,7 @@ def timings(cands: list[Any], sample: Sample, n_cycles: int, rounds: int) -> dic
                 for key, fn, xs in (("enc", enc[t], items[t]), ("dec", dec[t], pay[t])):
                     s = _time(fn, xs)
                     best[(c.name, t, key)] = min(best.get((c.name, t, key), s), s)
-            t0 = time.perf_counter()
-            c.columns(pay[CYCLE])
-            s = time.perf_counter() - t0
+            s = _time(c.columns, [pay[CYCLE]])
             best[(c.name, "cols")] = min(best.get((c.name, "cols"), s), s)
     return best
 
