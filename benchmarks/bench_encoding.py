@@ -1,7 +1,7 @@
 """Which binary encoding for the log: encode cost, decode cost and size, measured (issue 12).
 
 Run: PYTHONPATH=CHECKOUT .venv/bin/python benchmarks/bench_encoding.py [--log RUN.mcap]
-     [--rounds N] [--cycles N]   (needs the `bench` extra: protobuf, flatbuffers)
+     [--rounds N] [--cycles N]   (needs the `bench` extra: protobuf, flatbuffers, mcap-ros2-support)
 
 CHECKOUT must have the CDR log format (`FixedLayout` in ehs_bench/logformat.py): the cdr
 candidate is that module's encoder and decoder, not a copy. The values are a real run's:
