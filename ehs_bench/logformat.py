@@ -144,10 +144,8 @@ class FixedLayout:
         """One payload as the nested dict Foxglove shows (tests and tools; readers use dtype)."""
         if len(payload) != self.size or payload[:4] != CDR_HEADER:
             raise ValueError(f"not a {self.name} payload ({len(payload)} bytes)")
-        rec = np.frombuffer(payload, self.dtype)[0]
         out: dict[str, Any] = {}
-        for n, _ in self.flat():
-            v = rec[n].item()
+        for (n, _), v in zip(self.flat(), self.body.unpack_from(payload, 4), strict=True):
             g, dot, sub = n.partition(".")
             if dot:
                 out.setdefault(g, {})[sub] = v
@@ -257,6 +255,7 @@ FRAME_DTYPE = np.dtype(
     }
 )
 _FRAMES_HEAD = struct.Struct("<4sI4x")  # header, sequence length, padding to the first entry
+_FRAME_TAIL = 7  # an entry's padding after its data, which the last one goes without
 
 
 def frames_head(n: int) -> bytes:
@@ -269,9 +268,18 @@ def decode_frames(payload: bytes | memoryview) -> np.ndarray:
     if len(payload) < _FRAMES_HEAD.size or bytes(payload[:4]) != CDR_HEADER:
         raise ValueError("not a CDR frames message")
     (n,) = struct.unpack_from("<I", payload, 4)
-    if len(payload) != _FRAMES_HEAD.size + n * FRAME_ENTRY.size:
+    if len(payload) != frames_size(n):
         raise ValueError(f"a frames message of {n} frames has {len(payload)} bytes")
-    return np.frombuffer(payload, FRAME_DTYPE, n, _FRAMES_HEAD.size)
+    if not n:
+        return np.zeros(0, FRAME_DTYPE)
+    # the last entry ends at its data (CDR has no trailing padding): pad it back to a stride
+    padded = bytes(payload) + bytes(_FRAME_TAIL)
+    return np.frombuffer(padded, FRAME_DTYPE, n, _FRAMES_HEAD.size)
+
+
+def frames_size(n: int) -> int:
+    """Bytes of a /can/frames payload of `n` frames."""
+    return _FRAMES_HEAD.size + n * FRAME_ENTRY.size - (_FRAME_TAIL if n else 0)
 
 
 # -- /bench/events ----------------------------------------------------------------------------

@@ -37,10 +37,12 @@ from ehs_bench.logformat import (
     CycleLayout,
     encode_event,
     frames_head,
+    frames_size,
 )
 
 Log = Callable[[bytes, int, None], None]  # a channel's log(data, log_time_ns, None)
 _STAMP = struct.Struct("<d")  # a frame entry starts with its bus timestamp [s]
+_TAIL = FRAME_ENTRY.size - frames_size(1) + frames_size(0)  # an entry's trailing padding
 
 
 class Connection(Protocol):
@@ -102,7 +104,8 @@ class _Session:
             head = heads.get(k)
             if head is None:
                 head = heads[k] = frames_head(k)
-            frames_ch(head + mv[off:end], int(stamp(frames, off)[0] * 1e9), None)
+            # CDR ends at the last entry's data: its padding is left off
+            frames_ch(head + mv[off : end - _TAIL], int(stamp(frames, off)[0] * 1e9), None)
             off = end
         hdr = CDR_HEADER
         for ch, stamps, bodies, size in (
