@@ -100,8 +100,12 @@ def test_lyapunov_solves_the_equation_and_agrees_with_scipy():
     assert np.array_equal(lyapunov(a), lyapunov(a, np.eye(2)))  # Q = I by default
 
 
-def test_vsc_surface_keeps_its_bits():
-    assert vsc_surface(FlatnessDOBGains())[1] == (2.4893458036186145, 10.654196381041295, 1.0)
+def test_vsc_surface_keeps_its_value():
+    # the value a refactor must keep; to 1e-11, not to the bit: the Lyapunov solve goes
+    # through LAPACK, whose last bits depend on the CPU's kernels (another machine of this
+    # kind gave 2.4893458036186145, this one 2.4893458036192913)
+    s = vsc_surface(FlatnessDOBGains())[1]
+    assert s == pytest.approx((2.4893458036186145, 10.654196381041295, 1.0), rel=1e-11, abs=0)
 
 
 def test_tustin_coefficients_are_the_differentiators():
