@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -85,7 +85,10 @@ def compare(other: Path, rounds: int, repeat: int) -> None:
     )
 
 
-def _subscriber(port: int, stop: threading.Event) -> None:
+_SPAWN = mp.get_context("spawn")
+
+
+def _subscriber(port: int, stop: Any) -> None:
     """A Foxglove client on the live view: subscribes to every channel, reads all it gets."""
     from websockets.sync.client import connect
 
@@ -119,20 +122,22 @@ def live_cost(rounds: int) -> None:
             walls["log"].append(result.wall_s)
             result, _ = execute(plan, seed=0, duration_s=sim_s, live=("127.0.0.1", 0))
             walls["live"].append(result.wall_s)
-            stop = threading.Event()
-            threads: list[threading.Thread] = []
+            # the client in a process of its own, as a Foxglove app is: what the bench pays
+            # is its server's work and the CPU they share, not the client's GIL
+            stop = _SPAWN.Event()
+            clients: list[Any] = []
 
-            def on_live(port: int, stop: threading.Event = stop, threads: list = threads) -> None:
-                threads.append(threading.Thread(target=_subscriber, args=(port, stop)))
-                threads[-1].start()
-                time.sleep(0.2)  # connected and subscribed before the first cycle
+            def on_live(port: int, stop: Any = stop, clients: list = clients) -> None:
+                clients.append(_SPAWN.Process(target=_subscriber, args=(port, stop)))
+                clients[-1].start()
+                time.sleep(1.0)  # started, connected and subscribed before the first cycle
 
             result, _ = execute(
                 plan, seed=0, duration_s=sim_s, live=("127.0.0.1", 0), on_live=on_live
             )
             stop.set()
-            for th in threads:
-                th.join()
+            for client in clients:
+                client.join(10)
             walls["live+client"].append(result.wall_s)
             print(
                 f"round {r}: "
