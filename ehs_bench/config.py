@@ -284,7 +284,10 @@ class LogConfig(Strict):
         "or a warning), with the frames of the window after it (true/false: all/none)",
     )
     frames_window_s: float = Field(
-        default=5.0, gt=0, description="around_trips: seconds of frames before and after"
+        default=5.0,
+        gt=0,
+        le=60,
+        description="around_trips: seconds of frames kept before a rule fires and written after",
     )
     cycle_every: int = Field(
         default=1,
@@ -300,8 +303,9 @@ class LogConfig(Strict):
         default=0,
         ge=0,
         le=19,
-        description="zstd's level: 0 its default (3); 1 the fastest (the writer's time is "
-        "mostly compression), higher a little smaller and much slower",
+        description="the compressor's level (zstd's, or lz4's): 0 its default (zstd: 3); for "
+        "zstd 1 the fastest (the writer's time is mostly compression), higher a little smaller "
+        "and much slower",
     )
 
     @model_validator(mode="before")

@@ -34,6 +34,7 @@ import gc
 import json
 import math
 import os
+import struct
 import tempfile
 import time
 from array import array
@@ -74,6 +75,9 @@ SPIN_S = 300e-6  # to_bus: sleep until this long before a frame's time, then spi
 
 
 # -- reading /can/frames -------------------------------------------------------------------
+_U32 = struct.Struct("<I")  # a CDR /can/frames message's frame count, after its header
+
+
 def _open(path: Path) -> Any:
     try:
         return open(path, "rb")  # noqa: SIM115 - the callers close it
@@ -106,7 +110,22 @@ def count_frames(log_path: Path | str) -> int:
     _, encoding, n = _frames_summary(path)
     if encoding == "json":  # a log written before CDR: a message a frame
         return n
-    return sum(1 for _ in iter_frames(path))
+    return sum(_U32.unpack_from(data, 4)[0] for data in _frame_messages(path))
+
+
+def _frame_messages(path: Path) -> Iterator[bytes]:
+    """The payloads on /can/frames in file order; LogError (one line) if the library cannot
+    read the file through (a corrupted chunk)."""
+    with _open(path) as f:
+        reader = make_reader(f)
+        try:
+            for _, _, message in reader.iter_messages(topics=[TOPIC_FRAMES], log_time_order=False):
+                yield message.data
+        except Exception as exc:  # noqa: BLE001 - the mcap reader raises many kinds
+            raise LogError(
+                f"{path}: cannot read {TOPIC_FRAMES} through ({type(exc).__name__}: {exc}); "
+                "`ehs-bench replay --salvage` reads what precedes the damage"
+            ) from None
 
 
 def _message(d: dict[str, Any]) -> can.Message:
@@ -145,21 +164,19 @@ def iter_frames(log_path: Path | str, *, only_rx: bool = False) -> Iterator[can.
     received the frame, i.e. the rig sent it). `only_rx`: only those."""
     path = Path(log_path)
     _, encoding, _ = _frames_summary(path)  # the channel exists, and the log is finished
-    with _open(path) as f:
-        reader = make_reader(f)
-        for _, _, message in reader.iter_messages(topics=[TOPIC_FRAMES], log_time_order=False):
-            try:
-                if encoding != "json":
-                    yield from _cdr_messages(message.data, only_rx)
-                    continue
-                d = json.loads(message.data)
-                if only_rx and d["direction"] != "rx":
-                    continue
-                yield _message(d)
-            except (KeyError, TypeError, ValueError) as exc:
-                raise LogError(
-                    f"{path}: a {TOPIC_FRAMES} message is not a frame ({type(exc).__name__}: {exc})"
-                ) from None
+    for data in _frame_messages(path):
+        try:
+            if encoding != "json":
+                yield from _cdr_messages(data, only_rx)
+                continue
+            d = json.loads(data)
+            if only_rx and d["direction"] != "rx":
+                continue
+            yield _message(d)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogError(
+                f"{path}: a {TOPIC_FRAMES} message is not a frame ({type(exc).__name__}: {exc})"
+            ) from None
 
 
 class _Frames:

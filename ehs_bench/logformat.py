@@ -66,7 +66,10 @@ class FixedLayout:
     groups: tuple[tuple[str, Fields], ...]
 
     def __post_init__(self) -> None:
-        for n, _ in self.flat():
+        names = self.names()
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self.name}: a field is named twice")
+        for n in names:
             for part in n.split("."):
                 if not _FIELD_NAME.match(part):
                     raise ValueError(
@@ -91,6 +94,8 @@ class FixedLayout:
         main = lines(self.top)
         subs: list[str] = []
         for g, fields in self.groups:
+            if not fields:  # nothing to carry (ROS 2 would pad an empty message to a byte)
+                continue
             sub = f"{pkg}/{base}{g.title().replace('_', '')}"
             main.append(f"{sub} {g}")
             subs += [_SEPARATOR, f"MSG: {sub}", *lines(fields)]
@@ -242,7 +247,7 @@ bool tx  # sent by the bench (else received)
 bool extended
 bool remote
 bool error
-uint8[8] data  # the first dlc bytes are the payload
+uint8[8] data  # the first dlc bytes are the payload (CAN FD: the first 8 of them)
 """
 # one entry: CDR-aligned from an 8-aligned start (timestamp), 7 bytes of padding to the next
 FRAME_ENTRY = struct.Struct("<dIB????8s7x")

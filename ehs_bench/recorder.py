@@ -134,10 +134,16 @@ class Batcher:
         self._timings: list[bytes] = []
         self._events: list[tuple[int, dict[str, Any]]] = []
         self._since_flush = 0  # cycles since the last batch
-        # around_trips: batches of frames (last timestamp, entries, groups), the newest last,
-        # and the bus time until which frames are written (a rule fired)
+        # cycle_every: the cycle of the last event (kept whatever its number), and the last
+        # cycle not kept with its timing, [ns, body, ns, body] (the stop event brings it in)
+        self._event_cycle = -1
+        self._held: list[Any] = []
+        # around_trips: batches of frames (last timestamp, entries, groups), the newest last;
+        # the bus time until which frames are written (a rule fired); the ring's batches of
+        # the window before a rule fired, to go out with the next batch
         self._ring: deque[tuple[float, bytes, list[int]]] = deque()
         self._open_until = -math.inf
+        self._release: list[tuple[bytes, list[int]]] = []
 
     def _send(self, msg: tuple) -> None:
         raise NotImplementedError
@@ -148,12 +154,12 @@ class Batcher:
                 self._pack_frame(
                     msg.timestamp,
                     msg.arbitration_id,
-                    msg.dlc,
+                    msg.dlc & 0xFF,  # a valid one is at most 64: never a struct error here
                     is_tx,
                     msg.is_extended_id,
                     msg.is_remote_frame,
                     msg.is_error_frame,
-                    msg.data,
+                    msg.data,  # CAN FD: its first 8 bytes (the bench's links are classic CAN)
                 )
             )
 
@@ -164,19 +170,30 @@ class Batcher:
             self._groups.append(n - self._cut_at)
             self._cut_at = n
 
+    def _kept(self, n: int) -> bool:
+        """cycle_every: every Nth cycle, and the one an event was logged in (a trip, a fault)."""
+        return self.cycle_every == 1 or n % self.cycle_every == 0 or n == self._event_cycle
+
     def cycle(self, log_time_ns: int, values: tuple) -> None:
         """A cycle's values in the layout's order; the frames since the last cycle are its
         frames (SYNC, the answers, the setpoint)."""
         self._cut()
         self._since_flush += 1
-        if self.cycle_every == 1 or values[1] % self.cycle_every == 0:
+        body = self._pack_cycle(*values)  # first: a value it refuses leaves the batch whole
+        if self._kept(values[1]):
             self._cycle_ns.append(log_time_ns)
-            self._cycles.append(self._pack_cycle(*values))
+            self._cycles.append(body)
+            self._held = []
+        else:
+            self._held = [log_time_ns, body]
 
     def timing(self, log_time_ns: int, values: tuple) -> None:
-        if self.cycle_every == 1 or values[1] % self.cycle_every == 0:
+        body = self._pack_timing(*values)
+        if self._kept(values[1]):
             self._timing_ns.append(log_time_ns)
-            self._timings.append(self._pack_timing(*values))
+            self._timings.append(body)
+        elif len(self._held) == 2:
+            self._held += [log_time_ns, body]
         if self._since_flush >= self.flush_every:
             self.flush()
 
@@ -192,23 +209,30 @@ class Batcher:
         ev: dict[str, Any] = {"t": t, "cycle": cycle, "kind": kind, "message": message}
         if data is not None:
             ev["data"] = data
+        if kind == "stop" and len(self._held) == 4:  # cycle_every: the run's last cycle
+            c_ns, c_body, t_ns, t_body = self._held
+            self._cycle_ns.append(c_ns)
+            self._cycles.append(c_body)
+            self._timing_ns.append(t_ns)
+            self._timings.append(t_body)
+            self._held = []
         self._events.append((log_time_ns, ev))
+        self._event_cycle = cycle
         if kind in _RULE_EVENTS and self.frames == "around_trips":
             self._fired()
 
     def _fired(self) -> None:
-        """A rule fired: the ring's frames go out, and the frames of the next window too."""
-        self._cut()
+        """A rule fired: the ring's frames of the window before it go out with the next batch
+        (not from here: the loop is between the verdict and the setpoint that carries it),
+        and the frames of the window after it."""
         last = _last_stamp(self._frames)
         if last is None:
             last = self._ring[-1][0] if self._ring else -math.inf
         was_open = self._open_until >= last
         self._open_until = last + self.frames_window_s
-        if not was_open and self._ring:
+        if not was_open:
             since = last - self.frames_window_s
-            for newest, entries, groups in self._ring:
-                if newest >= since:  # a batch with frames within the window before
-                    self._send(("batch", entries, groups, [], b"", [], b"", []))
+            self._release += [(e, g) for newest, e, g in self._ring if newest >= since]
             self._ring.clear()
 
     def flush(self) -> None:
@@ -219,6 +243,10 @@ class Batcher:
             self._frames, self._groups, self._cut_at = [], [], 0
             if self.frames == "around_trips" and not self._keep(frames, groups):
                 frames, groups = b"", []
+        if self._release:  # around_trips: the window before a rule fired, before these
+            frames = b"".join([*(e for e, _ in self._release), frames])
+            groups = [k for _, g in self._release for k in g] + groups
+            self._release = []
         if groups or self._cycles or self._timings or self._events:
             batch = (
                 "batch",

@@ -88,6 +88,14 @@ def _integrity(log: RunLog, n: int) -> dict[str, Any]:
     return out
 
 
+def _cycle_every(log: RunLog) -> int:
+    """The run's log.cycle_every (1 for a log without its config, or from before the key)."""
+    try:
+        return int(log.experiment.get("log", {}).get("cycle_every", 1))
+    except LogError:
+        return 1
+
+
 def summarize(log: RunLog) -> dict[str, Any]:
     """The run's summary recomputed from its log: the keys of `run --json` that the log holds
     (NaN as None), what the log says about the run, and how complete the log was."""
@@ -150,10 +158,16 @@ def summarize(log: RunLog) -> dict[str, Any]:
             if error
             else "no stop event: the bench process ended without closing the run"
         )
+    every = _cycle_every(log)
+    if every > 1:  # log.cycle_every: the figures are of the kept cycles, not of the run's
+        out["cycle_every"], out["cycles_logged"] = every, n
+        out["n_cycles"] = int(stop_data.get("cycles", n))
     out = finite(out)
     logged = log.summary
     out["logged_summary_agrees"] = (
-        None if logged is None else all(_same(out.get(k), logged.get(k)) for k in _COMPARED)
+        None
+        if logged is None or every > 1
+        else all(_same(out.get(k), logged.get(k)) for k in _COMPARED)
     )
     return out
 

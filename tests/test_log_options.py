@@ -48,18 +48,38 @@ def test_cycle_every_keeps_every_nth_cycle_and_the_summary_of_all(capsys, write_
     code, s = _run(capsys, every)
     assert code == cli.EXIT_OK
     _, s_full = _run(capsys, full)
+    kept = [*range(0, 1000, 10), 999]  # every 10th, and the run's last
     cycles = decoded(s["log"], "/bench/cycle")
-    assert [c["cycle"] for c in cycles] == list(range(0, 1000, 10))
-    assert [c["cycle"] for c in decoded(s["log"], "/bench/timing")] == list(range(0, 1000, 10))
+    assert [c["cycle"] for c in cycles] == kept
+    assert [c["cycle"] for c in decoded(s["log"], "/bench/timing")] == kept
     # the run's own summary is of every cycle, as without decimation (same seed, same run)
     assert s["metrics"] == s_full["metrics"] and s["n_cycles"] == 1000
-    # the kept cycles are the full run's, bit for bit
-    kept = set(range(0, 1000, 10))
-    whole = [m for m in messages(s_full["log"], "/bench/cycle")]
-    assert messages(s["log"], "/bench/cycle") == [m for i, m in enumerate(whole) if i in kept]
-    assert len(messages(s["log"], "/can/frames")) == len(messages(s_full["log"], "/can/frames"))
-    log = read_log(s["log"])
-    assert len(log.cycles["t"]) == 100
+    # the kept cycles are the full run's, bit for bit; the frames all there
+    whole = messages(s_full["log"], "/bench/cycle")
+    assert messages(s["log"], "/bench/cycle") == [whole[i] for i in kept]
+    assert messages(s["log"], "/can/frames") == messages(s_full["log"], "/can/frames")
+    # replay says what it computed its figures from, and does not call the log inconsistent
+    assert cli.main(["replay", s["log"], "--json"]) == cli.EXIT_OK
+    r = json.loads(capsys.readouterr().out)
+    assert r["n_cycles"] == 1000 and r["cycles_logged"] == 101 and r["cycle_every"] == 10
+    assert r["logged_summary_agrees"] is None
+    assert r["metrics"]["rms_error_m"] == pytest.approx(s["metrics"]["rms_error_m"], rel=0.1)
+
+
+def test_cycle_every_keeps_the_cycle_of_a_trip(capsys, write_experiment):
+    exp = write_experiment(
+        changes={
+            "duration_s": 3.0,
+            "log": {"cycle_every": 10},
+            "faults": [{"kind": "sensor_dropout", "at_s": 2.0, "sensor": "lvdt"}],
+        }
+    )
+    code, s = _run(capsys, exp)
+    assert code == cli.EXIT_TRIPPED
+    (trip,) = s["trips"]
+    numbers = [c["cycle"] for c in decoded(s["log"], "/bench/cycle")]
+    assert trip["cycle"] in numbers and numbers[-1] == s["n_cycles"] - 1
+    assert trip["cycle"] % 10 != 0  # kept for the trip, not by its number
 
 
 def test_around_trips_keeps_the_window_before_a_trip_and_after_it(capsys, write_experiment):

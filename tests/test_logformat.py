@@ -123,3 +123,20 @@ def test_frames_and_events_are_the_bytes_mcap_ros2_makes():
 def test_a_field_name_ros2msg_cannot_carry_is_refused():
     with pytest.raises(ValueError, match="'plant.FL'.*lowercase"):
         CycleLayout((("plant", (("FL", "number"),)),))
+
+
+def test_an_empty_group_is_left_out_of_the_schema():
+    """A controller with no internals on a real rig (no plant group after it): ROS 2 pads an
+    empty message to one byte, so the group is not in the schema at all; the bytes are still
+    what mcap_ros2 makes of it."""
+    layout = CycleLayout((("current", (("applied_ma", "number"),)), ("controller", ())))
+    assert "controller" not in layout.schema()
+    encode = serialize_dynamic(layout.name, layout.schema())[layout.name]
+    assert layout.encode((0.5, 3, 1.25)) == encode(
+        {"t": 0.5, "cycle": 3, "current": {"applied_ma": 1.25}}
+    )
+
+
+def test_a_field_named_twice_is_refused():
+    with pytest.raises(ValueError, match="named twice"):
+        FixedLayout("a/B", (("t", "number"), ("t", "number")), ())

@@ -169,7 +169,11 @@ class Sink:
             self.cdr_events = True
             return
         try:
-            self.fixed[ch.topic] = FixedLayout.from_schema(sc.name, sc.data.decode())
+            layout = FixedLayout.from_schema(sc.name, sc.data.decode())
+            if [n for n, _ in layout.top[:2]] != ["t", "cycle"]:
+                raise SchemaError("it does not start with t and cycle")
+            layout.dtype  # noqa: B018 - compiled here, so a bad one is refused here
+            self.fixed[ch.topic] = layout
         except (SchemaError, ValueError, UnicodeDecodeError) as exc:
             raise LogError(
                 f"{self.path}: {ch.topic}: its schema is not a fixed layout ({exc})"
