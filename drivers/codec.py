@@ -69,90 +69,32 @@ class SensorCodec:
     Without a status object (a CiA 404 device) the status is what the value says: the data
     type's lowest / highest value is under / over range, a REAL32 NaN a fault."""
 
-    __slots__ = (
-        "scale",
-        "size",
-        "counter_offset",
-        "has_status",
-        "_lo",
-        "_cpu",
-        "_upc",
-        "_bottom",
-        "_top",
-        "_float",
-        "_pack",
-        "_unpack",
-    )
+    __slots__ = ("scale", "size", "counter_offset", "has_status", "_pack", "encode", "decode")
+
+    encode: Callable[[float, int], bytes]
+    decode: Callable[[bytes | bytearray], tuple[int | float, int, float] | None]
 
     def __init__(self, layout: PdoLayout, scale: LinearScale) -> None:
         self.scale = scale
         self.size = layout.size
         self.counter_offset = layout.offset("counter")
         self.has_status = layout.slot("status") >= 0
-        self._lo, self._bottom, self._top = scale.offset, scale.min_count, scale.max_count
-        self._cpu, self._upc = scale.counts_per_unit, scale.units_per_count
-        self._float = scale.is_float
-        self._pack = _packer(layout, ("value", "status", "counter"))
-        self._unpack = _unpacker(layout, ("value", "status", "counter"))
+        self._pack = pack = _packer(layout, ("value", "status", "counter"))
+        unpack = _unpacker(layout, ("value", "status", "counter"))
+        if scale.is_float:
+            self.encode, self.decode = _real_encoder(scale, pack), _real_decoder(scale, unpack)
+        else:
+            self.encode = _count_encoder(scale, pack)
+            self.decode = _count_decoder(scale, unpack, self.has_status)
 
     @classmethod
     def of(cls, desc: Description) -> SensorCodec:
         assert desc.scale is not None, f"{desc.name} is not a sensor"
         return cls(desc.tpdo, desc.scale)
 
-    def encode(self, value: float, counter: int) -> bytes:
-        """The payload a transducer sends for `value` [SI]: the nearest count (round half to
-        even), clipped at the rails with OVER_RANGE / UNDER_RANGE set; NaN (a broken
-        transducer) is the lowest count with FAULT set (REAL32: NaN)."""
-        if self._float:
-            return self._encode_real(value, counter)
-        if value != value:
-            return self._pack(self._bottom, _FAULT, counter)
-        raw = round((value - self._lo) * self._cpu)
-        if raw < self._bottom:
-            return self._pack(self._bottom, _UNDER, counter)
-        if raw > self._top:
-            return self._pack(self._top, _OVER, counter)
-        return self._pack(raw, 0, counter)
-
-    def _encode_real(self, value: float, counter: int) -> bytes:
-        if value != value:
-            return self._pack(math.nan, _FAULT, counter)
-        raw = (value - self._lo) * self._cpu
-        if raw > FLT_MAX:
-            return self._pack(FLT_MAX, _OVER, counter)
-        if raw < -FLT_MAX:
-            return self._pack(-FLT_MAX, _UNDER, counter)
-        return self._pack(raw, 0, counter)
-
     def encode_counts(self, raw: int | float, status: int, counter: int) -> bytes:
         """A payload of given raw value and status (fault injection: a rail, a stuck value)."""
         return self._pack(raw, status, counter)
-
-    def decode(self, data: bytes | bytearray) -> tuple[int | float, int, float] | None:
-        """(raw value, status byte, value [SI]) of a payload of `size` bytes; None for counts
-        beyond the ADC's range (no transducer sends those). REAL32: a NaN is a fault, an
-        infinity the rail it lies beyond."""
-        raw, status, _ = self._unpack(data)
-        if self._float:
-            return self._decode_real(raw, status)
-        if raw > self._top or raw < self._bottom:
-            return None
-        if not self.has_status:
-            if raw == self._bottom:
-                status = _UNDER
-            elif raw == self._top:
-                status = _OVER
-        return raw, status, self._lo + raw * self._upc
-
-    def _decode_real(self, raw: float, status: int) -> tuple[float, int, float]:
-        if raw != raw:  # the device says the sample is not valid
-            return raw, status | _FAULT, raw
-        if raw >= self._top:
-            raw, status = self._top, status | _OVER
-        elif raw <= self._bottom:
-            raw, status = self._bottom, status | _UNDER
-        return raw, status, self._lo + raw * self._upc
 
     def counter_of(self, data: bytes | bytearray) -> int:
         """The rolling counter a payload carries (-1: the mapping has none)."""
@@ -240,3 +182,91 @@ class ValveCodec:
     def counter_of(self, data: bytes | bytearray) -> int:
         at = self.counter_offset
         return data[at] if at >= 0 else -1
+
+
+# The sensor codec's encode / decode, compiled per kind of scale (ADC or integer counts, REAL32)
+# with the scale's constants as closure cells: the hot path (five frames each way a cycle)
+# reads no attribute and tests no kind.
+def _count_encoder(scale: LinearScale, pack: Packer) -> Callable[[float, int], bytes]:
+    lo, cpu, bottom, top = scale.offset, scale.counts_per_unit, scale.min_count, scale.max_count
+
+    def encode(value: float, counter: int) -> bytes:
+        """The payload a transducer sends for `value` [SI]: the nearest count (round half to
+        even), clipped at the rails with OVER_RANGE / UNDER_RANGE set; NaN (a broken
+        transducer) is the lowest count with FAULT set."""
+        if value != value:
+            return pack(bottom, _FAULT, counter)
+        raw = round((value - lo) * cpu)
+        if raw < bottom:
+            return pack(bottom, _UNDER, counter)
+        if raw > top:
+            return pack(top, _OVER, counter)
+        return pack(raw, 0, counter)
+
+    return encode
+
+
+def _real_encoder(scale: LinearScale, pack: Packer) -> Callable[[float, int], bytes]:
+    lo, cpu = scale.offset, scale.counts_per_unit
+
+    def encode(value: float, counter: int) -> bytes:
+        """The payload a REAL32 transducer sends for `value` [SI]: NaN with FAULT set, values
+        beyond the largest REAL32 at it with OVER_RANGE / UNDER_RANGE."""
+        if value != value:
+            return pack(math.nan, _FAULT, counter)
+        raw = (value - lo) * cpu
+        if raw > FLT_MAX:
+            return pack(FLT_MAX, _OVER, counter)
+        if raw < -FLT_MAX:
+            return pack(-FLT_MAX, _UNDER, counter)
+        return pack(raw, 0, counter)
+
+    return encode
+
+
+def _count_decoder(
+    scale: LinearScale, unpack: Callable[[bytes | bytearray], tuple], has_status: bool
+) -> Callable[[bytes | bytearray], tuple[int | float, int, float] | None]:
+    lo, upc, bottom, top = scale.offset, scale.units_per_count, scale.min_count, scale.max_count
+
+    def decode(data: bytes | bytearray) -> tuple[int | float, int, float] | None:
+        """(raw count, status byte, value [SI]) of a payload of `size` bytes; None for counts
+        beyond the ADC's range (no transducer sends those)."""
+        raw, status, _ = unpack(data)
+        if raw > top or raw < bottom:
+            return None
+        return raw, status, lo + raw * upc
+
+    def decode_no_status(data: bytes | bytearray) -> tuple[int | float, int, float] | None:
+        """As `decode`, for a mapping without a status object (CiA 404): the data type's
+        lowest / highest count is under / over range."""
+        raw, status, _ = unpack(data)
+        if raw > top or raw < bottom:
+            return None
+        if raw == bottom:
+            status = _UNDER
+        elif raw == top:
+            status = _OVER
+        return raw, status, lo + raw * upc
+
+    return decode if has_status else decode_no_status
+
+
+def _real_decoder(
+    scale: LinearScale, unpack: Callable[[bytes | bytearray], tuple]
+) -> Callable[[bytes | bytearray], tuple[int | float, int, float] | None]:
+    lo, upc, bottom, top = scale.offset, scale.units_per_count, scale.min_count, scale.max_count
+
+    def decode(data: bytes | bytearray) -> tuple[int | float, int, float] | None:
+        """(raw value, status byte, value [SI]) of a REAL32 payload: a NaN is a fault, an
+        infinity the rail it lies beyond."""
+        raw, status, _ = unpack(data)
+        if raw != raw:  # the device says the sample is not valid
+            return raw, status | _FAULT, raw
+        if raw >= top:
+            raw, status = top, status | _OVER
+        elif raw <= bottom:
+            raw, status = bottom, status | _UNDER
+        return raw, status, lo + raw * upc
+
+    return decode

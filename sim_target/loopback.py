@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from functools import partial
 from queue import Empty, SimpleQueue
 from typing import Any
 
@@ -22,9 +23,19 @@ _lock = threading.Lock()
 
 def _connect(peers: list[LoopbackBus]) -> None:
     """After a bus joined or left a channel: each bus's receivers (every other bus on the
-    channel, and itself with receive_own_messages), as the `put` of their queues."""
+    channel, and itself with receive_own_messages), as one `put`: the receiver's queue's own
+    when there is one (the simulated rig: bench and target), else one that puts to each."""
     for bus in peers:
-        bus._puts = tuple(p._queue.put for p in peers if p is not bus or bus._own)
+        puts = tuple(p._queue.put for p in peers if p is not bus or bus._own)
+        bus._put = puts[0] if len(puts) == 1 else partial(_put_each, puts)
+
+
+def _put_each(puts: tuple[Callable[[can.Message], None], ...], msg: can.Message) -> None:
+    for put in puts:
+        put(msg)
+
+
+_drop: Callable[[can.Message], None] = partial(_put_each, ())  # no receiver (yet)
 
 
 class LoopbackBus(can.BusABC):
@@ -36,7 +47,7 @@ class LoopbackBus(can.BusABC):
         self._own = receive_own_messages
         self._queue: SimpleQueue[can.Message] = SimpleQueue()
         self._open = True
-        self._puts: tuple[Callable[[can.Message], None], ...] = ()  # the receivers' queues
+        self._put: Callable[[can.Message], None] = _drop  # to the receivers' queues
         with _lock:
             self._peers = _channels.setdefault(channel, [])
             self._peers.append(self)
@@ -46,8 +57,7 @@ class LoopbackBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError("Cannot send on a closed bus")
-        for put in self._puts:
-            put(msg)
+        self._put(msg)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As BusABC.recv; without filters it skips the base class's per-frame bookkeeping
