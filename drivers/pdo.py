@@ -3,8 +3,10 @@ and a node's NMT supervision, heartbeats and EMCY (`NodeMonitor`)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
-from typing import NamedTuple
+from types import FunctionType
+from typing import Any, NamedTuple
 
 import can
 
@@ -54,6 +56,17 @@ class TpdoClient:
         self.counter_gaps = 0
         self.duplicates = 0  # more than one frame in a cycle, or a repeated counter
         self.faults = 0  # frames whose status says the sample is not valid
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Each client class runs `handle` as a code object of its own (the same code): CPython
+        (3.11+) specializes an attribute access per site for one class, so one `handle`
+        shared by the sensors' clients and the valve's misses at every switch between them,
+        i.e. every cycle (2 % of a lockstep cycle's wire instructions, callgrind)."""
+        super().__init_subclass__(**kwargs)
+        if "handle" not in cls.__dict__:
+            f = TpdoClient.handle
+            own = FunctionType(f.__code__.replace(), f.__globals__, f.__name__)
+            cls.handle = functools.update_wrapper(own, f)  # type: ignore[method-assign]
 
     def begin_cycle(self) -> None:
         """`begin_cycle_of` this client alone (RigDrivers does all of its clients at once)."""

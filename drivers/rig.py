@@ -81,7 +81,11 @@ class RigDrivers:
         self.valve = ValveAmplifierClient(descs["valve"])
         self.clients: list[TpdoClient] = [*self.sensors.values(), self.valve]
         self._names = [*self.sensors, "valve"]  # the clients' device names, in order
-        self._by_id: dict[int, TpdoClient] = {c.cob_id: c for c in self.clients}
+        # each client's frame handler by COB-id (bound once: the route calls it, looking up no
+        # method on clients of two classes)
+        self._handlers: dict[int, Callable[[can.Message], None]] = {
+            c.cob_id: c.handle for c in self.clients
+        }
         node_cfgs: list[tuple[str, SensorConfig | ValveConfig]] = [
             *devices.sensors.present().items(),
             ("valve", devices.valve),
@@ -193,7 +197,7 @@ class RigDrivers:
         Each frame goes to the tap, then: an error or extended-id frame is unexpected, a
         process-data frame goes to its client, a node's frame to its handler, anything else
         is unexpected. The frame source is a parameter so that a frame costs no call here."""
-        tap, by_id, node_frames = self.tap, self._by_id, self._node_frames
+        tap, handlers, node_frames = self.tap, self._handlers, self._node_frames
         answers = 0
         while True:
             try:
@@ -210,9 +214,9 @@ class RigDrivers:
                 answers += 1
                 continue
             cob = msg.arbitration_id
-            client = by_id.get(cob)
-            if client is not None:
-                client.handle(msg)
+            handle = handlers.get(cob)
+            if handle is not None:
+                handle(msg)
                 answers += 1
                 continue
             node = node_frames.get(cob)

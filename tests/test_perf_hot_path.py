@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from drivers.config import DevicesConfig
+from drivers.pdo import TpdoClient
 from drivers.protocol import (
     CW_ACTIVE,
     CW_HOLD,
@@ -30,6 +31,8 @@ from drivers.protocol import (
 )
 from drivers.rig import RigDrivers
 from drivers.scaling import CurrentScale
+from drivers.sensor import SensorClient
+from drivers.valve import ValveAmplifierClient
 from ehs_bench.config import load_rig
 from ehs_bench.controllers import Measurement
 from ehs_bench.safety import SafetyConfig, Supervisor
@@ -199,6 +202,22 @@ def test_valve_twin_and_client_convert_as_current_scale_does(devices) -> None:
         drv.valve.handle(status)
         assert drv.valve.actual_ma == scale.to_ma(scale.to_raw(twin.current_ma))
     drv.bus.shutdown()
+
+
+def test_each_client_class_runs_the_one_handle_as_a_code_object_of_its_own() -> None:
+    """TpdoClient.__init_subclass__: the same code (bytes, constants, names), not the same code
+    object, so that each class's attribute accesses specialize for that class alone."""
+    base = TpdoClient.handle.__code__
+    codes = [SensorClient.handle.__code__, ValveAmplifierClient.handle.__code__]
+    for code in codes:
+        assert code is not base
+        assert (code.co_code, code.co_consts, code.co_names) == (
+            base.co_code,
+            base.co_consts,
+            base.co_names,
+        )
+    assert codes[0] is not codes[1]
+    assert SensorClient.handle.__doc__ == TpdoClient.handle.__doc__
 
 
 # -- noise -----------------------------------------------------------------------------------
