@@ -270,7 +270,11 @@ class Runner:
                     rec.event(self._log_time_ns(t), t, cy.n, "fault", ev.get("what", ""), ev)
         pa_v, pb_v = self._pa.value, self._pb.value
         ps, cell = self._ps, self._cell
-        stale = any([not c.fresh for c in self._clients])
+        stale: tuple[str, ...] = ()
+        for c in self._clients:  # a loop, not any([...]): no list and no frame per cycle
+            if not c.fresh:
+                stale = tuple(name for name, s in self._sensor_items if not s.fresh)
+                break
         cy.m = Measurement(
             self._lvdt.value,
             pa_v,
@@ -279,7 +283,7 @@ class Runner:
             ps.value if ps is not None else math.nan,
             cell.value if cell is not None else math.nan,
             self._valve.actual_ma,
-            tuple(n for n, c in self._sensor_items if not c.fresh) if stale else (),
+            stale,
         )
 
     def _update(self, cy: CycleState, overran: bool) -> Verdict:

@@ -176,36 +176,18 @@ class TimingStats:
 class CycleFigures:
     """The runner's per-cycle figures, buffered for at most BLOCK cycles, then folded into the
     statistics (nothing of a cycle is kept beyond its block: an endurance run stays flat in
-    memory). Lateness and cycle starts are kept in realtime only."""
+    memory). A cycle is one row (one append: the loop's cost); the fold splits the block into
+    columns. Lateness and cycle starts are kept in realtime only."""
 
-    __slots__ = (
-        "with_truth",
-        "realtime",
-        "period_ns",
-        "track",
-        "track_true",
-        "timing",
-        "e_meas",
-        "e_true",
-        "u_applied",
-        "saturated",
-        "compute_us",
-        "late_us",
-        "starts_ns",
-    )
+    __slots__ = ("with_truth", "realtime", "period_ns", "track", "track_true", "timing", "rows")
 
     def __init__(self, with_truth: bool, realtime: bool, period_ns: int) -> None:
         self.with_truth = with_truth
         self.realtime = realtime
         self.period_ns = period_ns
         self.track, self.track_true, self.timing = TrackingStats(), TrackingStats(), TimingStats()
-        self.e_meas: list[float] = []
-        self.e_true: list[float] = []
-        self.u_applied: list[float] = []
-        self.saturated: list[bool] = []
-        self.compute_us: list[float] = []
-        self.late_us: list[float] = []
-        self.starts_ns: list[int] = []  # slot x period + lateness, from the pacer's origin
+        # (error_m, true_error_m, applied_ma, saturated, compute_us, slot, late_ns) per cycle
+        self.rows: list[tuple[float, float | None, float, bool, float, int, int]] = []
 
     def add(
         self,
@@ -218,34 +200,28 @@ class CycleFigures:
         late_ns: int,
     ) -> None:
         """One cycle's figures (true_error_m: None without a simulated plant)."""
-        self.e_meas.append(error_m)
-        if true_error_m is not None:
-            self.e_true.append(true_error_m)
-        self.u_applied.append(applied_ma)
-        self.saturated.append(saturated)
-        self.compute_us.append(compute_us)
-        if self.realtime:
-            self.late_us.append(late_ns * 1e-3)
-            self.starts_ns.append(slot * self.period_ns + late_ns)
-        if len(self.compute_us) == BLOCK:
+        rows = self.rows
+        rows.append((error_m, true_error_m, applied_ma, saturated, compute_us, slot, late_ns))
+        if len(rows) == BLOCK:
             self.fold()
 
     def fold(self) -> None:
-        """The buffered cycles into the statistics; the buffers emptied."""
-        self.track.add(self.e_meas, self.u_applied, self.saturated)
+        """The buffered cycles into the statistics; the buffer emptied."""
+        rows = self.rows
+        if not rows:
+            return
+        e_meas, e_true, u_applied, saturated, compute_us, slots, late_ns = zip(*rows, strict=True)
+        rows.clear()
+        self.track.add(e_meas, u_applied, saturated)
         if self.with_truth:
-            self.track_true.add(self.e_true, self.u_applied, self.saturated)
-        self.timing.add(self.compute_us, self.late_us, self.starts_ns)
-        for buf in (
-            self.e_meas,
-            self.e_true,
-            self.u_applied,
-            self.saturated,
-            self.compute_us,
-            self.late_us,
-            self.starts_ns,
-        ):
-            buf.clear()
+            self.track_true.add([e for e in e_true if e is not None], u_applied, saturated)
+        if self.realtime:
+            period_ns = self.period_ns
+            late_us = [late * 1e-3 for late in late_ns]
+            starts_ns = [s * period_ns + late for s, late in zip(slots, late_ns, strict=True)]
+            self.timing.add(compute_us, late_us, starts_ns)
+        else:
+            self.timing.add(compute_us, (), ())
 
 
 def tracking_metrics(

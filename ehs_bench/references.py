@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Annotated, Literal, Protocol
+from typing import Annotated, Literal, NamedTuple, Protocol
 
 from pydantic import Field, model_validator
 
@@ -32,9 +32,12 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True, slots=True)
-class RefSample:
-    """Setpoint position and its first three time derivatives at one instant."""
+class RefSample(NamedTuple):
+    """Setpoint position and its first three time derivatives at one instant.
+
+    Immutable, as a pure block's input must be; a NamedTuple rather than a frozen dataclass
+    because one is built every cycle, and a frozen dataclass's __init__ (object.__setattr__
+    per field) costs four times as much."""
 
     x: float  # m
     v: float  # m/s

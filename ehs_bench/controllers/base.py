@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar, Generic, TypeVar
+from typing import ClassVar, Generic, NamedTuple, TypeVar
 
 from drivers.schema import Strict
 from ehs_bench.core.model import PlantParams
@@ -54,9 +54,10 @@ class Check:
     necessary: bool = True  # a failed necessary condition stops `run` (unless overridden)
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
-    """A controller's output: the requested valve current and its internals, in declared order."""
+class Command(NamedTuple):
+    """A controller's output: the requested valve current and its internals, in declared order.
+
+    Immutable; a NamedTuple for the reason RefSample is one (built every cycle)."""
 
     current_ma: float
     internals: tuple[float, ...] = ()
