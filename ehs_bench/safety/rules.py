@@ -108,10 +108,11 @@ class ForeignMaster(Rule):
     """Frames on the ids only the bench sends (RigDrivers.foreign_frames) in `cycles`
     consecutive cycles: a second master on the bus."""
 
-    __slots__ = ("lim", "seen", "n", "rig")
+    __slots__ = ("lim", "cycles", "seen", "n", "rig")
 
     def __init__(self, lim: CountLimit) -> None:
         self.lim = lim
+        self.cycles = lim.cycles
         self.seen = 0  # the drivers' foreign_frames at the last cycle
         self.n = 0  # consecutive cycles in which foreign frames came
 
@@ -127,7 +128,7 @@ class ForeignMaster(Rule):
             self.n += 1
         elif self.n:
             self.n = 0
-        if self.n >= self.lim.cycles:
+        if self.n >= self.cycles:
             cy.fire(
                 (
                     "foreign_master",
@@ -170,16 +171,17 @@ class Heartbeat(Rule):
 class ControllerOutput(Rule):
     """NaN or infinity in the controller's request, `cycles` consecutive cycles."""
 
-    __slots__ = ("lim", "n")
+    __slots__ = ("lim", "cycles", "n")
 
     def __init__(self, lim: CountLimit) -> None:
         self.lim = lim
+        self.cycles = lim.cycles
         self.n = 0
 
     def check(self, cy: CycleInput) -> None:
         u_req = cy.u_req
         n = self.n = self.n + 1 if not isfinite(u_req) else 0
-        if n >= self.lim.cycles:
+        if n >= self.cycles:
             cy.fire(
                 (
                     "controller_output",
@@ -344,17 +346,18 @@ class TrackingError(UpperLimit):
 class Supply(Rule):
     """Supply pressure below `min` for `cycles` consecutive cycles."""
 
-    __slots__ = ("lim", "min", "n")
+    __slots__ = ("lim", "min", "cycles", "n")
 
     def __init__(self, lim: MinLimit) -> None:
         self.lim = lim
         self.min = lim.min
+        self.cycles = lim.cycles
         self.n = 0
 
     def check(self, cy: CycleInput) -> None:
         ps = cy.meas.supply_pressure_pa
         n = self.n = self.n + 1 if ps < self.min else 0
-        if n >= self.lim.cycles:
+        if n >= self.cycles:
             cy.fire(
                 (
                     "supply",
@@ -368,15 +371,16 @@ class Supply(Rule):
 class Overruns(Rule):
     """`cycles` consecutive realtime cycles that missed their deadline."""
 
-    __slots__ = ("lim", "n")
+    __slots__ = ("lim", "cycles", "n")
 
     def __init__(self, lim: CountLimit) -> None:
         self.lim = lim
+        self.cycles = lim.cycles
         self.n = 0
 
     def check(self, cy: CycleInput) -> None:
         n = self.n = self.n + 1 if cy.overran else 0
-        if n >= self.lim.cycles:
+        if n >= self.cycles:
             cy.fire(("overruns", f"{self.lim.cycles} consecutive overruns", self.lim.action, {}))
 
 

@@ -25,6 +25,8 @@ from ehs_bench.safety.config import SafetyConfig, rule_sensors
 from ehs_bench.safety.rules import build_rules
 
 _CW_ACTIVE, _CW_HOLD, _CW_DISABLED = int(CW_ACTIVE), int(CW_HOLD), int(CW_DISABLED)
+# the modes as module constants: an Enum member looked up on its class costs ~0.17 us
+_ACTIVE, _STOPPED = Mode.ACTIVE, Mode.STOPPED
 
 
 @dataclass
@@ -92,6 +94,7 @@ class Supervisor:
         self.dt_s = dt_s
         self.limit = current_limit_ma
         self.du_max = cfg.slew_ma_per_s * dt_s
+        self.stroke = cfg.stroke  # the braking zone's limits, read every cycle
         # sensor names whose loss must trip the run: the controller's and the limits' inputs
         self.needs = needs + tuple(n for n in rule_sensors(cfg) if n not in needs)
         self.reset()
@@ -227,16 +230,15 @@ class Supervisor:
     def _command(self, u_req: float, x: float, new: list[Trip]) -> Verdict:
         """The setpoint: none once latched; else saturated, braked near a soft limit, slewed."""
         mode = self.mode
-        if mode is Mode.STOPPED:
+        if mode is not _ACTIVE:  # latched: HOLD or STOPPED
             self._u_last = 0.0
-            return Verdict(0.0, _CW_DISABLED, new, True)
-        if mode is Mode.HOLD:
-            self._u_last = 0.0
+            if mode is _STOPPED:
+                return Verdict(0.0, _CW_DISABLED, new, True)
             return Verdict(0.0, _CW_HOLD, new, False)
         u = u_req if isfinite(u_req) else 0.0
         lim = self.limit
         u = lim if u > lim else -lim if u < -lim else u
-        s = self.cfg.stroke
+        s = self.stroke
         if s is not None and s.braking_zone_m > 0 and isfinite(x):
             # inside a braking zone, current driving toward the limit fades to zero at it
             if u > 0 and x > s.max_m - s.braking_zone_m:
