@@ -13,6 +13,7 @@ still finalises the file (`ehs_bench.logfile`).
 from __future__ import annotations
 
 import fcntl
+import io
 import multiprocessing as mp
 import os
 import select
@@ -235,8 +236,14 @@ class Recorder:
 
     def _queue(self, msg: tuple) -> None:
         """`msg` framed as multiprocessing's Connection frames it (the writer reads with
-        recv), queued for `_write`."""
-        buf = ForkingPickler.dumps(msg)
+        recv), queued for `_write`. Pickled as ForkingPickler.dumps does, in fast mode: without
+        the memo, which a batch's thousand-odd tuples, none shared, fill for nothing (a quarter
+        of the pickling, ~1 us of a lockstep cycle); the pickler refuses a cyclic object."""
+        out = io.BytesIO()
+        pickler = ForkingPickler(out)
+        pickler.fast = True
+        pickler.dump(msg)
+        buf = out.getbuffer()
         self._out.append(_FRAME.pack(len(buf)) + buf)
         self._out_bytes += len(self._out[-1])
 
