@@ -215,11 +215,10 @@ class CycleFigures:
         self.track.add(e_meas, u_applied, saturated)
         if self.with_truth:
             self.track_true.add([e for e in e_true if e is not None], u_applied, saturated)
-        if self.realtime:
-            period_ns = self.period_ns
-            late_us = [late * 1e-3 for late in late_ns]
-            starts_ns = [s * period_ns + late for s, late in zip(slots, late_ns, strict=True)]
-            self.timing.add(compute_us, late_us, starts_ns)
+        if self.realtime:  # in numpy: a realtime fold runs inside a cycle
+            late = np.asarray(late_ns, dtype=np.int64)
+            starts_ns = np.asarray(slots, dtype=np.int64) * self.period_ns + late
+            self.timing.add(compute_us, late * 1e-3, starts_ns)
         else:
             self.timing.add(compute_us, (), ())
 
