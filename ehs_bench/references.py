@@ -37,7 +37,7 @@ class RefSample(NamedTuple):
 
     Immutable, as a pure block's input must be; a NamedTuple rather than a frozen dataclass
     because one is built every cycle, and a frozen dataclass's __init__ (object.__setattr__
-    per field) costs four times as much."""
+    per field) costs about twice as much."""
 
     x: float  # m
     v: float  # m/s
