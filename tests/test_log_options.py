@@ -9,7 +9,6 @@ import pytest
 from ehs_bench import cli
 from ehs_bench.config import load_experiment
 from ehs_bench.core.loading import ConfigError
-from ehs_bench.logread import read_log
 
 from .logutil import decoded, messages
 
