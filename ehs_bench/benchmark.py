@@ -36,7 +36,7 @@ BARE_COLUMNS = ("t", "x1", "x2", "x3", "x4", "x5", "u_ma", "xd")  # the bare loo
 
 # (key, what) of the no-log cycle's parts, as loop_parts times them
 PARTS = (
-    ("plant", "plant RK4 (Plant.advance)"),
+    ("plant", "plant (Plant.advance)"),  # the table adds its integrator
     ("answer", "twins: sample, noise, build + send TPDOs"),
     ("target", "target: receive + handle SYNC, setpoint"),
     ("sync", "drivers: SYNC out (begin_cycle)"),
@@ -236,7 +236,7 @@ def bare_loop(plan: Plan, n_cycles: int) -> tuple[float, np.ndarray]:
     dt = plan.period_s
     params = sim.true_params()
     load = build_load(sim.load)
-    plant = Plant(params, load)
+    plant = Plant(params, load, sim.integrator)
     substeps = sim.substeps(dt)
     devices = plan.rig.config.devices
     limit = min(devices.valve.current_limit_ma, devices.valve.rated_current_ma)

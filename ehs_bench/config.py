@@ -139,7 +139,8 @@ class Rig:
         return None
 
 
-RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83 imaginary)
+RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83 imaginary;
+# ETDRK4 on the modes it treats explicitly, see SimulationConfig.step_limit_rate)
 
 
 def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimit | None) -> None:
@@ -173,11 +174,12 @@ def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimi
                 f"the soft stroke limits safety.stroke [{stroke.min_m:g}, {stroke.max_m:g}] m: "
                 "the pre-flight would refuse to arm the valve"
             )
-    rate = sim.fastest_rate()
+    rate = sim.step_limit_rate()
     if rate * sim.max_step_s > RK4_STABLE:
         raise ConfigError(
-            f"{path}: simulation.max_step_s: {sim.max_step_s:g} s is too long for RK4 on this "
-            f"plant (fastest mode {rate:.0f} 1/s); use at most {RK4_STABLE / rate:.3g} s"
+            f"{path}: simulation.max_step_s: {sim.max_step_s:g} s is too long for "
+            f"simulation.integrator {sim.integrator} on this plant (fastest mode it steps "
+            f"explicitly {rate:.0f} 1/s); use at most {RK4_STABLE / rate:.3g} s"
         )
     try:
         build_load(sim.load)

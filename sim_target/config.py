@@ -9,7 +9,13 @@ from pydantic import Field, model_validator
 
 from drivers.schema import Strict
 from ehs_bench.core.model import PlantConfig, PlantParams
-from sim_target.plant import ConstantLoad, LoadForce, RotationalLoad, ScheduledLoad
+from sim_target.plant import (
+    ConstantLoad,
+    Integrator,
+    LoadForce,
+    RotationalLoad,
+    ScheduledLoad,
+)
 
 
 class ConstantLoadConfig(Strict):
@@ -36,8 +42,9 @@ class RotationalLoadConfig(Strict):
     """Chapter 4's rotational joint: FL = d = mL sin(r x1) + a tanh(x2/v_s) (4.4), (4.3).
 
     Positive d opposes extension, as (4.3) subtracts it; the defaults are section 4.6.1's
-    values. The tanh is a viscous stiffness a/(v_s m) near zero velocity that the RK4 step
-    (simulation.max_step_s) must resolve: keep max_step_s * a/(v_s m) below about 2."""
+    values. The tanh is a viscous stiffness a/(v_s m) near zero velocity that the integrator's
+    step (simulation.max_step_s) must resolve, with either integrator (both treat it
+    explicitly): keep max_step_s * a/(v_s m) below about 2."""
 
     kind: Literal["rotational"]
     amplitude_N: float = Field(default=294.0, description="mL: amplitude of mL sin(r x1) [N]")
@@ -94,13 +101,22 @@ class SimulationConfig(Strict):
     )
     load: LoadConfig = Field(default_factory=ConstantLoadConfig)
     noise: SensorNoise = Field(default_factory=SensorNoise)
+    integrator: Integrator = Field(
+        default="etdrk4",
+        description="how the plant is stepped. etdrk4: the linear part of (2.39) (piston, oil "
+        "column, spool) exactly, the orifice flow, friction and load by fourth-order "
+        "exponential Runge-Kutta (Cox & Matthews 2002); rk4: classical RK4 on all of it",
+    )
     max_step_s: float = Field(
         default=2.5e-4,
         gt=0,
         allow_inf_nan=False,
-        description="longest RK4 step [s]: each control period is split into "
-        "ceil(period / max_step_s) equal steps, so any control rate integrates stably; "
-        "keep (fastest mode x step) well below 1 where numerical damping would matter",
+        description="longest integrator step [s]: each control period is split into "
+        "ceil(period / max_step_s) equal steps. rk4 must resolve every mode (stable while "
+        "fastest mode x step < 2.5; well below 1 where its numerical damping of the oil column "
+        "would matter); etdrk4 only the friction and load terms (the rest is exact), so its "
+        "step is set by accuracy: 5e-4 on rigs A and B matches rk4 at 1e-4 / 2.5e-4 "
+        "(tests/test_plant.py)",
     )
     initial_position_m: float = Field(default=0.0, description="x1 at t = 0 [m]")
 
@@ -129,9 +145,31 @@ class SimulationConfig(Strict):
         valve's wn, or friction's stiffness near zero velocity; RK4 needs rate x step < 2.78."""
         p = self.true_params()
         oil = math.sqrt((p.h1 * p.Ap + p.k) / p.m)
-        friction = (p.b + p.coulomb_N / p.friction_smoothing_mps) / p.m
-        if isinstance(self.load, RotationalLoadConfig):  # its tanh friction and its sine
-            friction += self.load.coulomb_N / (self.load.smoothing_mps * p.m)
+        friction = p.b / p.m + self._tanh_rate()
+        if isinstance(self.load, RotationalLoadConfig):  # its sine
             oil = math.sqrt(oil**2 + self.load.amplitude_N * self.load.spatial_rad_per_m / p.m)
         valve = p.wn if p.valve_dynamics else 0.0
         return max(oil, friction, valve)
+
+    def step_limit_rate(self) -> float:
+        """The fastest mode [1/s] the configured integrator treats explicitly, whose rate x step
+        must stay below RK4's 2.78 (ETDRK4 is RK4 where its linear part is small). rk4: all
+        of them (`fastest_rate`). etdrk4: the oil column, spool, k and b are its exact linear
+        part, so only the tanh friction (plant's and rotational load's) and the load's sine
+        stiffness sqrt(mL r/m) are left."""
+        if self.integrator == "rk4":
+            return self.fastest_rate()
+        sine = 0.0
+        if isinstance(self.load, RotationalLoadConfig):
+            m = self.true_params().m
+            sine = math.sqrt(self.load.amplitude_N * self.load.spatial_rad_per_m / m)
+        return max(self._tanh_rate(), sine)
+
+    def _tanh_rate(self) -> float:
+        """Friction's stiffness at zero velocity [1/s]: Fc/(v_s m), plus the rotational load's
+        a/(v_s m)."""
+        p = self.true_params()
+        rate = p.coulomb_N / p.friction_smoothing_mps / p.m
+        if isinstance(self.load, RotationalLoadConfig):
+            rate += self.load.coulomb_N / (self.load.smoothing_mps * p.m)
+        return rate

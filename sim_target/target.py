@@ -93,7 +93,8 @@ class SimTarget:
         if self.faults is not None:
             self._load = self.faults.load(self._load)
         self.fault_events: deque[dict[str, Any]] = deque()  # begin()'s, for the runner to log
-        self.plant = Plant(self.params, self._load)
+        self.integrator = sim.integrator
+        self.plant = Plant(self.params, self._load, self.integrator)
         self.x: State = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
         self._k = 0  # periods simulated
@@ -300,7 +301,7 @@ class SimTarget:
         """The plant's parameters under the faults at self.t (supply loss, obstacle)."""
         p = faults.plant_params(self.t, self._params0, self.x)
         if p is not self.params:
-            self.params, self.plant = p, Plant(p, self._load)
+            self.params, self.plant = p, Plant(p, self._load, self.integrator)
 
     def _faulty_answer(self, faults: FaultInjector, stamp: float) -> None:
         """The answer to a SYNC with faults: events, plant, valve, sensors, then the bus."""

@@ -47,6 +47,8 @@ def test_json_has_every_figure_positive_and_finite(capsys: pytest.CaptureFixture
         "rig": "sim_rig_a",
         "controller": "pi_ff",
         "rate_hz": 1000.0,
+        "plant_integrator": "etdrk4",  # sim_rig_a.yaml
+        "plant_steps_per_cycle": 2,  # its max_step_s 5e-4 at 1 kHz
     }
     for key in ("lockstep_logging", "lockstep_logging_cycles", "lockstep_no_log"):
         assert set(f[key]) >= {"sim_s_per_wall_s", "us_per_cycle", "x_bare_time"}

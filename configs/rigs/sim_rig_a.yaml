@@ -73,10 +73,15 @@ simulation:
     pressure_b: 1.0e4
     pressure_supply: 1.0e4
     load_cell: 1.0
-  # RK4 step. Rig A's oil column is fast (sqrt((h1 Ap + k)/m) = 5836 rad/s) and barely damped;
-  # RK4 damps an oscillation numerically by a rate that grows as (omega h)^6: at 2.5e-4 s
-  # (omega h = 1.46) it would add ~200 1/s of damping that the plant does not have, enough to
-  # make an unstable sampled loop look stable. At 1.0e-4 s (omega h = 0.58) it adds ~2.6 1/s,
-  # about the model's own leakage damping h2 = 2.1 1/s. Ten steps per 1 kHz period.
-  max_step_s: 1.0e-4
+  # Integrator and step. ETDRK4 integrates the piston, the oil column and the spool exactly, so
+  # rig A's fast, barely damped oil column (sqrt((h1 Ap + k)/m) = 5836 rad/s) neither limits its
+  # step nor is damped numerically by it. (RK4 damps that mode by a rate that grows as
+  # (omega h)^6: ~200 1/s at 2.5e-4 s, enough to make an unstable sampled loop look stable, and
+  # 2.6 1/s at 1.0e-4 s, about the model's own leakage h2 = 2.1 1/s; hence `integrator: rk4`
+  # with `max_step_s: 1.0e-4`, ten steps a period, before.) ETDRK4's step is set by accuracy
+  # against solve_ivp Radau (tests/test_plant.py): at 5e-4 s, two steps per 1 kHz period, it
+  # is as accurate as that RK4 (x1 within 5e-9 m smooth, 3.6e-8 m rough current; x3 within
+  # 1.3e2 / 9.3e2 Pa) at about a fifth of the cost.
+  integrator: etdrk4
+  max_step_s: 5.0e-4
   initial_position_m: 0.0

@@ -6,12 +6,14 @@
 # 16-bit A/D and D/A (section 4.6.2), which the device twins' quantisation keeps (LVDT LSB
 # 0.92 um, pressure LSB 381 Pa).
 #
-# max_step_s: 2.5e-5 s, not sim_rig_a's 2.5e-4. With the spool algebraic, the controller's
-# current steps reach the oil column sqrt(h1 Ap/m) = 5740 rad/s (914 Hz) directly; RK4 at
-# 2.5e-4 s (omega h = 1.43) damps that mode by ~190 1/s where the model has h2/2 = 1 1/s, and
-# that numerical damping alone decides whether chapter 4's law is stable at 1 kHz (it hides a
-# sampled-loop instability). At 2.5e-5 s (omega h = 0.14) RK4's damping is 2e-3 1/s, and the
-# rotational load's tanh friction (stiffness a/(v_s m) = 4e4 1/s) is resolved (h a/(v_s m) = 1).
+# Step: 2e-4 s (5 ETDRK4 steps per 1 kHz period), not sim_rig_a's 5e-4. With the spool algebraic,
+# the controller's current steps reach the oil column sqrt(h1 Ap/m) = 5740 rad/s (914 Hz)
+# directly and ring it every period; ETDRK4 integrates that mode exactly (no numerical damping,
+# which with RK4 decided whether chapter 4's law is stable at 1 kHz: RK4 at 2.5e-4 s damps it by
+# ~190 1/s where the model has h2/2 = 1 1/s, hiding a sampled-loop instability, so RK4 needed
+# 2.5e-5 s, 40 steps), but the orifice flow that the ringing modulates is explicit: 5 steps are
+# as accurate against solve_ivp Radau as RK4's 40 (tests/test_plant.py), at about a sixth of
+# the cost.
 extends: sim_rig_a.yaml
 name: sim_rig_a_ch4
 description: >
@@ -31,4 +33,5 @@ simulation:
     pressure_supply: 0.0
     load_cell: 0.0
     valve_current: 0.0
-  max_step_s: 2.5e-5        # 40 RK4 steps per 1 kHz period; see the header
+  integrator: etdrk4
+  max_step_s: 2.0e-4        # 5 steps per 1 kHz period; see the header

@@ -51,11 +51,15 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _experiment(plan: Plan) -> dict[str, Any]:
+    sim = plan.rig.simulation
     return {
         "name": plan.name,
         "rig": plan.rig.config.name,
         "controller": plan.controller_cls.name,
         "rate_hz": plan.experiment.rate_hz,
+        # the plant part's scheme: simulation.integrator, steps of it a control period
+        "plant_integrator": None if sim is None else sim.integrator,
+        "plant_steps_per_cycle": None if sim is None else sim.substeps(plan.period_s),
     }
 
 
@@ -132,5 +136,7 @@ def table(f: dict[str, Any]) -> str:
     ]
     bare_x = f["parts_x_bare_cycle"]
     for key, what in PARTS:
+        if key == "plant":  # name the scheme
+            what = f"{what}: {e['plant_integrator']} x{e['plant_steps_per_cycle']}"
         out.append(f"  {what:46s} {p[key]:7.1f} us  {bare_x[key]:6.2f}x the bare cycle")
     return "\n".join(out)
