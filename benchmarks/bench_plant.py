@@ -1,13 +1,18 @@
-"""Micro-benchmark of Plant.advance (one control cycle) against a plain numpy RK4.
+"""Micro-benchmark of Plant.advance (one control cycle): ETDRK4 against RK4, and RK4 against a
+plain numpy RK4.
 
-Run: .venv/bin/python benchmarks/bench_plant.py
-Prints microseconds per advance() for rig A (valve dynamics on, 4 substeps) and rig B
-(valve dynamics off, 2 substeps), the same integration written with numpy arrays,
-and the ratio. Target: >= 20,000 advance() calls per wall second (<= 50 us).
+Run: .venv/bin/python benchmarks/bench_plant.py [--rounds N]
+For each rig file's plant (sim_rig_a, sim_rig_a_ch4, sim_rig_a_ch4_load, sim_rig_b) prints
+microseconds per advance() of RK4 at the step the rig file used before and of ETDRK4 at its
+step now (configs/rigs/*.yaml; tests/test_plant.py shows both as close to Radau), alternated
+in one process for N rounds, the best of each, and their ratio; then RK4 against the same
+integration written with numpy arrays (rig A 4 substeps, rig B 2). Target: >= 20,000
+advance() calls per wall second (<= 50 us).
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 import time
@@ -17,7 +22,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_target.plant import Plant, PlantParams, rig_a_params, rig_b_params  # noqa: E402
+from sim_target.plant import (  # noqa: E402
+    Integrator,
+    LoadForce,
+    Plant,
+    PlantParams,
+    RotationalLoad,
+    rig_a_params,
+    rig_b_params,
+)
 
 DT = 1e-3
 
@@ -68,8 +81,14 @@ def current(i: int) -> float:
     return 8.0 * math.sin(2.0 * math.pi * 2.0 * i * DT)
 
 
-def bench_fast(p: PlantParams, substeps: int, n: int) -> float:
-    plant = Plant(p)
+def bench_fast(
+    p: PlantParams,
+    substeps: int,
+    n: int,
+    integrator: Integrator = "rk4",
+    load: LoadForce | None = None,
+) -> float:
+    plant = Plant(p, load, integrator)
     x = plant.initial_state()
     advance = plant.advance
     t0 = time.perf_counter()
@@ -88,7 +107,7 @@ def bench_numpy(p: PlantParams, substeps: int, n: int) -> float:
 
 def max_state_difference(p: PlantParams, substeps: int, n: int = 500) -> float:
     """Max |fast - numpy| over n cycles, relative per state: both integrate the same thing."""
-    plant = Plant(p)
+    plant = Plant(p, None, "rk4")
     x = plant.initial_state()
     y = np.zeros(5)
     worst = 0.0
@@ -100,10 +119,35 @@ def max_state_difference(p: PlantParams, substeps: int, n: int = 500) -> float:
     return worst
 
 
+CH4_LOAD = RotationalLoad(294.0, 62.83, 20.0, 1e-3)  # sim_rig_a_ch4_load.yaml
+SCHEMES = [  # (rig file, params, load, RK4 steps before, ETDRK4 steps now) a 1 kHz period
+    ("sim_rig_a", rig_a_params(), None, 10, 2),
+    ("sim_rig_a_ch4", rig_a_params(k=0.0, valve_dynamics=False), None, 40, 5),
+    ("sim_rig_a_ch4_load", rig_a_params(k=0.0, valve_dynamics=False), CH4_LOAD, 40, 20),
+    ("sim_rig_b", rig_b_params(), None, 4, 2),
+]
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=5, help="alternated rounds; best of each")
+    ap.add_argument("--cycles", type=int, default=4000, help="advance() calls a round")
+    args = ap.parse_args()
+    print(f"us per advance(), best of {args.rounds} alternated rounds of {args.cycles} cycles")
+    for name, p, load, n_rk4, n_etd in SCHEMES:
+        bench_fast(p, n_rk4, 500, "rk4", load)  # warm-up (and ETDRK4's coefficients)
+        bench_fast(p, n_etd, 500, "etdrk4", load)
+        rk4, etd = [], []
+        for _ in range(args.rounds):
+            rk4.append(bench_fast(p, n_rk4, args.cycles, "rk4", load))
+            etd.append(bench_fast(p, n_etd, args.cycles, "etdrk4", load))
+        print(
+            f"{name:19s} RK4 x{n_rk4:<2d} {min(rk4):7.2f} us | "
+            f"ETDRK4 x{n_etd:<2d} {min(etd):7.2f} us | RK4/ETDRK4 = {min(rk4) / min(etd):4.1f}x"
+        )
     cases = [
-        ("rig A (valve dynamics on, 4 substeps)", rig_a_params(), 4),
-        ("rig B (valve dynamics off, 2 substeps)", rig_b_params(), 2),
+        ("rig A (valve dynamics on, 4 RK4 substeps)", rig_a_params(), 4),
+        ("rig B (valve dynamics off, 2 RK4 substeps)", rig_b_params(), 2),
     ]
     for name, p, substeps in cases:
         bench_fast(p, substeps, 2000)  # warm-up

@@ -430,11 +430,14 @@ def _make_rk4_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
 # --------------------------------------------------------------------------- ETDRK4 stepper
 
 ETD_CONTACT_REFINE = 8
-"""An ETDRK4 step that starts on a stroke limit or would end beyond one is done as this many
-steps of h/8, each pinned or free as the piston is at its start and clamped after: contact and
-release are resolved to h/8 (the fictitious overshoot past a stop leaks pressure, a late
-release lets it fall too far), and the deadhead that follows, where sqrt(Ps - x3) has an
-infinite slope at the equilibrium, is stepped at h/8 as well."""
+ETD_CONTACT_LEVELS = 2
+"""An ETDRK4 step that starts on a stroke limit or would end beyond one is done as 8 steps of
+h/8, each pinned or free as the piston is at its start and clamped after, and one of those in
+which the piston reaches a stop or is released from one as 8 steps of h/64: contact and
+release are resolved to h/64 (the fictitious overshoot past a stop leaks pressure; a late
+release lets it fall too far, and on rig A it falls by 1e10 Pa/s when the valve reverses),
+and the deadhead that follows, where sqrt(Ps - x3) has an infinite slope at the equilibrium,
+is stepped at h/8."""
 
 _LinearKey = tuple[float, float, float, float, float, float, float, float, bool]
 
@@ -679,7 +682,7 @@ def _make_etd_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
     def make_run(dt: float, substeps: int) -> Callable[[State, float, float], State]:
         """advance() for one (dt, substeps): `substeps` ETDRK4 steps of h = dt/substeps."""
         h = dt / substeps
-        hr = h / ETD_CONTACT_REFINE
+        fine_h = [h / ETD_CONTACT_REFINE**level for level in range(ETD_CONTACT_LEVELS + 1)]
         free = make_step(h, False)
         steps: dict[tuple[float, bool], Callable[..., tuple[float, ...]]] = {}
 
@@ -691,18 +694,32 @@ def _make_etd_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
             return fn
 
         def fine(
-            x1: float, x2: float, x3: float, z4: float, x5: float, t: float, xv: float
+            x1: float,
+            x2: float,
+            x3: float,
+            z4: float,
+            x5: float,
+            t: float,
+            xv: float,
+            level: int,
         ) -> tuple[float, float, float, float, float]:
-            """One step as ETD_CONTACT_REFINE steps of h/ETD_CONTACT_REFINE, each pinned or
-            free as the piston is at its start, each followed by the stops' clamp: for a step
-            that starts on a stop (pinned, or about to be released) or ends beyond one."""
+            """One step of h / R^(level-1) as R = ETD_CONTACT_REFINE steps of h / R^level,
+            each pinned or free as the piston is at its start and clamped after; one of them
+            in which a contact or a release happens is done again one level finer, down to
+            h / R^ETD_CONTACT_LEVELS."""
+            hl = fine_h[level]
             for j in range(ETD_CONTACT_REFINE):
-                tj = t + j * hr
+                tj = t + j * hl
                 if (x1 >= x_max or x1 <= x_min) and pushed_out(tj, x1, x2, x3):
-                    x1, _, x3, z4, x5 = slow(hr, True)(x1, 0.0, x3, z4, x5, tj, xv)
-                    x2 = 0.0
+                    y = slow(hl, True)(x1, 0.0, x3, z4, x5, tj, xv)
+                    if level < ETD_CONTACT_LEVELS and not pushed_out(tj + hl, y[0], 0.0, y[2]):
+                        y = fine(x1, x2, x3, z4, x5, tj, xv, level + 1)  # released inside
+                    x1, x2, x3, z4, x5 = y  # pinned: x1 and x2 = 0 kept exactly
                     continue
-                x1, x2, x3, z4, x5 = slow(hr, False)(x1, x2, x3, z4, x5, tj, xv)
+                y = slow(hl, False)(x1, x2, x3, z4, x5, tj, xv)
+                if level < ETD_CONTACT_LEVELS and not x_min <= y[0] <= x_max:
+                    y = fine(x1, x2, x3, z4, x5, tj, xv, level + 1)  # contact inside
+                x1, x2, x3, z4, x5 = y
                 if x1 > x_max:  # hard end stops (inelastic)
                     x1 = x_max
                     if x2 > 0.0:
@@ -728,7 +745,7 @@ def _make_etd_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
                         x1, x2, x3, z4, x5 = y
                         continue
                 # on a stop, or contact inside the step: the step in finer steps
-                x1, x2, x3, z4, x5 = fine(x1, x2, x3, z4, x5, ti, xv)
+                x1, x2, x3, z4, x5 = fine(x1, x2, x3, z4, x5, ti, xv, 1)
             return (x1, x2, x3, xv + z4, x5)
 
         return run

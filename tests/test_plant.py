@@ -151,14 +151,14 @@ def push_2_39(p: PlantParams, FL: Load, y: np.ndarray) -> float:
     return -p.k * y[0] - p.b * y[1] + p.Ap * y[2] - FF - load_4_4(FL, y[0], y[1])
 
 
-def radau_with_stops(p: PlantParams, FL: Load, us: list[float]) -> np.ndarray:
+def radau_with_stops(p: PlantParams, FL: Load, us: list[float], x0: float) -> np.ndarray:
     """Radau with the end stops resolved exactly: free flight until x1 reaches a stop (a
     terminal event), then x1 at the stop, x2 = 0 (inelastic) and only x3 (and the spool)
     moving while the push is outward, until it turns inward (another event). Loose
     tolerances: in deadhead sqrt(Ps - x3) has an infinite slope, which costs Radau many steps
     at tighter ones; the comparisons below need far less."""
     atol = [1e-12, 1e-10, 1e-1, 1e-12, 1e-9]
-    x, mode = np.zeros(5), 0  # mode: 0 free, +1 on the top stop, -1 on the bottom one
+    x, mode = np.array([x0, 0.0, 0.0, 0.0, 0.0]), 0  # 0 free, +1/-1 on the top/bottom stop
     out = [x.copy()]
 
     def top(t: float, y: np.ndarray) -> float:
@@ -183,9 +183,15 @@ def radau_with_stops(p: PlantParams, FL: Load, us: list[float]) -> np.ndarray:
             def release(t: float, y: np.ndarray, s: int = s) -> float:
                 return s * push_2_39(p, FL, y)
 
+            def jac(t: float, y: np.ndarray, u: float = u, s: int = s) -> np.ndarray:
+                J = jac_2_39(p, t, y, u, FL)
+                if s:
+                    J[0:2, :] = 0.0
+                return J
+
             release.terminal, release.direction = True, -1  # type: ignore[attr-defined]
             sol = solve_ivp(
-                f, (t0, t1), x, method="Radau", rtol=1e-8, atol=atol,
+                f, (t0, t1), x, method="Radau", jac=jac, rtol=1e-8, atol=atol,
                 events=[release] if mode else [top, bottom],
             )  # fmt: skip
             assert sol.success, sol.message
@@ -560,7 +566,7 @@ def test_end_stops_pin_the_piston(
     but sqrt(Ps - x3) has infinite slope there and the RK4 map settles into a
     period-2 orbit of size ~0.1 (h h3 x4)^2 (0.02 MPa rig A, 0.2-0.35 MPa rig B at 20 mA).
     ETDRK4's pinned steps (x3' = -h2 x3 + h3 sqrt(Ps - x3) x4 with the orifice explicit)
-    face the same slope: measured ... .
+    face the same slope, at h/8 (ETD_CONTACT_REFINE), inside the same bound.
     """
     plant = Plant(params, None, integrator)
     x = plant.initial_state()
@@ -587,6 +593,74 @@ def test_pinned_derivative_rule() -> None:
     pull = plant.derivatives(0.0, (p.stroke_max_m, 0.0, -1e6, -1e-4, 0.0), -5.0)
     assert push[1] == 0.0 and push[2] > 0.0
     assert pull[1] < 0.0
+
+
+A_STOP_PHASES = [(12.0, 120), (-20.0, 250)]  # up into the top stop, then down into the bottom
+STOP_CASES = {  # (params, x0, [(current mA, samples)], RK4 and ETDRK4 steps of the rig files)
+    "rigA-valve": (dataclasses.replace(rig_a_params(k=0.0), b=2000.0), 0.015, A_STOP_PHASES, 10, 2),
+    "rigA-ch4": (
+        dataclasses.replace(rig_a_params(k=0.0, valve_dynamics=False), b=2000.0),
+        0.015,
+        A_STOP_PHASES,
+        40,
+        5,
+    ),
+    "rigB": (rig_b_params(), 0.03, [(20.0, 120), (-20.0, 560)], 4, 2),
+}
+
+
+@pytest.fixture(scope="module", params=list(STOP_CASES))
+def stop_runs(request: pytest.FixtureRequest) -> tuple[str, dict[str, np.ndarray]]:
+    params, x0, phases, n_rk4, n_etd = STOP_CASES[request.param]
+    us = [u for u, n in phases for _ in range(n)]
+    runs = {"ref": radau_with_stops(params, 0.0, us, x0)}
+    runs["rk4"] = run(Plant(params, None, "rk4"), us, n_rk4, x0)
+    runs["etdrk4"] = run(Plant(params), us, n_etd, x0)
+    return request.param, runs
+
+
+STOP_BOUNDS = {  # ETDRK4's max |x1 err| [m] and |x3 err| away from contact [Pa]: measured x 2
+    "rigA-valve": (1e-7, 1.2e4),  # measured 4.5e-8 m, 5.6e3 Pa (RK4-10: 7.9e-8 m, 8.2e4 Pa)
+    "rigA-ch4": (2e-9, 1.1e3),  # measured 9.1e-10 m, 5.5e2 Pa (RK4-40: 1.3e-9 m, 1.6e4 Pa)
+    "rigB": (1.5e-7, 9e3),  # measured 7.1e-8 m, 4.3e3 Pa (RK4-4: 7.0e-7 m, 5.0e4 Pa)
+}
+
+
+def test_end_stop_contact_matches_radau(stop_runs: tuple[str, dict[str, np.ndarray]]) -> None:
+    """Into the top stop, pinned there, released by the reversed current, across the stroke
+    into the bottom stop and pinned again, against Radau with every contact and release an
+    event (`radau_with_stops`): ETDRK4 at the rig files' steps closer than RK4 at its old ones
+    in x1, x2 and x3 (asserted), rigs A (with and without valve dynamics) and B.
+
+    Both clamp the piston after a step, so a contact inside a step lets the piston overshoot
+    and the oil column leak for the rest of it: the pressure just after contact is off by up
+    to h1 v h_c (h_c: the step containing the contact, ETDRK4's h/64, RK4's h), tens of kPa for
+    a few ms on top of a jump of MPa; so x3 is compared from 5 ms after each contact, x1 and x2
+    everywhere. Release: on rig A the reversed valve drops the pinned pressure by ~1e10 Pa/s;
+    ETDRK4 resolves it to h/64 (at h/8 its x1 error was 8.9e-7 m, 11x RK4's, from releasing
+    late). Rig A has b = 2000 N s/m here: with k = b = 0 the piston arrives with x3 ~ 0, so the
+    push at contact has no sign and the event-resolved reference chatters on the stop (Radau
+    takes minutes); with b > 0 the push at contact is b v > 0.
+    """
+    name, runs = stop_runs
+    params = STOP_CASES[name][0]
+    ref = runs["ref"]
+    top = np.flatnonzero(ref[:, 0] == params.stroke_max_m)
+    bottom = np.flatnonzero(ref[:, 0] == params.stroke_min_m)
+    assert len(top) > 20 and len(bottom) > 20  # the case pins the piston on both stops
+    away = np.ones(len(ref), dtype=bool)
+    for pinned in (top, bottom):
+        away[pinned[0] : pinned[0] + 6] = False
+    err = {k: np.abs(runs[k] - ref) for k in ("rk4", "etdrk4")}
+    x1_bound, x3_bound = STOP_BOUNDS[name]
+    assert err["etdrk4"][:, 0].max() < x1_bound
+    assert err["etdrk4"][away, 2].max() < x3_bound
+    for i, rows in ((0, slice(None)), (1, slice(None)), (2, away)):
+        assert err["etdrk4"][rows, i].max() < err["rk4"][rows, i].max()
+    for k in ("rk4", "etdrk4"):  # while the reference is pinned (after 5 samples), so are both
+        for pinned in (top, bottom):
+            assert np.all(runs[k][pinned[5:], 0] == ref[pinned[5:], 0])
+            assert np.all(runs[k][pinned[5:], 1] == 0.0)
 
 
 # --------------------------------------------------------------------------- 3. physics
