@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from ehs_bench.config import ConfigError, load_rig
 from sim_target.plant import (
     ConstantLoad,
     Integrator,
@@ -837,3 +839,36 @@ def test_friction_is_smoothed_coulomb() -> None:
     assert plant.friction(0.0) == 0.0
     assert plant.friction(1e-3) == pytest.approx(20.0 * math.tanh(1.0))
     assert plant.friction(-0.1) == pytest.approx(-20.0, rel=1e-12)
+
+
+# --------------------------------------------------------------------------- 6. config
+
+
+RIGS = Path(__file__).resolve().parents[1] / "configs" / "rigs"
+
+
+@pytest.mark.parametrize(
+    ("rig", "lines", "message"),
+    [
+        # RK4 at sim_rig_a's ETDRK4 step: the oil column (5836 rad/s) x 5e-4 s = 2.9 > 2.5
+        ("sim_rig_a.yaml", ["  integrator: rk4"], "too long for simulation.integrator rk4"),
+        # the chapter-4 load's tanh (4e4 1/s) at sim_rig_a_ch4's 2e-4 s: explicit in ETDRK4 too
+        ("sim_rig_a_ch4_load.yaml", ["  max_step_s: 2.0e-4"], "integrator etdrk4 on this plant"),
+        ("sim_rig_a.yaml", ["  integrator: euler"], "integrator"),
+    ],
+)
+def test_the_step_is_checked_for_the_integrator(
+    tmp_path: Path, rig: str, lines: list[str], message: str
+) -> None:
+    """simulation.max_step_s is checked against the modes the chosen integrator steps
+    explicitly: all of them for rk4, the friction and load terms for etdrk4."""
+    path = tmp_path / "rig.yaml"
+    path.write_text("\n".join([f"extends: {RIGS / rig}", "simulation:", *lines, ""]))
+    with pytest.raises(ConfigError, match=message):
+        load_rig(path)
+    rk4 = tmp_path / "rk4.yaml"  # RK4 at its old step is accepted
+    rk4.write_text(
+        f"extends: {RIGS / 'sim_rig_a.yaml'}\n"
+        "simulation:\n  integrator: rk4\n  max_step_s: 1.0e-4\n"
+    )
+    assert load_rig(rk4).simulation.integrator == "rk4"  # type: ignore[union-attr]
