@@ -199,8 +199,8 @@ def test_case_baseline_runs(case: Case, capsys: pytest.CaptureFixture[str]) -> N
         ("rig", "bits: 16}", "bits: 16, foo: 1}", "devices.sensors.lvdt.foo"),
         (
             "rig",
-            "  max_step_s: 1.0e-4",
-            "  max_step_s: 1.0e-4\n  max_step: 2",
+            "  max_step_s: 5.0e-4",
+            "  max_step_s: 5.0e-4\n  max_step: 2",
             "simulation.max_step",
         ),
         ("exp", "kff: 100.0", "kq: 1.0", "controller.gains.kq"),

@@ -32,6 +32,7 @@ from sim_target.plant import (
     PlantParams,
     RotationalLoad,
     ScheduledLoad,
+    State,
     rig_a_params,
     rig_b_params,
 )
@@ -345,7 +346,7 @@ def test_etdrk4_is_exact_on_the_linear_part() -> None:
 
     def traj(integrator: Integrator, substeps: int) -> np.ndarray:
         plant = Plant(p, None, integrator)
-        x = tuple(float(v) for v in x0)
+        x: State = (0.0, 0.0, 1e6, 0.0, 0.0)  # x0
         out = [x]
         for k in range(n):
             x = plant.advance(x, 0.0, k * DT, DT, substeps)
@@ -761,7 +762,7 @@ def test_initial_state_and_algebraic_spool() -> None:
     with pytest.raises(ValueError, match="outside the stroke"):
         plant.initial_state(0.1)
     for integrator in ("etdrk4", "rk4"):
-        plant = Plant(rig_b_params(), None, integrator)  # type: ignore[arg-type]
+        plant = Plant(rig_b_params(), None, integrator)
         x = plant.advance(plant.initial_state(), 3.0, 0.0, DT, 2)
         assert x[3] == 1.33e-5 * 3.0 and x[4] == 0.0
         with pytest.raises(ValueError, match="substeps"):
