@@ -8,9 +8,9 @@ the end-stop reference locates each contact and release as a solve_ivp event ins
 clamping after a step.
 
 Step counts are the rig files' (configs/rigs/*.yaml, max_step_s at 1 kHz): rig A 2 ETDRK4
-steps a period (sim_rig_a) where RK4 took 10, rig A chapter 4 (no valve dynamics) 8 where RK4
-took 40, rig B 2 where RK4 took 4. "Same accuracy" below means against Radau, in the same
-test, at those counts.
+steps a period (sim_rig_a) where RK4 took 10, rig A chapter 4 (no valve dynamics) 5 where RK4
+took 40, with chapter 4's rotational load 20 where RK4 took 40, rig B 2 where RK4 took 4.
+"As accurate" below means against Radau, in the same test, at those counts.
 """
 
 from __future__ import annotations

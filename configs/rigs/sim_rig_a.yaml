@@ -81,7 +81,7 @@ simulation:
   # with `max_step_s: 1.0e-4`, ten steps a period, before.) ETDRK4's step is set by accuracy
   # against solve_ivp Radau (tests/test_plant.py): at 5e-4 s, two steps per 1 kHz period, it
   # is as accurate as that RK4 (x1 within 5e-9 m smooth, 3.6e-8 m rough current; x3 within
-  # 1.3e2 / 9.3e2 Pa) at about a fifth of the cost.
+  # 1.3e2 / 9.3e2 Pa) at a sixth of the cost (46k instead of 279k instructions a period).
   integrator: etdrk4
   max_step_s: 5.0e-4
   initial_position_m: 0.0

@@ -12,8 +12,8 @@
 # which with RK4 decided whether chapter 4's law is stable at 1 kHz: RK4 at 2.5e-4 s damps it by
 # ~190 1/s where the model has h2/2 = 1 1/s, hiding a sampled-loop instability, so RK4 needed
 # 2.5e-5 s, 40 steps), but the orifice flow that the ringing modulates is explicit: 5 steps are
-# as accurate against solve_ivp Radau as RK4's 40 (tests/test_plant.py), at about a sixth of
-# the cost.
+# as accurate against solve_ivp Radau as RK4's 40 (tests/test_plant.py), at a ninth of the
+# cost (94k instead of 826k instructions a period).
 extends: sim_rig_a.yaml
 name: sim_rig_a_ch4
 description: >

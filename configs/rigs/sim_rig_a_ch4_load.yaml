@@ -4,8 +4,9 @@
 # (2 % of the case's peak speed of 50 mm/s). Its stiffness near x2 = 0, a/(v_s m) = 4e4 1/s, is
 # stepped explicitly by either integrator and needs step x 4e4 <= 2: 5e-5 s, 20 ETDRK4 steps per
 # 1 kHz period (sim_rig_a_ch4's 2e-4 s would not resolve it; the config check refuses it). At
-# 20 steps ETDRK4 is 7x closer to solve_ivp Radau than RK4 at the 40 (2.5e-5 s) used before
-# (tests/test_plant.py), at about half the cost.
+# 20 steps ETDRK4 is 7x closer to solve_ivp Radau in x1 and x3 than RK4 at the 40 (2.5e-5 s)
+# used before, 3x further in x2 at the velocity reversals (tests/test_plant.py), at 0.7 of the
+# cost: the load's tanh, not the oil column, sets the step here.
 extends: sim_rig_a_ch4.yaml
 name: sim_rig_a_ch4_load
 description: >
