@@ -125,9 +125,10 @@ class RotationalLoad:
     (4.3) writes m x1'' = -k x1 - b x2 + Ap x3 - d and (2.39) writes ... - FF - FL, so d
     enters exactly as FL: positive d opposes extension, the Coulomb part a sgn(x2) opposes
     the motion, and mL sin(r x1) is the pendulum's gravity torque seen at the rod (Figure
-    4.1). sgn is smoothed as tanh(x2/v_s) (as Remark 3.1 / 4.6 do), so RK4 sees a smooth
-    right-hand side; near x2 = 0 the term is a viscous stiffness a/(v_s m) [1/s], which the
-    RK4 step must resolve (step * a/(v_s m) well below 2.8).
+    4.1). sgn is smoothed as tanh(x2/v_s) (as Remark 3.1 / 4.6 do), so the integrator sees a
+    smooth right-hand side; near x2 = 0 the term is a viscous stiffness a/(v_s m) [1/s], which
+    the step must resolve with either integrator (both step the load explicitly:
+    step * a/(v_s m) well below 2.8).
     """
 
     amplitude_N: float  # mL [N]: chapter 4 prints 294
@@ -603,7 +604,7 @@ def _make_etd_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
         h: float, pinned: bool
     ) -> Callable[..., tuple[float, float, float, float, float]]:
         """One ETDRK4 step of length h (free, or pinned on a stop: then x1, x2 stay and N has
-        no x2 part). Arguments and result: x1, x2, x3, z4 = x4 - kv u, x5 (and t, kv u, u)."""
+        no x2 part). Arguments and result: x1, x2, x3, z4 = x4 - kv u, x5 (and t, kv u)."""
         (
             e00, e01, e02, e10, e11, e12, e20, e21, e22,
             f00, f01, f02, f10, f11, f12, f20, f21, f22,
