@@ -756,6 +756,8 @@ def _make_etd_stepper(p: PlantParams, load: LoadForce | None) -> _Stepper:
         if run is None:
             if substeps < 1:
                 raise ValueError(f"substeps must be >= 1, got {substeps}")
+            if len(runs) >= 64:  # a caller varying dt: bounded, each new one costs ~10 ms
+                runs.clear()
             run = runs[(dt, substeps)] = make_run(dt, substeps)
         return run(x, u_ma, t)
 
