@@ -426,7 +426,7 @@ def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, 
         if c >= data_end:
             log = read_log(f)
             seen.add("data whole")
-            assert len(log.cycles["cycle"]) == 1000 and log.stop["data"]["status"] == "completed"
+            assert len(log.cycles["cycle"]) == 3000 and log.stop["data"]["status"] == "completed"
             assert "the data section is whole" in log.integrity.note, c
         elif c in starts:
             log = read_log(f)
