@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import signal
 import struct
+import time
 from collections.abc import Callable
 from typing import Any, Protocol, cast
 
@@ -41,6 +42,7 @@ from ehs_bench.logformat import (
 )
 
 Log = Callable[[bytes, int, None], None]  # a channel's log(data, log_time_ns, None)
+LIVE_DRAIN_S = 0.5  # --live: what the server is given at the end to send its last messages
 _STAMP = struct.Struct("<d")  # a frame entry starts with its bus timestamp [s]
 _TAIL = FRAME_ENTRY.size - frames_size(1) + frames_size(0)  # an entry's trailing padding
 
@@ -245,6 +247,9 @@ def writer_main(
     finally:
         session.finish(outbox)
         if server is not None:
+            # the server sends to its clients from its own threads: a moment for the last
+            # messages to leave before it closes the connections (the SDK has no flush)
+            time.sleep(LIVE_DRAIN_S)
             server.stop()
     try:
         outbox.send(("done", session.counts))

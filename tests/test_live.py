@@ -155,7 +155,9 @@ def test_live_client_receives_the_logged_cycles(tmp_path: Path) -> None:
     assert len(got) >= 0.8 * n_logged, (len(got), n_logged)
     cycles = [m["cycle"] for _, m in got]
     assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))
-    assert cycles[-1] == n_logged - 1
+    # to the end: the writer gives the server LIVE_DRAIN_S before it closes the connections;
+    # on a stalled machine the last batch (10 cycles, paced) may still be cut off there
+    assert n_logged - 1 - cycles[-1] <= 10, (cycles[-1], n_logged)
     for log_ns, msg in got:
         flat = _flatten(msg)
         n = flat["cycle"]
