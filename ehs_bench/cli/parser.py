@@ -120,6 +120,22 @@ def _check(p: argparse.ArgumentParser) -> None:
     _json(p)
 
 
+def _dask(p: argparse.ArgumentParser) -> None:
+    """--workers and --scheduler: the runs on dask.distributed instead of the process pool."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="run on a Dask LocalCluster of N worker processes on this machine (127.0.0.1)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on the running Dask cluster of this scheduler (default: "
+        "$DASK_SCHEDULER_ADDRESS, when neither --jobs nor --workers is given)",
+    )
+
+
 def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("experiment", type=Path, help="experiment YAML")
     p.add_argument(
@@ -135,6 +151,7 @@ def _sweep(p: argparse.ArgumentParser) -> None:
     _tuning(p)
     _length(p)
     p.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: one per CPU)")
+    _dask(p)
     p.add_argument(
         "--out",
         type=Path,
@@ -174,6 +191,7 @@ def _reproduce(p: argparse.ArgumentParser) -> None:
         help="worker processes for the runs (default: one per CPU; 1: one at a time, in "
         "this process)",
     )
+    _dask(p)
     _json(p)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 

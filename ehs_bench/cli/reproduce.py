@@ -104,15 +104,24 @@ def main(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     chapters = CHAPTERS if args.chapter == "all" else (args.chapter,)
     shared = _check_reproduce(rates, chapters)
+    engine = sw.dask_engine(
+        jobs=args.jobs,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        shared_bus=shared,
+        on_start=lambda line: print(f"reproduce: {line}", file=sys.stderr),
+    )
+    # a Dask worker (perhaps elsewhere) writes the logs where this path points
+    base_out = args.out.absolute() if engine is not None else args.out
     runs: list[CaseRun] = []
     blocks: list[_Block] = []
     for rate in rates:
         for ch in chapters:
-            out = args.out / f"{rate:g}Hz"
+            out = base_out / f"{rate:g}Hz"
             more = case_runs(ch, rate, out)
             blocks.append(_Block(ch, rate, out, range(len(runs), len(runs) + len(more))))
             runs += more
-    jobs = sw.pool_jobs(args.jobs, len(runs), shared)
+    jobs = sw.pool_jobs(args.jobs, len(runs), shared) if engine is None else 0
     report: dict[str, Any] = {"rates_hz": rates, "results": []}
     by_rate = ClaimsByRate()
     done: set[int] = set()
@@ -156,12 +165,13 @@ def main(args: argparse.Namespace) -> int:
         on_done(i, row)
 
     if not args.json:
+        where = f"{jobs} process{'es' if jobs > 1 else ''}" if engine is None else "Dask"
         print(
-            f"reproduce: {len(runs)} run{'s' if len(runs) > 1 else ''} on {jobs} "
-            f"process{'es' if jobs > 1 else ''}; logs in {args.out}",
+            f"reproduce: {len(runs)} run{'s' if len(runs) > 1 else ''} on {where}; "
+            f"logs in {args.out}",
             file=sys.stderr,
         )
-    study = Study(runs, jobs, on_done=keep)
+    study = Study(runs, jobs, on_done=keep, engine=engine)
     old = {sig: signal.signal(sig, _on_signal(study)) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         study.run()

@@ -15,16 +15,30 @@ from ehs_bench.cli.planning import load_inputs
 from ehs_bench.core.values import read_assignments
 
 
-def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int]:
-    """Every point planned and validated before any runs; the sweep's folder and workers."""
+def _on_start(line: str) -> None:
+    print(f"sweep: {line}", file=sys.stderr)
+
+
+def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | None]:
+    """Every point planned and validated before any runs; the sweep's folder, its pool's
+    workers and the Dask engine (None: the process pool)."""
     sets = read_assignments(args.set)
     grid = sw.parse_grid(args.grid)
     sw.resolve_metric(args.sort)
     exp, rig = load_inputs(args)
+    engine = sw.dask_engine(
+        jobs=args.jobs,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        shared_bus=sw.shared_bus(rig),
+        on_start=_on_start,
+    )
     if args.out is not None:
         out, where = args.out, "--out"
     else:
         out, where = sw.default_out_dir(exp, args.experiment), f"{args.experiment}: log.dir"
+    if engine is not None:  # a worker elsewhere writes the logs where this path points
+        out = out.absolute()
     check_out_dir(out, where)
     base = sw.run_flags(
         args.experiment,
@@ -49,11 +63,16 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int]:
         force_gains=args.force_gains,
         base_args=base,
     )
-    return sweep, out, sw.default_jobs(sweep, args.jobs, rig)
+    if engine is not None:
+        return sweep, out, 0, engine
+    return sweep, out, sw.default_jobs(sweep, args.jobs, rig), None
 
 
-def _run(sweep: sw.Sweep, jobs: int, quiet: bool) -> tuple[sw.SweepRunner, list[sw.Outcome]]:
-    """The points on `jobs` worker processes; SIGINT/SIGTERM stop it (what ran is kept)."""
+def _run(
+    sweep: sw.Sweep, jobs: int, quiet: bool, engine: sw.DaskPool | None
+) -> tuple[sw.SweepRunner, list[sw.Outcome]]:
+    """The points on `jobs` worker processes (or on Dask); SIGINT/SIGTERM stop it (what ran
+    is kept)."""
 
     def on_done(o: sw.Outcome, done: int, total: int) -> None:
         if quiet:
@@ -64,7 +83,7 @@ def _run(sweep: sw.Sweep, jobs: int, quiet: bool) -> tuple[sw.SweepRunner, list[
         what += f": {o.error}" if o.error else ""
         print(f"  [{done}/{total}] #{o.point.index} {o.point.label()}: {what}", file=sys.stderr)
 
-    runner = sw.SweepRunner(sweep, jobs, on_done=on_done)
+    runner = sw.SweepRunner(sweep, jobs, on_done=on_done, engine=engine)
 
     def on_signal(signum: int, _frame: Any) -> None:
         runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
@@ -113,16 +132,19 @@ def _print(
 
 def main(args: argparse.Namespace) -> int:
     """`sweep`: every point validated first, then run in parallel; a table or one JSON."""
-    sweep, out, jobs = _plan(args)
+    sweep, out, jobs, engine = _plan(args)
     n = len(sweep.points)
     warn(w for p in sweep.points for w in p.plan.warnings)
     if not args.json:
+        where = f"{jobs} worker process{'es' if jobs > 1 else ''}" if engine is None else "on Dask"
         print(
             f"sweep: {n} point{'s' if n > 1 else ''} of {sweep.controller} on {sweep.rig}, "
-            f"{jobs} worker process{'es' if jobs > 1 else ''}; logs in {out}",
+            f"{where}; logs in {out}",
             file=sys.stderr,
         )
-    runner, outcomes = _run(sweep, jobs, args.json)
+    runner, outcomes = _run(sweep, jobs, args.json, engine)
+    if engine is not None:  # the cluster's size, known once it answers
+        jobs = engine.n_workers
     report = sw.report(
         sweep,
         outcomes,

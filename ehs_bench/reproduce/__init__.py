@@ -44,7 +44,7 @@ from ehs_bench.reproduce.claims import (
 )
 from ehs_bench.reproduce.figures import figures
 from ehs_bench.reproduce.text import claims_text, estimates_text, table
-from ehs_bench.sweep.pool import Task, WorkerPool
+from ehs_bench.sweep.pool import Engine, Task, WorkerPool
 
 __all__ = [
     "CASES",
@@ -112,20 +112,22 @@ def _run_in_worker(run: CaseRun, duration_s: float | None, on_runner: Callable[[
 class Study:
     """Runs reproduce's runs, `jobs` at a time on worker processes (1: one after another in
     this process, through this module's `run_case`, which a test may stand in for; spawned
-    workers import the real one). `request_stop` (from a signal handler) ends the running runs
-    as `aborted` and starts no other; a run that raises, or whose worker dies, is an error row.
+    workers import the real one), or on `engine` when given (e.g. a `DaskPool`, whatever
+    `jobs`). `request_stop` (from a signal handler) ends the running runs as `aborted` and
+    starts no other; a run that raises, or whose worker dies (on the pool), is an error row.
     """
 
     runs: Sequence[CaseRun]
     jobs: int = 1
     duration_s: float | None = None  # each case's own when None; shorter in tests
     on_done: Callable[[int, Row], None] | None = None  # run index, its row, as runs finish
-    _pool: WorkerPool = field(init=False)
+    engine: Engine | None = None
+    _pool: Engine = field(init=False)
     _rows: list[Row | None] = field(init=False)
     _runner: Any = field(default=None, init=False)  # the serial run in progress
 
     def __post_init__(self) -> None:
-        self._pool = WorkerPool(self.jobs)
+        self._pool = self.engine if self.engine is not None else WorkerPool(self.jobs)
         self._rows = [None] * len(self.runs)
 
     @property
@@ -180,7 +182,7 @@ class Study:
 
     def run(self) -> list[Row | None]:
         """Every run's row, in the runs' order; None for a run a stop kept from starting."""
-        if self.jobs == 1:
+        if self.jobs == 1 and self.engine is None:
             t0 = time.perf_counter()
             self._serial()
             self._pool.wall_s = time.perf_counter() - t0

@@ -15,7 +15,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing.sharedctypes import SynchronizedString
-from typing import Any, cast
+from typing import Any, Protocol, cast
 
 from ehs_bench.bench import execute, finite, summary
 from ehs_bench.plan import Plan
@@ -76,6 +76,17 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
 
 
 # -- the parent's side -----------------------------------------------------------------------
+class Engine(Protocol):
+    """What runs a study's tasks: `WorkerPool` here, or `cluster.DaskPool` on dask.distributed."""
+
+    stop_reason: str
+    wall_s: float
+
+    def request_stop(self, reason: str) -> None: ...
+
+    def run(self, tasks: Sequence[Task], on_done: OnDone) -> list[int]: ...
+
+
 @dataclass
 class WorkerPool:
     """Runs tasks on `jobs` spawned worker processes, at most one per worker in flight (a stop
@@ -191,17 +202,19 @@ def _run_point(
 
 @dataclass
 class SweepRunner:
-    """Runs a sweep's points on `jobs` worker processes; `request_stop` (e.g. from a signal
-    handler) launches no further point and ends the running ones as `aborted`."""
+    """Runs a sweep's points on `jobs` worker processes, or on `engine` (e.g. a `DaskPool`)
+    when given; `request_stop` (e.g. from a signal handler) launches no further point and ends
+    the running ones as `aborted`."""
 
     sweep: Sweep
     jobs: int
     on_done: Callable[[Outcome, int, int], None] | None = None  # outcome, done, total
-    _pool: WorkerPool = field(init=False)
+    engine: Engine | None = None
+    _pool: Engine = field(init=False)
     _outcomes: dict[int, Outcome] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._pool = WorkerPool(self.jobs)
+        self._pool = self.engine if self.engine is not None else WorkerPool(self.jobs)
 
     @property
     def stop_reason(self) -> str:

@@ -1,0 +1,206 @@
+"""`sweep` on dask.distributed: a LocalCluster, a running cluster reached by address, a worker
+killed mid-study. Lockstep runs are pure functions of their inputs, so each point's metrics
+equal those of a serial run (`--jobs 1`, one point after another) bit for bit."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import multiprocessing
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from ehs_bench import cli
+from ehs_bench.core.loading import ConfigError
+from ehs_bench.sweep import dask_engine
+
+distributed = pytest.importorskip("distributed")
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICKSTART = ROOT / "configs" / "experiments" / "quickstart.yaml"
+GRID = ("--grid", "kp=1000,2000,3000", "--grid", "seed=0,1")  # 6 points
+SHORT = ("--duration", "0.2")
+KEYS = ("status", "n_cycles", "metrics", "metrics_true", "counters", "trips")
+
+pytestmark = pytest.mark.xdist_group("dask")  # one cluster at a time on a small machine
+
+
+def _main(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(list(argv))
+    return code, out.getvalue(), err.getvalue()
+
+
+def _sweep(*argv: str) -> tuple[dict, str]:
+    code, out, err = _main("sweep", str(QUICKSTART), *argv, "--json")
+    assert code == cli.EXIT_OK, err
+    return json.loads(out), err
+
+
+def _metrics(report: dict) -> dict[int, dict]:
+    """Per point index: what its run measured (JSON floats: equal text is equal bits)."""
+    assert report["status"] == "completed", report
+    return {p["index"]: {k: p["summary"][k] for k in KEYS} for p in report["points"]}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
+    report, _ = _sweep(*GRID, *SHORT, "--jobs", "1", "--out", str(tmp_path_factory.mktemp("s")))
+    assert report["jobs"] == 1
+    return _metrics(report)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1: its address."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = tmp_path_factory.mktemp("dask-logs")
+    env = os.environ | {"PYTHONPATH": str(ROOT), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    dask = [sys.executable, "-m", "dask"]
+    argvs = [[*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]]
+    argvs += [
+        [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-dashboard"]
+    ] * 2
+    procs: list[subprocess.Popen] = []
+    try:
+        for i, argv in enumerate(argvs):
+            with open(logs / f"{i}.log", "w") as log:
+                procs.append(
+                    subprocess.Popen(argv, env=env, stdout=log, stderr=log, start_new_session=True)
+                )
+            if i == 0:  # the workers find the scheduler listening
+                deadline = time.monotonic() + 30
+                while time.monotonic() < deadline:
+                    with (
+                        contextlib.suppress(OSError),
+                        socket.create_connection(("127.0.0.1", port)),
+                    ):
+                        break
+                    time.sleep(0.1)
+        with distributed.Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_local_cluster_equals_a_serial_run(serial: dict[int, dict], tmp_path: Path) -> None:
+    report, err = _sweep(*GRID, *SHORT, "--workers", "2", "--out", str(tmp_path))
+    assert report["jobs"] == 2 and _metrics(report) == serial
+    assert "Dask LocalCluster tcp://127.0.0.1:" in err
+    assert "dashboard http://127.0.0.1:" in err  # bound to this machine only
+    assert len(list(tmp_path.glob("*.mcap"))) == len(serial)  # each point's log, once
+    assert not multiprocessing.active_children()  # the cluster's processes have exited
+
+
+def test_running_cluster_by_address_equals_a_serial_run(
+    serial: dict[int, dict], cluster: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    report, err = _sweep(*GRID, *SHORT, "--scheduler", cluster, "--out", str(tmp_path / "flag"))
+    assert report["jobs"] == 2 and _metrics(report) == serial
+    assert f"Dask scheduler {cluster}, 2 workers" in err
+    # Dask's convention: the address in the environment, when no flag chooses the engine
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster)
+    report, _ = _sweep(*GRID, *SHORT, "--out", str(tmp_path / "env"))
+    assert report["jobs"] == 2 and _metrics(report) == serial
+
+
+def _busy_worker(client: distributed.Client) -> int | None:
+    """The pid of a worker process that is running a point, if any."""
+    pids = client.run(os.getpid)
+    for address, keys in client.processing().items():
+        if keys and address in pids:
+            return int(pids[address])
+    return None
+
+
+def test_a_killed_worker_has_its_point_rerun(cluster: str, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    grid = ("--grid", "kp=1000,1500,2000,2500", "--duration", "4.0")
+    argv = [sys.executable, "-m", "ehs_bench.cli", "sweep", str(QUICKSTART), *grid]
+    argv += ["--scheduler", cluster, "--json", "--out", str(out)]
+    proc = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {"PYTHONPATH": str(ROOT)},
+    )
+    try:
+        with distributed.Client(cluster, timeout=30) as client:
+            deadline = time.monotonic() + 60
+            # both workers are in a run: each has created its point's log
+            while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            pid = _busy_worker(client)
+            assert pid is not None and proc.poll() is None  # mid-study
+            os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == cli.EXIT_OK, stderr
+    report = json.loads(stdout)
+    assert report["status"] == "completed"
+    assert sorted(p["index"] for p in report["points"]) == [0, 1, 2, 3]
+    for p in report["points"]:
+        assert p["status"] == "completed" and p["summary"]["n_cycles"] == 4000
+    # the killed run's log stays (unfinished) beside the rerun's: one more than the points
+    assert len(list(out.glob("*.mcap"))) == 5
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        ({"jobs": 2, "workers": 2}, "--jobs, --workers"),
+        ({"jobs": 2, "scheduler": "tcp://127.0.0.1:1"}, "--jobs, --scheduler"),
+        ({"workers": 2, "scheduler": "tcp://127.0.0.1:1"}, "--workers, --scheduler"),
+        ({"workers": 0}, "--workers: expected a positive number"),
+        ({"workers": 2, "shared": "socketcan:vcan0 (rig.yaml)"}, "would share the bus"),
+    ],
+)
+def test_engine_flags_that_contradict_are_refused(flags: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        dask_engine(
+            jobs=flags.get("jobs"),
+            workers=flags.get("workers"),
+            scheduler=flags.get("scheduler"),
+            shared_bus=flags.get("shared"),
+            env={},
+        )
+
+
+def test_engine_choice() -> None:
+    env = {"DASK_SCHEDULER_ADDRESS": "tcp://10.0.0.1:8786"}
+    assert dask_engine(jobs=None, workers=None, scheduler=None, env={}) is None
+    assert dask_engine(jobs=2, workers=None, scheduler=None, env=env) is None  # --jobs
+    by_env = dask_engine(jobs=None, workers=None, scheduler=None, env=env)
+    assert by_env is not None and by_env.scheduler == "tcp://10.0.0.1:8786"
+    local = dask_engine(jobs=None, workers=8, scheduler=None, env=env)
+    assert local is not None and (local.workers, local.scheduler) == (8, None)
