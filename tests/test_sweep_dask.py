@@ -21,7 +21,9 @@ import pytest
 
 from ehs_bench import cli
 from ehs_bench.core.loading import ConfigError
-from ehs_bench.sweep import dask_engine
+from ehs_bench.reproduce import Study, case_runs
+from ehs_bench.sweep import DaskPool, dask_engine
+from ehs_bench.sweep.cluster import DAEMON_ADVICE
 
 distributed = pytest.importorskip("distributed")
 
@@ -41,9 +43,9 @@ def _main(*argv: str) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def _sweep(*argv: str) -> tuple[dict, str]:
-    code, out, err = _main("sweep", str(QUICKSTART), *argv, "--json")
-    assert code == cli.EXIT_OK, err
+def _sweep(*argv: str, code: int = cli.EXIT_OK) -> tuple[dict, str]:
+    got, out, err = _main("sweep", str(QUICKSTART), *argv, "--json")
+    assert got == code, err
     return json.loads(out), err
 
 
@@ -74,10 +76,9 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     logs = tmp_path_factory.mktemp("dask-logs")
     env = os.environ | {"PYTHONPATH": str(ROOT), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     dask = [sys.executable, "-m", "dask"]
-    argvs = [[*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]]
-    argvs += [
-        [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-dashboard"]
-    ] * 2
+    local = ("--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0")  # never 0.0.0.0
+    argvs = [[*dask, "scheduler", *local, "--port", str(port)]]
+    argvs += [[*dask, "worker", address, *local, "--nthreads", "1"]] * 2
     procs: list[subprocess.Popen] = []
     try:
         for i, argv in enumerate(argvs):
@@ -128,6 +129,31 @@ def test_running_cluster_by_address_equals_a_serial_run(
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster)
     report, _ = _sweep(*GRID, *SHORT, "--out", str(tmp_path / "env"))
     assert report["jobs"] == 2 and _metrics(report) == serial
+
+
+def test_reproduce_on_a_running_cluster_equals_a_serial_run(cluster: str, tmp_path: Path) -> None:
+    # C5-2 and its 3 controllers, 0.4 s each: rows (metrics, observer figures) exactly equal
+    runs = case_runs("ch5", 1000.0, tmp_path / "d", only={"C5-2"})
+    on_dask = Study(runs, duration_s=0.4, engine=DaskPool(scheduler=cluster)).run()
+    serial = Study(case_runs("ch5", 1000.0, tmp_path / "s", only={"C5-2"}), 1, 0.4).run()
+    assert len(on_dask) == 3 and all(r is not None and r.status == "completed" for r in on_dask)
+
+    def without_log(rows: list) -> list[dict]:
+        return [{k: v for k, v in r.as_dict().items() if k != "log"} for r in rows]
+
+    assert without_log(on_dask) == without_log(serial)
+
+
+def test_a_daemonic_worker_refuses_with_the_fix(tmp_path: Path) -> None:
+    # Dask's default: daemonic worker processes, which cannot start a run's log writer
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    ) as local:
+        report, _ = _sweep("--grid", "kp=1000", *SHORT, "--scheduler", local.scheduler_address,
+                           "--out", str(tmp_path), code=cli.EXIT_INTERNAL)  # fmt: skip
+    (point,) = report["points"]
+    assert point["status"] == "error" and DAEMON_ADVICE in point["error"]
+    assert "DASK_DISTRIBUTED__WORKER__DAEMON=False" in DAEMON_ADVICE
 
 
 def _busy_worker(client: distributed.Client) -> int | None:
