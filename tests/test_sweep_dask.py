@@ -21,6 +21,7 @@ import pytest
 
 from ehs_bench import cli
 from ehs_bench.core.loading import ConfigError
+from ehs_bench.logread import read_log
 from ehs_bench.reproduce import Study, case_runs
 from ehs_bench.sweep import DaskPool, dask_engine
 from ehs_bench.sweep.cluster import DAEMON_ADVICE
@@ -230,3 +231,48 @@ def test_engine_choice() -> None:
     assert by_env is not None and by_env.scheduler == "tcp://10.0.0.1:8786"
     local = dask_engine(jobs=None, workers=8, scheduler=None, env=env)
     assert local is not None and (local.workers, local.scheduler) == (8, None)
+
+
+@pytest.mark.realtime  # the stop lands at a wall-clock moment of the sweep
+def test_ctrl_c_ends_the_running_points_aborted(tmp_path: Path) -> None:
+    # SIGINT to the whole process group, as Ctrl-C: the local cluster's workers ignore it, and
+    # the study's stop reaches their runs (aborted, logs finalised); the rest are not run
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "ehs_bench.cli", "sweep", str(QUICKSTART)]
+    argv += ["--grid", "kp=1000,1500,2000,2500,3000", "--duration", "60", "--workers", "2"]
+    proc = subprocess.Popen(
+        [*argv, "--json", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {"PYTHONPATH": str(ROOT)},
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # both workers are in a run's cycles
+            with contextlib.suppress(FileNotFoundError):
+                if sum(p.stat().st_size > 0 for p in out.glob("*.mcap")) >= 2:
+                    break
+            time.sleep(0.05)
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == cli.EXIT_TRIPPED, stderr
+    report = json.loads(stdout)
+    assert report["status"] == "interrupted" and report["stop_reason"] == "operator stop (SIGINT)"
+    # (a point the stop caught in its bring-up, before its first cycle, on a loaded machine, is
+    # "not run": it ran no cycle; the pool's test says the same)
+    statuses = [p["status"] for p in report["points"]]
+    assert set(statuses) == {"aborted", "not run"} and statuses.count("aborted") <= 2, statuses
+    for p in report["points"]:
+        if p["status"] == "aborted":
+            assert 0 < p["summary"]["n_cycles"] < 60_000
+            assert read_log(p["log"]).summary["status"] == "aborted"  # the log was finalised
+        elif p["summary"] is not None:
+            assert p["summary"]["n_cycles"] == 0
+    assert len(list(out.glob("*.mcap"))) == 2  # the two begun; none after the stop
