@@ -27,6 +27,7 @@ from ehs_bench.sweep import DaskPool, dask_engine
 from ehs_bench.sweep.cluster import DAEMON_ADVICE
 
 distributed = pytest.importorskip("distributed")
+dask = pytest.importorskip("dask")
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICKSTART = ROOT / "configs" / "experiments" / "quickstart.yaml"
@@ -76,10 +77,10 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     address = f"tcp://127.0.0.1:{port}"
     logs = tmp_path_factory.mktemp("dask-logs")
     env = os.environ | {"PYTHONPATH": str(ROOT), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    dask = [sys.executable, "-m", "dask"]
+    dask_cli = [sys.executable, "-m", "dask"]
     local = ("--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0")  # never 0.0.0.0
-    argvs = [[*dask, "scheduler", *local, "--port", str(port)]]
-    argvs += [[*dask, "worker", address, *local, "--nthreads", "1"]] * 2
+    argvs = [[*dask_cli, "scheduler", *local, "--port", str(port)]]
+    argvs += [[*dask_cli, "worker", address, *local, "--nthreads", "1"]] * 2
     procs: list[subprocess.Popen] = []
     try:
         for i, argv in enumerate(argvs):
@@ -143,6 +144,21 @@ def test_reproduce_on_a_running_cluster_equals_a_serial_run(cluster: str, tmp_pa
         return [{k: v for k, v in r.as_dict().items() if k != "log"} for r in rows]
 
     assert without_log(on_dask) == without_log(serial)
+
+
+def test_a_worker_of_two_threads_runs_one_point_at_a_time(
+    serial: dict[int, dict], tmp_path: Path
+) -> None:
+    # two runs in one process would meet on its in-process bus: the worker runs them in turn
+    with (
+        dask.config.set({"distributed.worker.daemon": False}),
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=2, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+        ) as local,
+    ):
+        report, _ = _sweep(*GRID, *SHORT, "--scheduler", local.scheduler_address,
+                           "--out", str(tmp_path))  # fmt: skip
+    assert _metrics(report) == serial
 
 
 def test_a_daemonic_worker_refuses_with_the_fix(tmp_path: Path) -> None:

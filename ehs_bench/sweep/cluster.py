@@ -36,17 +36,31 @@ DAEMON_ADVICE = (
 
 
 # -- the worker's side -----------------------------------------------------------------------
+# One run at a time in a worker process, whatever its threads: the in-process buses
+# (`ehs_loopback`, `virtual`) are one per process, so two runs in one process would meet on it.
+_ONE_RUN = threading.Lock()
+
+
 def _dask_call(fn: Callable[..., Any], args: tuple[Any, ...], stop: str) -> Any:
     """One task, in a Dask worker: fn's result, or None when the study stopped before it
     began. A stop (the Dask Event `stop`, its reason in the Variable of the same name) ends
-    the run in progress as `aborted`; state is per task, so a worker may run several."""
-    from distributed import Event, Variable
+    the run in progress as `aborted`. A worker with several threads runs its tasks one at a
+    time (`_ONE_RUN`): start workers with `--nthreads 1` and one per core instead."""
+    from distributed import Event
 
     if mp.current_process().daemon:
         raise RuntimeError(DAEMON_ADVICE)
     event = Event(stop)
-    if event.is_set():
-        return None
+    with _ONE_RUN:
+        if event.is_set():
+            return None
+        return _watched(fn, args, stop, event)
+
+
+def _watched(fn: Callable[..., Any], args: tuple[Any, ...], stop: str, event: Any) -> Any:
+    """fn's run, a thread watching the study's Event to stop it (see `_dask_call`)."""
+    from distributed import Variable
+
     runner: list[Any] = []
     finished = threading.Event()
 
