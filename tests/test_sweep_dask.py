@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -171,6 +172,26 @@ def test_a_daemonic_worker_refuses_with_the_fix(tmp_path: Path) -> None:
     (point,) = report["points"]
     assert point["status"] == "error" and DAEMON_ADVICE in point["error"]
     assert "DASK_DISTRIBUTED__WORKER__DAEMON=False" in DAEMON_ADVICE
+
+
+def _square(x: int, on_runner: object) -> int:
+    return x * x
+
+
+def test_a_stop_on_a_cluster_without_workers_returns_after_the_grace() -> None:
+    # nothing can run (no worker): a stop gives up waiting and names every task not run
+    with distributed.LocalCluster(
+        n_workers=0, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    ) as local:
+        pool = DaskPool(scheduler=local.scheduler_address, stop_grace_s=0.5)
+        done: list[int] = []
+        timer = threading.Timer(0.5, pool.request_stop, ("operator stop (test)",))
+        timer.start()
+        t0 = time.monotonic()
+        not_run = pool.run([(_square, (i,)) for i in range(3)], lambda i, *_: done.append(i))
+        timer.join()
+    assert not_run == [0, 1, 2] and done == []
+    assert time.monotonic() - t0 < 10
 
 
 def _busy_worker(client: distributed.Client) -> int | None:

@@ -132,6 +132,7 @@ class DaskPool:
     on_start: Callable[[str], None] | None = None
     stop_reason: str = ""
     wall_s: float = 0.0
+    stop_grace_s: float = 30.0  # after a stop, how long the running points have to end
     n_workers: int = field(default=0, init=False)  # workers the cluster had when the run began
 
     def __post_init__(self) -> None:
@@ -144,8 +145,10 @@ class DaskPool:
 
     def run(self, tasks: Sequence[Task], on_done: OnDone) -> list[int]:
         """Every task run (on_done called for each as it finishes, in completion order); the
-        indices of the tasks never launched (none: all are submitted at once, and after a stop
-        each returns None before it begins). A local cluster is closed when this returns."""
+        indices of the tasks never launched (all are submitted at once, and after a stop each
+        returns None before it begins: none, unless the cluster has not answered within
+        `stop_grace_s` of the stop, e.g. it has no worker left). A local cluster is closed
+        when this returns."""
         import dask
         from distributed import Client, LocalCluster
 
@@ -183,16 +186,17 @@ class DaskPool:
                         f"{'s' if self.n_workers != 1 else ''}"
                         + (f", dashboard {link}" if link else "")
                     )
-                self._submit_all(client, tasks, on_done)
+                not_run = self._submit_all(client, tasks, on_done)
         finally:
             if cluster is not None:
                 cluster.close()
             self.wall_s = time.perf_counter() - t0
-        return []
+        return not_run
 
-    def _submit_all(self, client: Any, tasks: Sequence[Task], on_done: OnDone) -> None:
+    def _submit_all(self, client: Any, tasks: Sequence[Task], on_done: OnDone) -> list[int]:
         """Every task submitted, then each result handed to on_done as it finishes; a stop
-        sets the study's Event (its reason in the Variable of the same name)."""
+        sets the study's Event (its reason in the Variable of the same name). The tasks
+        still pending `stop_grace_s` after a stop are cancelled: their indices, in order."""
         from distributed import Event, Variable
 
         tag = uuid.uuid4().hex[:12]
@@ -203,13 +207,16 @@ class DaskPool:
             client.submit(_dask_call, fn, args, stop, key=f"ehs-bench-{tag}-{i:06d}"): i
             for i, (fn, args) in enumerate(tasks)
         }
-        signalled = False
+        signalled = 0.0  # when the stop was passed on
         try:
             while running:
                 if self.stop_reason and not signalled:
                     reason.set(self.stop_reason)
                     event.set()
-                    signalled = True
+                    signalled = time.monotonic()
+                if signalled and time.monotonic() - signalled > self.stop_grace_s:
+                    client.cancel(list(running))
+                    return sorted(running.values())
                 for f in [f for f in running if f.done()]:
                     i = running.pop(f)
                     try:
@@ -221,6 +228,7 @@ class DaskPool:
                     f.release()
                 if running:
                     time.sleep(0.05)
+            return []
         finally:
             if running:  # an exception in this loop: the running tasks end, none begins
                 event.set()
