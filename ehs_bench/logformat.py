@@ -259,8 +259,9 @@ FRAME_DTYPE = np.dtype(
         "itemsize": FRAME_ENTRY.size,
     }
 )
+FRAME_STAMP = struct.Struct("<d")  # an entry starts with its bus timestamp [s]
+FRAME_TAIL = 7  # an entry's padding after its data, which a message's last entry goes without
 _FRAMES_HEAD = struct.Struct("<4sI4x")  # header, sequence length, padding to the first entry
-_FRAME_TAIL = 7  # an entry's padding after its data, which the last one goes without
 
 
 def frames_head(n: int) -> bytes:
@@ -278,13 +279,13 @@ def decode_frames(payload: bytes | memoryview) -> np.ndarray:
     if not n:
         return np.zeros(0, FRAME_DTYPE)
     # the last entry ends at its data (CDR has no trailing padding): pad it back to a stride
-    padded = bytes(payload) + bytes(_FRAME_TAIL)
+    padded = bytes(payload) + bytes(FRAME_TAIL)
     return np.frombuffer(padded, FRAME_DTYPE, n, _FRAMES_HEAD.size)
 
 
 def frames_size(n: int) -> int:
     """Bytes of a /can/frames payload of `n` frames."""
-    return _FRAMES_HEAD.size + n * FRAME_ENTRY.size - (_FRAME_TAIL if n else 0)
+    return _FRAMES_HEAD.size + n * FRAME_ENTRY.size - (FRAME_TAIL if n else 0)
 
 
 # -- /bench/events ----------------------------------------------------------------------------

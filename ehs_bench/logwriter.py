@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import signal
-import struct
 import time
 from collections.abc import Callable
 from typing import Any, Protocol, cast
@@ -26,6 +25,8 @@ from ehs_bench.logformat import (
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     FRAME_ENTRY,
+    FRAME_STAMP,
+    FRAME_TAIL,
     FRAMES_SCHEMA,
     FRAMES_SCHEMA_NAME,
     MESSAGE_ENCODING,
@@ -38,13 +39,10 @@ from ehs_bench.logformat import (
     CycleLayout,
     encode_event,
     frames_head,
-    frames_size,
 )
 
 Log = Callable[[bytes, int, None], None]  # a channel's log(data, log_time_ns, None)
 LIVE_DRAIN_S = 0.5  # --live: what the server is given at the end to send its last messages
-_STAMP = struct.Struct("<d")  # a frame entry starts with its bus timestamp [s]
-_TAIL = FRAME_ENTRY.size - frames_size(1) + frames_size(0)  # an entry's trailing padding
 
 
 class Connection(Protocol):
@@ -99,7 +97,7 @@ class _Session:
     ) -> None:
         """A batch from the Recorder: packed bodies, sliced into messages here."""
         frames_ch, heads, entry = self.frames, self.heads, FRAME_ENTRY.size
-        stamp, mv = _STAMP.unpack_from, memoryview(frames)
+        stamp, mv = FRAME_STAMP.unpack_from, memoryview(frames)
         off = 0
         for k in groups:
             end = off + k * entry
@@ -107,7 +105,7 @@ class _Session:
             if head is None:
                 head = heads[k] = frames_head(k)
             # CDR ends at the last entry's data: its padding is left off
-            frames_ch(head + mv[off : end - _TAIL], int(stamp(frames, off)[0] * 1e9), None)
+            frames_ch(head + mv[off : end - FRAME_TAIL], int(stamp(frames, off)[0] * 1e9), None)
             off = end
         hdr = CDR_HEADER
         for ch, stamps, bodies, size in (

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 from ehs_bench.logformat import (
     FRAME_ENTRY,
+    FRAME_STAMP,
     TIMING,
     TIMING_FIELDS,
     TOPIC_CYCLE,
@@ -78,15 +79,9 @@ class RecorderError(RuntimeError):
     """The log could not be written."""
 
 
-def _last_stamp(entries: list[bytes]) -> float | None:
-    """The bus timestamp of the last packed frame in `entries` (None if there is none)."""
-    for buf in reversed(entries):
-        if buf:
-            return float(_STAMP.unpack_from(buf, len(buf) - FRAME_ENTRY.size)[0])
-    return None
-
-
-_STAMP = struct.Struct("<d")  # a packed frame entry starts with its timestamp
+def _last_stamp(entries: bytes) -> float:
+    """The bus timestamp of the last of the packed frame entries in `entries`."""
+    return float(FRAME_STAMP.unpack_from(entries, len(entries) - FRAME_ENTRY.size)[0])
 
 
 def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
@@ -225,8 +220,9 @@ class Batcher:
         """A rule fired: the ring's frames of the window before it go out with the next batch
         (not from here: the loop is between the verdict and the setpoint that carries it),
         and the frames of the window after it."""
-        last = _last_stamp(self._frames)
-        if last is None:
+        if self._frames:
+            last = _last_stamp(self._frames[-1])
+        else:
             last = self._ring[-1][0] if self._ring else -math.inf
         was_open = self._open_until >= last
         self._open_until = last + self.frames_window_s
@@ -265,9 +261,9 @@ class Batcher:
     def _keep(self, frames: bytes, groups: list[int]) -> bool:
         """around_trips: whether these frames go out now (a rule fired within the window
         before them); if not, they join the ring, which keeps the last frames_window_s."""
-        if self._open_until >= _STAMP.unpack_from(frames)[0]:  # the window covers some of them
+        if self._open_until >= FRAME_STAMP.unpack_from(frames)[0]:  # the window covers some
             return True
-        last = float(_STAMP.unpack_from(frames, len(frames) - FRAME_ENTRY.size)[0])
+        last = _last_stamp(frames)
         ring = self._ring
         ring.append((last, frames, groups))
         while ring and ring[0][0] < last - self.frames_window_s:

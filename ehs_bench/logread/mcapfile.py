@@ -287,10 +287,7 @@ def _records(u8: np.ndarray, offs: np.ndarray, layout: FixedLayout, pos: int) ->
     lens = _windows(u8, 9)[offs][:, 1:].copy().view("<u8").ravel()
     if np.any(lens != _MESSAGE_HEAD + size):
         raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not {size} bytes")
-    rows = _windows(u8, size)[offs + head]
-    if np.any(rows[:, :4] != np.frombuffer(CDR_HEADER, np.uint8)):
-        raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not CDR")
-    return rows.view(layout.dtype).ravel()
+    return _viewed(_windows(u8, size)[offs + head], layout, pos)
 
 
 def _joined(msgs: list[Payload], layout: FixedLayout, pos: int) -> np.ndarray:
@@ -300,7 +297,15 @@ def _joined(msgs: list[Payload], layout: FixedLayout, pos: int) -> np.ndarray:
             f"a {layout.name} message in the chunk at byte {pos} is not {layout.size} bytes"
         )
     rows = np.frombuffer(b"".join(msgs), np.uint8).reshape(len(msgs), layout.size)
-    if np.any(rows[:, :4] != np.frombuffer(CDR_HEADER, np.uint8)):
+    return _viewed(rows, layout, pos)
+
+
+_CDR_HEADER_U8 = np.frombuffer(CDR_HEADER, np.uint8)
+
+
+def _viewed(rows: np.ndarray, layout: FixedLayout, pos: int) -> np.ndarray:
+    """Whole payloads, a row each, as the layout's records; Damaged if one is not CDR."""
+    if np.any(rows[:, :4] != _CDR_HEADER_U8):
         raise Damaged(f"a {layout.name} message in the chunk at byte {pos} is not CDR")
     return rows.view(layout.dtype).ravel()
 
