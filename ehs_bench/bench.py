@@ -224,6 +224,39 @@ def log_path(plan: Plan, seed: int) -> Path:
     raise ConfigError(f"{plan.out_dir}: no free log name for {base}")
 
 
+@contextlib.contextmanager
+def _assembled(
+    plan: Plan,
+    seed: int,
+    sim_valve: bool = True,
+    refuse: Mapping[str, tuple[int, int]] | None = None,
+) -> Iterator[tuple[can.BusABC, Controller[Any], SimTarget | None]]:
+    """The bench's bus, the controller, and (simulated rig) the target on its own bus; the
+    buses are closed on every exit path (see `execute` for `sim_valve`, `refuse`)."""
+    rig = plan.rig
+    controller = plan.controller_cls(plan.gains, plan.context())
+    with contextlib.ExitStack() as buses:
+        bus = open_bus(rig, plan.mode)
+        buses.callback(close_bus, bus)
+        target = None
+        if rig.simulation is not None:
+            target_bus = open_bus(rig, plan.mode)
+            if not sim_valve:
+                target_bus = without_valve(target_bus, rig.config.devices)
+            buses.callback(close_bus, target_bus)
+            target = SimTarget(
+                target_bus,
+                rig.config.devices,
+                rig.simulation,
+                plan.period_s,
+                seed,
+                realtime=plan.mode == "realtime",
+                faults=plan.faults,
+                refuse=refuse,
+            )
+        yield bus, controller, target
+
+
 def execute(
     plan: Plan,
     *,
@@ -245,31 +278,10 @@ def execute(
     device that does not take a configured parameter). `live` (host, port): the log's channels
     are also served to Foxglove clients there (`on_live` is told the port bound); `live_pace`:
     a lockstep run is held back to the wall clock so a person can watch."""
-    rig = plan.rig
-    realtime = plan.mode == "realtime"
-    controller = plan.controller_cls(plan.gains, plan.context())
-    with contextlib.ExitStack() as buses:
-        bus = open_bus(rig, plan.mode)
-        buses.callback(close_bus, bus)
-        target = None
-        if rig.simulation is not None:
-            target_bus = open_bus(rig, plan.mode)
-            if not sim_valve:
-                target_bus = without_valve(target_bus, rig.config.devices)
-            buses.callback(close_bus, target_bus)
-            target = SimTarget(
-                target_bus,
-                rig.config.devices,
-                rig.simulation,
-                plan.period_s,
-                seed,
-                realtime=realtime,
-                faults=plan.faults,
-                refuse=refuse,
-            )
-        sensor_names = list(rig.config.devices.sensors.present())
+    with _assembled(plan, seed, sim_valve, refuse) as (bus, controller, target):
+        sensor_names = list(plan.rig.config.devices.sensors.present())
         layout = cycle_layout(sensor_names, controller, TRUTH_KEYS if target else None)
-        paced = live_pace and not realtime
+        paced = live_pace and plan.mode != "realtime"
         recorder, path = _open_recorder(plan, seed, duration_s, layout, live, paced)
         if on_live is not None and recorder.live_port is not None:
             on_live(recorder.live_port)
@@ -287,6 +299,22 @@ def execute(
         if recorder.failed:  # what was written stays readable; the summary says why not all
             result.log_error = recorder.failed
     return result, path
+
+
+def execute_unlogged(
+    plan: Plan,
+    *,
+    seed: int,
+    duration_s: float,
+    on_runner: Callable[[Runner], None] | None = None,
+) -> RunResult:
+    """`execute` without a log (a study's `--log summary`): the same run, cycle for cycle;
+    its figures are the runner's own, which are the ones `replay` computes from a log."""
+    with _assembled(plan, seed) as (bus, controller, target):
+        runner = _runner(plan, bus, controller, target, None, duration_s, None, None)
+        if on_runner is not None:
+            on_runner(runner)
+        return _run(plan, runner, target, None)
 
 
 def _open_recorder(
@@ -333,7 +361,7 @@ def _runner(
     bus: can.BusABC,
     controller: Controller[Any],
     target: SimTarget | None,
-    recorder: Recorder,
+    recorder: Recorder | None,
     duration_s: float,
     progress: Callable[[int, int], None] | None,
     stop_file: Path | None,
@@ -345,7 +373,7 @@ def _runner(
     drivers = RigDrivers(
         bus,
         devices,
-        tap=recorder.frame if recorder.frames != "none" else None,
+        tap=recorder.frame if recorder is not None and recorder.frames != "none" else None,
         heartbeat_clock=time.monotonic if realtime else None,
     )
     network = sdo_network(drivers, target, realtime)
@@ -397,15 +425,18 @@ def _log_plan(plan: Plan, recorder: Recorder) -> None:
         recorder.event(stamp, 0.0, 0, "warning", text, {"check": "rate"})
 
 
-def _run(plan: Plan, runner: Runner, target: SimTarget | None, recorder: Recorder) -> RunResult:
+def _run(
+    plan: Plan, runner: Runner, target: SimTarget | None, recorder: Recorder | None
+) -> RunResult:
     """The run itself; realtime: the PC's real-time hygiene applied (and restored after), the
     twin's thread started after it (it inherits priority and CPUs) and stopped at the end."""
     granted = None
     realtime = plan.mode == "realtime"
     if realtime:
         granted = rt.apply(plan.rig.config.realtime)
-        recorder.event(time.time_ns(), 0.0, 0, "realtime", rt.describe(granted), granted.report)
-        recorder.add_metadata("realtime", granted.report)
+        if recorder is not None:
+            recorder.event(time.time_ns(), 0.0, 0, "realtime", rt.describe(granted), granted.report)
+            recorder.add_metadata("realtime", granted.report)
         if target is not None:
             target.start()
     try:
@@ -431,7 +462,7 @@ def finite(value: Any) -> Any:
     return value
 
 
-def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
+def summary(plan: Plan, result: RunResult, path: Path | None) -> dict[str, Any]:
     """The run's JSON summary, as `ehs-bench run --json` prints it (NaN as null)."""
     out: dict[str, Any] = {
         "status": result.status,
@@ -455,7 +486,7 @@ def summary(plan: Plan, result: RunResult, path: Path) -> dict[str, Any]:
     if result.stop_reason:
         out["stop_reason"] = result.stop_reason
     out["counters"] = result.counters
-    out["log"] = str(path)
+    out["log"] = None if path is None else str(path)
     if result.log_error:
         out["log_error"] = result.log_error
     if result.silent:

@@ -143,7 +143,9 @@ RK4_STABLE = 2.5  # |lambda h| limit with margin (classical RK4: 2.78 real, 2.83
 # ETDRK4 on the modes it treats explicitly, see SimulationConfig.step_limit_rate)
 
 
-def _check_simulation(sim: SimulationConfig, path: Path, soft_stroke: StrokeLimit | None) -> None:
+def _check_simulation(
+    sim: SimulationConfig, path: Path | str, soft_stroke: StrokeLimit | None
+) -> None:
     """What the simulated target would refuse when the run starts, refused at load instead."""
     plant = sim.plant
     try:
@@ -236,17 +238,24 @@ def read_rig_yaml(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
 
 def load_rig(path: Path | str) -> Rig:
     path = Path(path)
-    cfg: RigConfig = validate(RigConfig, read_rig_yaml(path), path)
+    return rig_from_data(read_rig_yaml(path), path)
+
+
+def rig_from_data(data: dict[str, Any], path: Path, where: str | None = None) -> Rig:
+    """A rig from its mapping (`extends` resolved), validated and checked as `load_rig` does;
+    messages start with `where` (default: the file)."""
+    where = str(path) if where is None else where
+    cfg: RigConfig = validate(RigConfig, data, where)
     sim = cfg.simulation
     if sim is not None:
         sensor_fields = set(type(cfg.devices.sensors).model_fields)
         for name in sim.noise.model_fields_set & sensor_fields:
             if getattr(cfg.devices.sensors, name) is None and getattr(sim.noise, name) > 0:
-                raise ConfigError(f"{path}: simulation.noise.{name}: no such sensor in devices")
-        _check_simulation(sim, path, cfg.safety.stroke)
+                raise ConfigError(f"{where}: simulation.noise.{name}: no such sensor in devices")
+        _check_simulation(sim, where, cfg.safety.stroke)
     elif cfg.bus.interface in ("ehs_loopback", "virtual"):
         raise ConfigError(
-            f"{path}: bus.interface: '{cfg.bus.interface}' is an in-process bus, but the rig has "
+            f"{where}: bus.interface: '{cfg.bus.interface}' is an in-process bus, but the rig has "
             "no `simulation` block, so nothing would answer"
         )
     return Rig(cfg, path)

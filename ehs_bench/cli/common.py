@@ -3,12 +3,14 @@ before anything starts. Standard library only (the entry point imports it)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from ehs_bench.core.errors import ConfigError
 
@@ -21,6 +23,23 @@ def warn(messages: Iterable[object]) -> None:
     """Each warning as one line on stderr (stdout stays the result's, e.g. the JSON)."""
     for message in dict.fromkeys(messages):  # once each, in order
         print(f"ehs-bench: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def stopped_by_signals(request_stop: Callable[[str], None]) -> Iterator[None]:
+    """Inside: SIGINT and SIGTERM call `request_stop("operator stop (SIGINT)")` (a study's
+    runs end `aborted`, what ran is kept) instead of killing the process; the previous
+    handlers are restored after."""
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        request_stop(f"operator stop ({signal.Signals(signum).name})")
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def fail(code: int, message: str) -> int:

@@ -59,7 +59,12 @@ def _sets(p: argparse.ArgumentParser, help_text: str) -> None:
 
 def _tuning(p: argparse.ArgumentParser) -> None:
     """--set and --rate (run, check, sweep)."""
-    _sets(p, "override a controller gain for this run (repeatable), e.g. --set kp=2000")
+    _sets(
+        p,
+        "override a controller gain (--set kp=2000), or a value of the simulated rig or the "
+        "reference by its dotted key (--set plant_scale.h1=0.8, load.force_N=-600, "
+        "reference.amplitude_m=0.01), for this run (repeatable)",
+    )
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate [Hz] (overrides rate_hz)")
 
 
@@ -167,6 +172,72 @@ def _sweep(p: argparse.ArgumentParser) -> None:
         "true position; metrics.KEY: the measured one)",
     )
     _force_gains(p, "run the points whose necessary gain conditions fail (marked in the table)")
+
+
+def _study_log(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--log",
+        choices=["all", "summary"],
+        default=default,
+        help="all: one MCAP log per point; summary: the points' summaries only, no logs "
+        f"(a big study; a point's `run` command makes its log) (default {default})",
+    )
+
+
+def _montecarlo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("experiment", type=Path, help="experiment YAML")
+    p.add_argument(
+        "--vary",
+        action="append",
+        required=True,
+        metavar="KEY=DIST",
+        help="a key and its distribution (repeatable): uniform(a,b), normal(mu,sigma), "
+        "choice(v1,v2,...), randint(a,b); KEY a dotted key of the simulated rig or the "
+        "reference (plant_scale.h1, plant.coulomb_N, load.force_N, noise.lvdt, "
+        "reference.amplitude_m), a gain, seed or rate_hz",
+    )
+    p.add_argument("--samples", type=int, required=True, metavar="N", help="samples in the plan")
+    p.add_argument(
+        "--sampler",
+        choices=["lhs", "sobol", "random"],
+        default="lhs",
+        help="the sample plan: Latin hypercube (default), scrambled Sobol', or plain random "
+        "(scipy.stats.qmc / numpy, from --study-seed)",
+    )
+    p.add_argument(
+        "--study-seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="seeds the sample plan (default 0): the same seed, the same study",
+    )
+    p.add_argument("--rig", type=Path, help="rig YAML (overrides the experiment's `rig`)")
+    p.add_argument(
+        "--controller",
+        metavar="NAME[,NAME...]",
+        help="the controller(s), each run on every sample (default: the experiment's), "
+        "e.g. clf,blf,blf_hgdob",
+    )
+    _tuning(p)
+    _length(p)
+    p.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="run on a plain process pool of N processes instead of Dask",
+    )
+    _dask(p)
+    _study_log(p, "summary")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="the study's folder: points.csv, results.jsonl, study.json, figures, logs "
+        "(default: logs/montecarlo/<name>-<time>/); rerun into it to resume",
+    )
+    _json(p)
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _force_gains(p, "run the points whose necessary gain conditions fail")
 
 
 def _reproduce(p: argparse.ArgumentParser) -> None:
@@ -351,6 +422,11 @@ COMMANDS = {
         "sweep",
         "run a grid of gains (rates, seeds) on the simulated rig, in parallel",
         _sweep,
+    ),
+    "montecarlo": (
+        "montecarlo",
+        "a Monte Carlo study: a sample plan over uncertain parameters, one or more controllers",
+        _montecarlo,
     ),
     "reproduce": ("reproduce", "run the dissertation's cases and check its claims", _reproduce),
     "controllers": ("controllers", "list the controllers a run can name", _controllers),

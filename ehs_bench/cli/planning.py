@@ -11,6 +11,7 @@ from ehs_bench.config import ExperimentConfig, Rig, load_experiment, load_rig
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
 from ehs_bench.plan import Plan, check_length, plan_run
+from ehs_bench.settings import apply_settings, split_settings
 
 
 def load_inputs(args: argparse.Namespace) -> tuple[ExperimentConfig, Rig]:
@@ -37,6 +38,8 @@ def load_plan(args: argparse.Namespace) -> Plan:
     """Experiment + rig + controller, validated (shared by `run` and `check`)."""
     overrides = read_assignments(args.set)
     exp, rig = load_inputs(args)
+    exp, rig = apply_settings(exp, args.experiment, rig, overrides)
+    gains, _ = split_settings(overrides)
     plan = plan_run(
         exp,
         args.experiment,
@@ -47,7 +50,7 @@ def load_plan(args: argparse.Namespace) -> Plan:
         rate_flag=args.rate is not None,
         force_gains=getattr(args, "force_gains", True),  # `check` reports, it does not refuse
         inject=tuple(getattr(args, "inject", ())),
-        gain_overrides=overrides,
+        gain_overrides=gains,
     )
     return plan
 

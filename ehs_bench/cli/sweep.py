@@ -12,7 +12,9 @@ from typing import Any
 from ehs_bench import sweep as sw
 from ehs_bench.cli.common import EXIT_INTERNAL, EXIT_OK, EXIT_TRIPPED, check_out_dir, fail, warn
 from ehs_bench.cli.planning import load_inputs
+from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
+from ehs_bench.settings import apply_settings, split_settings
 
 
 def _on_start(line: str) -> None:
@@ -22,10 +24,13 @@ def _on_start(line: str) -> None:
 def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | None]:
     """Every point planned and validated before any runs; the sweep's folder, its pool's
     workers and the Dask engine (None: the process pool)."""
-    sets = read_assignments(args.set)
+    sets, config = split_settings(read_assignments(args.set))
     grid = sw.parse_grid(args.grid)
     sw.resolve_metric(args.sort)
     exp, rig = load_inputs(args)
+    for key in grid.keys() & config.keys():
+        raise ConfigError(f"--grid {key}: also given with --set; a key is fixed or swept")
+    exp, rig = apply_settings(exp, args.experiment, rig, config)
     engine = sw.dask_engine(
         jobs=args.jobs,
         workers=args.workers,

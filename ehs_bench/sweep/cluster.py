@@ -65,9 +65,11 @@ def _watched(fn: Callable[..., Any], args: tuple[Any, ...], stop: str, event: An
     finished = threading.Event()
 
     def watch() -> None:
+        # polled, not `event.wait`: a wait pending on the scheduler when the cluster closes
+        # is logged there as an error
         try:
-            while not finished.is_set():
-                if event.wait(timeout=0.5):
+            while not finished.wait(0.5):
+                if event.is_set():
                     break
             else:
                 return
@@ -244,9 +246,11 @@ def dask_engine(
     shared_bus: str | None = None,
     on_start: Callable[[str], None] | None = None,
     env: dict[str, str] | None = None,
+    default_workers: int | None = None,
 ) -> DaskPool | None:
-    """The Dask engine the flags ask for, or None for the process pool (`--jobs`, the default
-    when none of --jobs, --workers, --scheduler nor $DASK_SCHEDULER_ADDRESS is given).
+    """The Dask engine the flags ask for, or None for the process pool (`--jobs`; the default
+    when none of --jobs, --workers, --scheduler nor $DASK_SCHEDULER_ADDRESS is given, unless
+    `default_workers` makes the default a LocalCluster of that many workers).
 
     `--workers N`: a LocalCluster of N processes (never more than the runs); `--scheduler`
     (or the environment's address, when no flag chooses): a running cluster. Parallel runs on a
@@ -262,6 +266,8 @@ def dask_engine(
         raise ConfigError(f"--workers: expected a positive number of processes, got {workers}")
     if jobs is None and workers is None:
         scheduler = scheduler_address(scheduler, env)
+    if jobs is None and scheduler is None and workers is None and shared_bus is None:
+        workers = default_workers  # the command's default engine: a local cluster
     if workers is None and scheduler is None:
         return None
     if shared_bus is not None and (scheduler is not None or (workers or 1) > 1):

@@ -20,6 +20,7 @@ from ehs_bench.core.loading import ConfigError
 from ehs_bench.core.values import read_values, split_assignment, value_text
 from ehs_bench.gains import merge_gains
 from ehs_bench.plan import Plan, check_length, plan_run
+from ehs_bench.settings import apply_settings, is_config_key
 
 MAX_POINTS = 500  # a bigger grid is almost surely a typo (and hours of runs)
 SPECIAL = ("rate_hz", "seed")  # grid axes that are not controller gains
@@ -70,6 +71,7 @@ class Point:
     seed: int
     duration_s: float
     failed_checks: tuple[str, ...] = ()  # necessary gain conditions that fail (--force-gains)
+    sample: int | None = None  # a Monte Carlo point's sample (its values), shared by controllers
 
     def label(self) -> str:
         """`kp=1500, ki=200`: the point as the table and messages name it."""
@@ -94,20 +96,20 @@ def _label(values: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={_short(v)}" for k, v in values.items())
 
 
-def _check_special(key: str, values: tuple[Any, ...], rig: Rig) -> None:
+def _check_special(key: str, values: tuple[Any, ...], rig: Rig, flag: str = "--grid") -> None:
     """The special axes' values: seeds non-negative ints, rates positive Hz the rig allows."""
     for v in values:
         if key == "seed" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
-            raise ConfigError(f"--grid seed: expected non-negative integers, got {value_text(v)}")
+            raise ConfigError(f"{flag} seed: expected non-negative integers, got {value_text(v)}")
         if key == "rate_hz":
             number = isinstance(v, (int, float)) and not isinstance(v, bool)
             if not (number and math.isfinite(v) and v > 0):
                 raise ConfigError(
-                    f"--grid rate_hz: expected positive rates in Hz, got {value_text(v)}"
+                    f"{flag} rate_hz: expected positive rates in Hz, got {value_text(v)}"
                 )
             if v > rig.config.max_rate_hz:
                 raise ConfigError(
-                    f"--grid rate_hz={_short(v)}: exceeds the rig's max_rate_hz "
+                    f"{flag} rate_hz={_short(v)}: exceeds the rig's max_rate_hz "
                     f"{rig.config.max_rate_hz:g} ({rig.path})"
                 )
 
@@ -169,6 +171,7 @@ def _check_lengths(
     *,
     rate_flag: bool,
     duration_s: float | None,
+    flag: str = "--grid",
 ) -> None:
     """Whole cycles, and every fault inside the run, at each rate the sweep runs
     (`bench.check_length`), the message naming the flags or the file that set the length."""
@@ -176,7 +179,7 @@ def _check_lengths(
     where_duration = "--duration" if duration_s is not None else f"{path}: duration_s"
     for rate in grid.get("rate_hz", (base.experiment.rate_hz,)):
         if "rate_hz" in grid:
-            where = f"--grid rate_hz={_short(rate)} with {where_duration}"
+            where = f"{flag} rate_hz={_short(rate)} with {where_duration}"
         else:
             flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
             where = " with ".join(flags) or where_duration
@@ -196,23 +199,28 @@ def _point(
     force_gains: bool,
     seed: int | None,
     duration: float,
+    flag: str = "--grid",
+    tag: str | None = None,
+    sample: int | None = None,
 ) -> Point:
     """One point planned as `ehs-bench run` with its values would plan it (`experiment` is the
     sweep's, lockstep), with its seed and the gain conditions it fails; ConfigError naming the
     point (`--grid kp=1500, ki=200: ...`)."""
-    gains = {k: v for k, v in values.items() if k not in SPECIAL}
-    exp = experiment
+    gains = {k: v for k, v in values.items() if k not in SPECIAL and not is_config_key(k)}
+    label = _label(values)
+    exp, rig = apply_settings(
+        experiment, base.experiment_path, base.rig, values, flag=f"{flag} {label}:"
+    )
     if "rate_hz" in values:
         exp = exp.model_copy(update={"rate_hz": float(values["rate_hz"])})
-    label = _label(values)
-    rate_where = f"--grid rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
+    rate_where = f"{flag} rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
     if gains:  # the combination, in case the Gains check keys against each other
-        merge_gains(base.controller_cls, raw_gains, gains, flag=f"--grid {label}:")
+        merge_gains(base.controller_cls, raw_gains, gains, flag=f"{flag} {label}:")
     try:
         plan = plan_run(
             exp,
             base.experiment_path,
-            base.rig,
+            rig,
             controller=controller,
             out_dir=base.out_dir,
             rate_flag=rate_flag,
@@ -223,13 +231,14 @@ def _point(
     except ConfigError as exc:
         text = str(exc)  # a message about the swept rate names its point already
         raise ConfigError(
-            text if text.startswith("--grid ") else f"--grid {label}: {text}"
+            text if text.startswith(f"{flag} ") else f"{flag} {label}: {text}"
         ) from None
     # one log name per point: parallel runs never race for the same file name
-    plan = dataclasses.replace(plan, name=f"{plan.name}-p{index:03d}", force_gains=force_gains)
+    tag = f"p{index:03d}" if tag is None else tag
+    plan = dataclasses.replace(plan, name=f"{plan.name}-{tag}", force_gains=force_gains)
     point_seed = values.get("seed", experiment.seed if seed is None else seed)
     failed = tuple(c.name for c in plan.failed_checks())
-    return Point(index, values, plan, int(point_seed), duration, failed)
+    return Point(index, values, plan, int(point_seed), duration, failed, sample)
 
 
 def plan_sweep(
@@ -287,7 +296,10 @@ def plan_sweep(
     raw_gains = dict(choice.gains) if choice.name == cls.name else {}
     for key, axis in axes.items():  # each value on its own: the message names the key
         for v in axis if key not in SPECIAL else ():  # (the special axes: checked above)
-            merge_gains(cls, raw_gains, {key: v}, flag="--grid")
+            if is_config_key(key):
+                apply_settings(experiment, experiment_path, rig, {key: v}, flag="--grid")
+            else:
+                merge_gains(cls, raw_gains, {key: v}, flag="--grid")
     _check_lengths(base, axes, duration, rate_flag=rate_flag, duration_s=duration_s)
 
     points = [
@@ -319,7 +331,9 @@ def plan_sweep(
     )
 
 
-def _refuse_failing(points: Sequence[Point], force_gains: bool) -> None:
+def _refuse_failing(
+    points: Sequence[Point], force_gains: bool, flag: str = "--grid", command: str = "sweep"
+) -> None:
     """ConfigError naming the first point whose gains fail a necessary condition, unless
     --force-gains."""
     failing = [p for p in points if p.failed_checks]
@@ -328,8 +342,8 @@ def _refuse_failing(points: Sequence[Point], force_gains: bool) -> None:
         check = next(c for c in first.plan.failed_checks())
         more = f" (and {len(failing) - 1} more points)" if len(failing) > 1 else ""
         raise ConfigError(
-            f"--grid {first.label()}: {check.name} fails: {check.detail}{more}; "
-            "see `ehs-bench check`, or sweep with --force-gains"
+            f"{flag} {first.label()}: {check.name} fails: {check.detail}{more}; "
+            f"see `ehs-bench check`, or {command} with --force-gains"
         )
 
 
@@ -379,9 +393,10 @@ def default_jobs(sweep: Sweep, jobs: int | None, rig: Rig) -> int:
 
 
 # -- the command line of a point ----------------------------------------------------------
-def run_command(sweep: Sweep, point: Point) -> str:
-    """The `ehs-bench run` command that reruns one point on its own."""
-    argv = ["ehs-bench", "run", *sweep.base_args]
+def run_command(base_args: Sequence[str], point: Point) -> str:
+    """The `ehs-bench run` command that reruns one point on its own: the study's shared
+    `run` flags (`run_flags`), then the point's values."""
+    argv = ["ehs-bench", "run", *base_args]
     for k, v in point.values.items():
         if k == "rate_hz":
             argv += ["--rate", value_text(float(v))]

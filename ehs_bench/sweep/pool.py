@@ -10,16 +10,17 @@ import multiprocessing as mp
 import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing.sharedctypes import SynchronizedString
+from pathlib import Path
 from typing import Any, Protocol, cast
 
-from ehs_bench.bench import execute, finite, summary
+from ehs_bench.bench import execute, execute_unlogged, finite, summary
 from ehs_bench.plan import Plan
-from ehs_bench.sweep.grid import Point, Sweep
+from ehs_bench.sweep.grid import Point
 
 # A task: a module-level function (pickled by name into a spawned worker) and its arguments;
 # the worker calls fn(*args, on_runner=...) so that a stop reaches the run in progress.
@@ -193,23 +194,40 @@ class Outcome:
 
 
 def _run_point(
-    plan: Plan, seed: int, duration_s: float, on_runner: Callable[[Any], None]
+    plan: Plan, seed: int, duration_s: float, log: bool, on_runner: Callable[[Any], None]
 ) -> dict[str, Any]:
-    """One point's run, in a worker: its summary."""
+    """One point's run, in a worker: its summary (`log` False: no log, `--log summary`)."""
+    if not log:
+        result = execute_unlogged(plan, seed=seed, duration_s=duration_s, on_runner=on_runner)
+        return summary(plan, result, None)
     result, path = execute(plan, seed=seed, duration_s=duration_s, on_runner=on_runner)
     return summary(plan, result, path)
 
 
+class Study(Protocol):
+    """What `SweepRunner` runs: a sweep (`grid.Sweep`) or a Monte Carlo study."""
+
+    @property
+    def points(self) -> Sequence[Point]: ...
+
+    @property
+    def out_dir(self) -> Path: ...
+
+
 @dataclass
 class SweepRunner:
-    """Runs a sweep's points on `jobs` worker processes, or on `engine` (e.g. a `DaskPool`)
+    """Runs a study's points on `jobs` worker processes, or on `engine` (e.g. a `DaskPool`)
     when given; `request_stop` (e.g. from a signal handler) launches no further point and ends
-    the running ones as `aborted`."""
+    the running ones as `aborted`. `log` False: the runs write no log (`--log summary`).
+    `done` (index -> outcome): points already complete (a resumed study), not run again;
+    `on_done` hears every other point as it finishes, with how many of all are done."""
 
-    sweep: Sweep
+    sweep: Study
     jobs: int
     on_done: Callable[[Outcome, int, int], None] | None = None  # outcome, done, total
     engine: Engine | None = None
+    log: bool = True
+    done: Mapping[int, Outcome] = field(default_factory=dict)
     _pool: Engine = field(init=False)
     _outcomes: dict[int, Outcome] = field(default_factory=dict)
 
@@ -228,8 +246,7 @@ class SweepRunner:
         """Safe in a signal handler: it only sets a string the pool loop polls."""
         self._pool.request_stop(reason)
 
-    def _done(self, i: int, s: dict[str, Any] | None, error: str) -> None:
-        point = self.sweep.points[i]
+    def _done(self, point: Point, s: dict[str, Any] | None, error: str) -> None:
         if error:
             outcome = Outcome(point, "error", error=error)
         elif s is None or s["n_cycles"] == 0:  # stopped before its first cycle
@@ -241,12 +258,15 @@ class SweepRunner:
             self.on_done(outcome, len(self._outcomes), len(self.sweep.points))
 
     def run(self) -> list[Outcome]:
-        """Every point's outcome, in grid order; the pool's processes have all exited."""
+        """Every point's outcome, in the study's order; the pool's processes have all exited."""
         self.sweep.out_dir.mkdir(parents=True, exist_ok=True)
-        tasks: list[Task] = [
-            (_run_point, (p.plan, p.seed, p.duration_s)) for p in self.sweep.points
-        ]
-        for i in self._pool.run(tasks, self._done):
-            p = self.sweep.points[i]
-            self._outcomes.setdefault(p.index, Outcome(p, "not run"))
+        self._outcomes.update(self.done)
+        todo = [p for p in self.sweep.points if p.index not in self.done]
+        tasks: list[Task] = [(_run_point, (p.plan, p.seed, p.duration_s, self.log)) for p in todo]
+
+        def done(i: int, s: dict[str, Any] | None, error: str) -> None:
+            self._done(todo[i], s, error)
+
+        for i in self._pool.run(tasks, done) if tasks else ():
+            self._outcomes.setdefault(todo[i].index, Outcome(todo[i], "not run"))
         return [self._outcomes[p.index] for p in self.sweep.points]

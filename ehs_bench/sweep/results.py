@@ -100,7 +100,7 @@ def report(
         else {
             "index": top.point.index,
             "values": finite(top.point.values),
-            "command": run_command(sweep, top.point),
+            "command": run_command(sweep.base_args, top.point),
         },
     }
     if stop_reason:
