@@ -25,6 +25,7 @@ from ehs_bench.core.values import read_assignments
 from ehs_bench.progress import StudyProgress
 from ehs_bench.settings import apply_settings, split_settings
 from ehs_bench.sweep import cluster, grid, mcreport, montecarlo, store
+from ehs_bench.sweep.mcfigures import write_figures
 from ehs_bench.sweep.pool import Outcome, SweepRunner
 
 
@@ -149,7 +150,7 @@ def main(args: argparse.Namespace) -> int:
         study.out_dir, outcomes, list(study.vary), mcreport.extra_columns(study, outcomes)
     )
     mcreport.write_report(study, report)
-    figures = [] if args.no_figures else _figures(study, outcomes)
+    figures = [] if args.no_figures else write_figures(study, outcomes)
     if args.json:
         print(json.dumps(report, allow_nan=False))
     else:
@@ -164,12 +165,6 @@ def main(args: argparse.Namespace) -> int:
             f"{len(errors)} of {n} points failed: {mcreport.point_text(first)}: {first.error}",
         )
     return EXIT_TRIPPED
-
-
-def _figures(study: montecarlo.MonteCarlo, outcomes: list[Outcome]) -> list[Path]:
-    from ehs_bench.sweep.mcfigures import write_figures
-
-    return write_figures(study, outcomes)
 
 
 def _print(study: montecarlo.MonteCarlo, report: dict, figures: list[Path]) -> None:

@@ -13,6 +13,7 @@ the same plan, so a study reruns exactly. Every controller runs every sample
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -327,9 +328,7 @@ def plan_montecarlo(
 
 
 def _reindex(p: Point, index: int) -> Point:
-    from dataclasses import replace
-
-    return replace(p, index=index)
+    return dataclasses.replace(p, index=index)
 
 
 def _base_name(p: Point) -> str:
