@@ -63,7 +63,7 @@ def _plan(args: argparse.Namespace) -> tuple[montecarlo.MonteCarlo, cluster.Dask
         workers=args.workers,
         scheduler=args.scheduler,
         shared_bus=grid.shared_bus(rig),
-        on_start=lambda line: print(f"montecarlo: {line}", file=sys.stderr),
+        on_start=None if args.json else lambda line: print(f"montecarlo: {line}", file=sys.stderr),
         default_workers=os.cpu_count() or 1,
     )
     out, where = _out_dir(args, exp.name or args.experiment.stem, exp.log.dir)

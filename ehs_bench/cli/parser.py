@@ -125,6 +125,16 @@ def _check(p: argparse.ArgumentParser) -> None:
     _json(p)
 
 
+def _jobs(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="run on a plain pool of N processes instead of Dask (default: a Dask "
+        "LocalCluster of one worker per CPU)",
+    )
+
+
 def _dask(p: argparse.ArgumentParser) -> None:
     """--workers and --scheduler: the runs on dask.distributed instead of the process pool."""
     p.add_argument(
@@ -138,6 +148,16 @@ def _dask(p: argparse.ArgumentParser) -> None:
         metavar="tcp://HOST:PORT",
         help="run on the running Dask cluster of this scheduler (default: "
         "$DASK_SCHEDULER_ADDRESS, when neither --jobs nor --workers is given)",
+    )
+
+
+def _study_log(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--log",
+        choices=["all", "summary"],
+        default=default,
+        help="all: one MCAP log per point; summary: the points' summaries only, no logs "
+        f"(a big study; a point's `run` command makes its log) (default {default})",
     )
 
 
@@ -155,13 +175,15 @@ def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", help="controller name (its default gains)")
     _tuning(p)
     _length(p)
-    p.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: one per CPU)")
+    _jobs(p)
     _dask(p)
+    _study_log(p, "all")
     p.add_argument(
         "--out",
         type=Path,
         metavar="DIR",
-        help="the sweep's folder: logs and sweep.json (default: logs/sweep/<name>-<time>/)",
+        help="the sweep's folder: logs, points.csv, results.jsonl, sweep.json (default: "
+        "logs/sweep/<name>-<time>/); rerun into it to resume",
     )
     _json(p)
     p.add_argument(
@@ -172,16 +194,6 @@ def _sweep(p: argparse.ArgumentParser) -> None:
         "true position; metrics.KEY: the measured one)",
     )
     _force_gains(p, "run the points whose necessary gain conditions fail (marked in the table)")
-
-
-def _study_log(p: argparse.ArgumentParser, default: str) -> None:
-    p.add_argument(
-        "--log",
-        choices=["all", "summary"],
-        default=default,
-        help="all: one MCAP log per point; summary: the points' summaries only, no logs "
-        f"(a big study; a point's `run` command makes its log) (default {default})",
-    )
 
 
 def _montecarlo(p: argparse.ArgumentParser) -> None:
@@ -220,12 +232,7 @@ def _montecarlo(p: argparse.ArgumentParser) -> None:
     )
     _tuning(p)
     _length(p)
-    p.add_argument(
-        "--jobs",
-        type=int,
-        metavar="N",
-        help="run on a plain process pool of N processes instead of Dask",
-    )
+    _jobs(p)
     _dask(p)
     _study_log(p, "summary")
     p.add_argument(
@@ -259,8 +266,8 @@ def _reproduce(p: argparse.ArgumentParser) -> None:
         "--jobs",
         type=int,
         metavar="N",
-        help="worker processes for the runs (default: one per CPU; 1: one at a time, in "
-        "this process)",
+        help="run on a plain pool of N processes instead of Dask (1: one at a time, in this "
+        "process) (default: a Dask LocalCluster of one worker per CPU)",
     )
     _dask(p)
     _json(p)

@@ -5,16 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
+import os
 import sys
 import textwrap
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ehs_bench import sweep as sw
-from ehs_bench.cli.common import EXIT_INTERNAL, EXIT_OK, EXIT_TRIPPED, check_out_dir, fail
+from ehs_bench.cli.common import (
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_TRIPPED,
+    check_out_dir,
+    fail,
+    stopped_by_signals,
+)
 from ehs_bench.config import cycle_count, load_experiment, load_rig
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.references import rate_problem
@@ -83,13 +89,6 @@ class _Block:
     runs: range
 
 
-def _on_signal(study: Study) -> Callable[[int, Any], None]:
-    def on_signal(signum: int, _frame: Any) -> None:
-        study.request_stop(f"operator stop ({signal.Signals(signum).name})")
-
-    return on_signal
-
-
 def main(args: argparse.Namespace) -> int:
     try:
         rates = [float(r) for r in args.rate.split(",")]
@@ -109,7 +108,8 @@ def main(args: argparse.Namespace) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         shared_bus=shared,
-        on_start=lambda line: print(f"reproduce: {line}", file=sys.stderr),
+        on_start=None if args.json else lambda line: print(f"reproduce: {line}", file=sys.stderr),
+        default_workers=os.cpu_count() or 1,
     )
     # a Dask worker (perhaps elsewhere) writes the logs where this path points
     base_out = args.out.absolute() if engine is not None else args.out
@@ -172,12 +172,8 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     study = Study(runs, jobs, on_done=keep, engine=engine)
-    old = {sig: signal.signal(sig, _on_signal(study)) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stopped_by_signals(study.request_stop):
         study.run()
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
     for b in blocks[reported:]:  # interrupted: what ran of the rest, without figures
         rows = [r for r in (rows_so_far[j] for j in b.runs) if r is not None]
         if rows:

@@ -4,17 +4,27 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from ehs_bench import sweep as sw
-from ehs_bench.cli.common import EXIT_INTERNAL, EXIT_OK, EXIT_TRIPPED, check_out_dir, fail, warn
+from ehs_bench.cli.common import (
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_TRIPPED,
+    check_out_dir,
+    fail,
+    stopped_by_signals,
+    warn,
+)
 from ehs_bench.cli.planning import load_inputs
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
+from ehs_bench.progress import StudyProgress
 from ehs_bench.settings import apply_settings, split_settings
+from ehs_bench.sweep import store
 
 
 def _on_start(line: str) -> None:
@@ -36,7 +46,8 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | 
         workers=args.workers,
         scheduler=args.scheduler,
         shared_bus=sw.shared_bus(rig),
-        on_start=_on_start,
+        on_start=None if args.json else _on_start,
+        default_workers=os.cpu_count() or 1,
     )
     if args.out is not None:
         out, where = args.out, "--out"
@@ -74,32 +85,38 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | 
 
 
 def _run(
-    sweep: sw.Sweep, jobs: int, quiet: bool, engine: sw.DaskPool | None
-) -> tuple[sw.SweepRunner, list[sw.Outcome]]:
-    """The points on `jobs` worker processes (or on Dask); SIGINT/SIGTERM stop it (what ran
-    is kept)."""
+    sweep: sw.Sweep, jobs: int, quiet: bool, engine: sw.DaskPool | None, log: bool
+) -> tuple[sw.SweepRunner, list[sw.Outcome], int]:
+    """The points on `jobs` worker processes (or on Dask), but those an earlier run into the
+    same folder completed; SIGINT/SIGTERM stop it (what ran is kept, in results.jsonl). The
+    runner, every point's outcome, and how many were resumed."""
+    results = store.Store(sweep.out_dir)
+    done = results.finished(sweep.points, log)
+    if done and not quiet:
+        print(
+            f"sweep: resuming: {len(done)} of {len(sweep.points)} points complete", file=sys.stderr
+        )
+    progress = StudyProgress("sweep", len(sweep.points), resumed=len(done))
 
-    def on_done(o: sw.Outcome, done: int, total: int) -> None:
+    def on_done(o: sw.Outcome, n_done: int, total: int) -> None:
+        if o.status in store.FINAL:
+            results.append(o)
         if quiet:
             return
         s = o.summary or {}
         rms = (s.get("metrics_true") or s.get("metrics") or {}).get("rms_error_m")
         what = o.status + (f", rms |e| {rms * 1e3:.4f} mm" if rms is not None else "")
         what += f": {o.error}" if o.error else ""
-        print(f"  [{done}/{total}] #{o.point.index} {o.point.label()}: {what}", file=sys.stderr)
+        progress.point(o.status, f"  [{n_done}/{total}] #{o.point.index} {o.point.label()}: {what}")
 
-    runner = sw.SweepRunner(sweep, jobs, on_done=on_done, engine=engine)
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        runner.request_stop(f"operator stop ({signal.Signals(signum).name})")
-
-    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    runner = sw.SweepRunner(sweep, jobs, on_done=on_done, engine=engine, log=log, done=done)
     try:
-        outcomes = runner.run()
+        with stopped_by_signals(runner.request_stop):
+            outcomes = runner.run()
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-    return runner, outcomes
+        results.close()
+        progress.close()
+    return runner, outcomes, len(done)
 
 
 def _print(
@@ -147,7 +164,7 @@ def main(args: argparse.Namespace) -> int:
             f"{where}; logs in {out}",
             file=sys.stderr,
         )
-    runner, outcomes = _run(sweep, jobs, args.json, engine)
+    runner, outcomes, resumed = _run(sweep, jobs, args.json, engine, args.log == "all")
     if engine is not None:  # the cluster's size, known once it answers
         jobs = engine.n_workers
     report = sw.report(
@@ -158,7 +175,9 @@ def main(args: argparse.Namespace) -> int:
         wall_s=runner.wall_s,
         stop_reason=runner.stop_reason,
     )
+    report["log"], report["points_resumed"] = args.log, resumed
     sw.write_report(sweep, report)
+    store.write_table(sweep.out_dir, sw.sort_outcomes(outcomes, args.sort), list(sweep.grid))
     if args.json:
         print(json.dumps(report, allow_nan=False))
     else:
