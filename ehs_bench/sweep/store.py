@@ -97,6 +97,8 @@ class Store:
         if self._file is None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._file = self.path.open("a", encoding="utf-8")
+            if self._file.tell() and not self.path.read_bytes().endswith(b"\n"):
+                self._file.write("\n")  # a line torn by a kill stays alone (and is skipped)
         row = outcome.as_dict() | {"fingerprint": fingerprint(outcome.point)}
         if outcome.point.sample is not None:
             row["sample"] = outcome.point.sample
