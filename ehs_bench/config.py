@@ -246,6 +246,12 @@ def rig_from_data(data: dict[str, Any], path: Path, where: str | None = None) ->
     messages start with `where` (default: the file)."""
     where = str(path) if where is None else where
     cfg: RigConfig = validate(RigConfig, data, where)
+    return checked_rig(cfg, path, where)
+
+
+def checked_rig(cfg: RigConfig, path: Path, where: str) -> Rig:
+    """A validated rig file's checks across its blocks (the simulated plant against the
+    sensors and the soft stroke, the integrator's step), messages starting with `where`."""
     sim = cfg.simulation
     if sim is not None:
         sensor_fields = set(type(cfg.devices.sensors).model_fields)

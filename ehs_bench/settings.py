@@ -10,14 +10,14 @@ datasheet without the controller knowing. `plant_scale.*` says the same as a fac
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ehs_bench.config import ExperimentConfig, Rig, rig_from_data
+from ehs_bench.config import ExperimentConfig, Rig, checked_rig
 from ehs_bench.core.loading import ConfigError, validate
 from ehs_bench.core.values import value_text
+from sim_target.config import SimulationConfig
 
 RIG_ROOTS = ("plant", "plant_scale", "load", "noise")  # under the rig's `simulation`
 EXPERIMENT_ROOTS = ("reference",)
@@ -87,17 +87,20 @@ def apply_settings(
                     "plant is not set from the command line"
                 )
             if rig_data is None:
-                rig_data = rig.config.model_dump()
-                if rig_data["model"] is None:  # the controllers keep the file's nominal
-                    rig_data["model"] = copy.deepcopy(rig_data["simulation"]["plant"])
-            _put(rig_data["simulation"], parts, value, flag, key)
+                rig_data = rig.simulation.model_dump()
+            _put(rig_data, parts, value, flag, key)
         else:
             if exp_data is None:
                 exp_data = experiment.model_dump()
             _put(exp_data, parts, value, flag, key)
     where = f"{flag} " + ", ".join(f"{k}={value_text(v)}" for k, v in config.items())
-    if rig_data is not None:
-        rig = rig_from_data(rig_data, rig.path, where)
+    if rig_data is not None and rig.simulation is not None:
+        # only the simulation block changed: validated alone (the devices, whose descriptions
+        # are the costly part, stay as loaded), then the checks across the blocks
+        sim = validate(SimulationConfig, rig_data, where, prefix="simulation")
+        model = rig.config.model or rig.simulation.plant  # the controllers keep the nominal
+        cfg = rig.config.model_copy(update={"simulation": sim, "model": model})
+        rig = checked_rig(cfg, rig.path, where)
     if exp_data is not None:
         experiment = validate(ExperimentConfig, exp_data, where)
     return experiment, rig

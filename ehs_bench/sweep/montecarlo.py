@@ -19,6 +19,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from statistics import NormalDist
 from typing import Any, Literal
 
 import numpy as np
@@ -60,10 +61,8 @@ class Dist:
         a = self.args
         if self.kind == "uniform":
             return float(a[0] + (a[1] - a[0]) * u)
-        if self.kind == "normal":
-            from scipy.stats import norm
-
-            return float(a[0] + a[1] * norm.ppf(u))
+        if self.kind == "normal":  # Wichura's AS241 (stdlib): about 1e-16 relative
+            return float(NormalDist(a[0], a[1]).inv_cdf(u))
         if self.kind == "randint":
             span = a[1] - a[0] + 1
             return int(a[0] + min(int(u * span), span - 1))
