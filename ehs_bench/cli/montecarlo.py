@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -14,16 +13,13 @@ from ehs_bench.cli.common import (
     EXIT_INTERNAL,
     EXIT_OK,
     EXIT_TRIPPED,
-    check_out_dir,
     fail,
     stopped_by_signals,
     warn,
 )
-from ehs_bench.cli.planning import load_inputs
+from ehs_bench.cli.planning import study_inputs
 from ehs_bench.core.errors import ConfigError
-from ehs_bench.core.values import read_assignments
 from ehs_bench.progress import StudyProgress
-from ehs_bench.settings import apply_settings, split_settings
 from ehs_bench.sweep import cluster, grid, mcreport, montecarlo, store
 from ehs_bench.sweep.mcfigures import write_figures
 from ehs_bench.sweep.pool import Outcome, SweepRunner
@@ -38,38 +34,12 @@ def _controllers(text: str | None) -> list[str | None]:
     return list(names)
 
 
-def _out_dir(args: argparse.Namespace, name: str, log_dir: str) -> tuple[Path, str]:
-    if args.out is not None:
-        return args.out, "--out"
-    base = Path(log_dir) / "montecarlo" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out, i = base, 1
-    while out.exists():
-        out = base.with_name(f"{base.name}-{i}")
-        i += 1
-    return out, f"{args.experiment}: log.dir"
-
-
 def _plan(args: argparse.Namespace) -> tuple[montecarlo.MonteCarlo, cluster.DaskPool | None, int]:
     """The study planned and validated whole; its engine (None: the process pool) and the
     pool's processes."""
     vary = montecarlo.parse_vary(args.vary)
-    sets, config = split_settings(read_assignments(args.set))
-    for key in vary.keys() & config.keys():
-        raise ConfigError(f"--vary {key}: also given with --set; a key is fixed or varied")
-    exp, rig = load_inputs(args)
-    exp, rig = apply_settings(exp, args.experiment, rig, config)
-    engine = cluster.dask_engine(
-        jobs=args.jobs,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        shared_bus=grid.shared_bus(rig),
-        on_start=None if args.json else lambda line: print(f"montecarlo: {line}", file=sys.stderr),
-        default_workers=os.cpu_count() or 1,
-    )
-    out, where = _out_dir(args, exp.name or args.experiment.stem, exp.log.dir)
-    if engine is not None:  # a worker elsewhere writes where this path points
-        out = out.absolute()
-    check_out_dir(out, where)
+    inputs = study_inputs(args, vary, "--vary")
+    exp, rig, engine = inputs.experiment, inputs.rig, inputs.engine
     base = grid.run_flags(
         args.experiment,
         rig_path=args.rig,
@@ -87,11 +57,11 @@ def _plan(args: argparse.Namespace) -> tuple[montecarlo.MonteCarlo, cluster.Dask
         controllers=_controllers(args.controller),
         sampler=args.sampler,
         study_seed=args.study_seed,
-        sets=sets,
+        sets=inputs.gains,
         rate_flag=args.rate is not None,
         duration_s=args.duration,
         seed=args.seed,
-        out_dir=out,
+        out_dir=inputs.out,
         force_gains=args.force_gains,
         base_args=base,
     )

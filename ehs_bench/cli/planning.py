@@ -5,6 +5,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from ehs_bench.cli.common import check_out_dir
 from ehs_bench.config import ExperimentConfig, Rig, load_experiment, load_rig
@@ -12,6 +18,7 @@ from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
 from ehs_bench.plan import Plan, check_length, plan_run
 from ehs_bench.settings import apply_settings, split_settings
+from ehs_bench.sweep import DaskPool, dask_engine, default_out_dir, shared_bus
 
 
 def load_inputs(args: argparse.Namespace) -> tuple[ExperimentConfig, Rig]:
@@ -81,3 +88,49 @@ def plan_with_length(args: argparse.Namespace) -> tuple[Plan, float, int]:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
     check_out_dir(plan.out_dir, "--out" if args.out else f"{args.experiment}: log.dir")
     return plan, duration, seed
+
+
+@dataclass(frozen=True)
+class StudyInputs:
+    """What `sweep` and `montecarlo` start from: the files with --rate and --set's dotted keys
+    applied, the gains every point shares, the engine (None: the plain process pool), and the
+    study's folder (checked writable)."""
+
+    experiment: ExperimentConfig
+    rig: Rig
+    gains: dict[str, Any]
+    engine: DaskPool | None
+    out: Path
+
+
+def study_inputs(args: argparse.Namespace, varied: Iterable[str], flag: str) -> StudyInputs:
+    """The shared start of a study (`sweep`, `montecarlo`: `args.command`); a key both `--set`
+    and `varied` (by `flag`) is refused."""
+    gains, config = split_settings(read_assignments(args.set))
+    for key in sorted(set(varied) & (gains.keys() | config.keys())):
+        word = "swept" if flag == "--grid" else "varied"
+        raise ConfigError(f"{flag} {key}: also given with --set; a key is fixed or {word}")
+    exp, rig = load_inputs(args)
+    exp, rig = apply_settings(exp, args.experiment, rig, config)
+    command = args.command
+
+    def on_start(line: str) -> None:
+        print(f"{command}: {line}", file=sys.stderr)
+
+    engine = dask_engine(
+        jobs=args.jobs,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        shared_bus=shared_bus(rig),
+        on_start=None if args.json else on_start,
+        default_workers=os.cpu_count() or 1,
+    )
+    if args.out is not None:
+        out, where = args.out, "--out"
+    else:
+        out = default_out_dir(exp, args.experiment, command)
+        where = f"{args.experiment}: log.dir"
+    if engine is not None:  # a worker elsewhere writes the logs where this path points
+        out = out.absolute()
+    check_out_dir(out, where)
+    return StudyInputs(exp, rig, gains, engine, out)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -14,48 +13,22 @@ from ehs_bench.cli.common import (
     EXIT_INTERNAL,
     EXIT_OK,
     EXIT_TRIPPED,
-    check_out_dir,
     fail,
     stopped_by_signals,
     warn,
 )
-from ehs_bench.cli.planning import load_inputs
-from ehs_bench.core.errors import ConfigError
-from ehs_bench.core.values import read_assignments
+from ehs_bench.cli.planning import study_inputs
 from ehs_bench.progress import StudyProgress
-from ehs_bench.settings import apply_settings, split_settings
 from ehs_bench.sweep import store
-
-
-def _on_start(line: str) -> None:
-    print(f"sweep: {line}", file=sys.stderr)
 
 
 def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | None]:
     """Every point planned and validated before any runs; the sweep's folder, its pool's
     workers and the Dask engine (None: the process pool)."""
-    sets, config = split_settings(read_assignments(args.set))
     grid = sw.parse_grid(args.grid)
     sw.resolve_metric(args.sort)
-    exp, rig = load_inputs(args)
-    for key in grid.keys() & config.keys():
-        raise ConfigError(f"--grid {key}: also given with --set; a key is fixed or swept")
-    exp, rig = apply_settings(exp, args.experiment, rig, config)
-    engine = sw.dask_engine(
-        jobs=args.jobs,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        shared_bus=sw.shared_bus(rig),
-        on_start=None if args.json else _on_start,
-        default_workers=os.cpu_count() or 1,
-    )
-    if args.out is not None:
-        out, where = args.out, "--out"
-    else:
-        out, where = sw.default_out_dir(exp, args.experiment), f"{args.experiment}: log.dir"
-    if engine is not None:  # a worker elsewhere writes the logs where this path points
-        out = out.absolute()
-    check_out_dir(out, where)
+    inputs = study_inputs(args, grid, "--grid")
+    exp, rig, out, engine = inputs.experiment, inputs.rig, inputs.out, inputs.engine
     base = sw.run_flags(
         args.experiment,
         rig_path=args.rig,
@@ -71,7 +44,7 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | 
         rig,
         grid,
         controller=args.controller,
-        sets=sets,
+        sets=inputs.gains,
         rate_flag=args.rate is not None,
         duration_s=args.duration,
         seed=args.seed,

@@ -347,10 +347,12 @@ def _refuse_failing(
         )
 
 
-def default_out_dir(experiment: ExperimentConfig, experiment_path: Path) -> Path:
-    """`<log.dir>/sweep/<name>-<time>/`, a folder no earlier sweep has used."""
+def default_out_dir(
+    experiment: ExperimentConfig, experiment_path: Path, kind: str = "sweep"
+) -> Path:
+    """`<log.dir>/<kind>/<name>-<time>/`, a folder no earlier study of the kind has used."""
     name = experiment.name or experiment_path.stem
-    base = Path(experiment.log.dir) / "sweep" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    base = Path(experiment.log.dir) / kind / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out, i = base, 1
     while out.exists():
         out = base.with_name(f"{base.name}-{i}")
