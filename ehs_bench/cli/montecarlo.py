@@ -38,16 +38,8 @@ def _plan(args: argparse.Namespace) -> tuple[montecarlo.MonteCarlo, cluster.Dask
     """The study planned and validated whole; its engine (None: the process pool) and the
     pool's processes."""
     vary = montecarlo.parse_vary(args.vary)
-    inputs = study_inputs(args, vary, "--vary")
+    inputs = study_inputs(args, vary, "--vary", None)
     exp, rig, engine = inputs.experiment, inputs.rig, inputs.engine
-    base = grid.run_flags(
-        args.experiment,
-        rig_path=args.rig,
-        sets=args.set,
-        rate_hz=args.rate,
-        duration_s=args.duration,
-        seed=args.seed,
-    )
     study = montecarlo.plan_montecarlo(
         exp,
         args.experiment,
@@ -63,7 +55,7 @@ def _plan(args: argparse.Namespace) -> tuple[montecarlo.MonteCarlo, cluster.Dask
         seed=args.seed,
         out_dir=inputs.out,
         force_gains=args.force_gains,
-        base_args=base,
+        base_args=inputs.base_args,
     )
     jobs = grid.pool_jobs(args.jobs, len(study.points), grid.shared_bus(rig))
     return study, engine, jobs

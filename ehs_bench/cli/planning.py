@@ -18,7 +18,7 @@ from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.values import read_assignments
 from ehs_bench.plan import Plan, check_length, plan_run
 from ehs_bench.settings import apply_settings, split_settings
-from ehs_bench.sweep import DaskPool, dask_engine, default_out_dir, shared_bus
+from ehs_bench.sweep import DaskPool, dask_engine, default_out_dir, run_flags, shared_bus
 
 
 def load_inputs(args: argparse.Namespace) -> tuple[ExperimentConfig, Rig]:
@@ -93,19 +93,22 @@ def plan_with_length(args: argparse.Namespace) -> tuple[Plan, float, int]:
 @dataclass(frozen=True)
 class StudyInputs:
     """What `sweep` and `montecarlo` start from: the files with --rate and --set's dotted keys
-    applied, the gains every point shares, the engine (None: the plain process pool), and the
-    study's folder (checked writable)."""
+    applied, the gains every point shares, the engine (None: the plain process pool), the
+    study's folder (checked writable), and the `run` flags every point shares (`run_flags`)."""
 
     experiment: ExperimentConfig
     rig: Rig
     gains: dict[str, Any]
     engine: DaskPool | None
     out: Path
+    base_args: tuple[str, ...]
 
 
-def study_inputs(args: argparse.Namespace, varied: Iterable[str], flag: str) -> StudyInputs:
+def study_inputs(
+    args: argparse.Namespace, varied: Iterable[str], flag: str, controller: str | None
+) -> StudyInputs:
     """The shared start of a study (`sweep`, `montecarlo`: `args.command`); a key both `--set`
-    and `varied` (by `flag`) is refused."""
+    and `varied` (by `flag`) is refused. `controller`: the one every point runs, if one."""
     gains, config = split_settings(read_assignments(args.set))
     for key in sorted(set(varied) & (gains.keys() | config.keys())):
         word = "swept" if flag == "--grid" else "varied"
@@ -133,4 +136,13 @@ def study_inputs(args: argparse.Namespace, varied: Iterable[str], flag: str) -> 
     if engine is not None:  # a worker elsewhere writes the logs where this path points
         out = out.absolute()
     check_out_dir(out, where)
-    return StudyInputs(exp, rig, gains, engine, out)
+    base = run_flags(
+        args.experiment,
+        rig_path=args.rig,
+        controller=controller,
+        sets=args.set,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        seed=args.seed,
+    )
+    return StudyInputs(exp, rig, gains, engine, out, base)

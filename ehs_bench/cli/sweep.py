@@ -27,17 +27,8 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | 
     workers and the Dask engine (None: the process pool)."""
     grid = sw.parse_grid(args.grid)
     sw.resolve_metric(args.sort)
-    inputs = study_inputs(args, grid, "--grid")
+    inputs = study_inputs(args, grid, "--grid", args.controller)
     exp, rig, out, engine = inputs.experiment, inputs.rig, inputs.out, inputs.engine
-    base = sw.run_flags(
-        args.experiment,
-        rig_path=args.rig,
-        controller=args.controller,
-        sets=args.set,
-        rate_hz=args.rate,
-        duration_s=args.duration,
-        seed=args.seed,
-    )
     sweep = sw.plan_sweep(
         exp,
         args.experiment,
@@ -50,7 +41,7 @@ def _plan(args: argparse.Namespace) -> tuple[sw.Sweep, Path, int, sw.DaskPool | 
         seed=args.seed,
         out_dir=out,
         force_gains=args.force_gains,
-        base_args=base,
+        base_args=inputs.base_args,
     )
     if engine is not None:
         return sweep, out, 0, engine
