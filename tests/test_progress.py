@@ -66,3 +66,57 @@ def test_bar_starts_only_once_the_run_proves_long(monkeypatch):
     assert quick.decided is False
     quick(4_250, 5_000)
     assert started == [2_500, 2_500, -1]
+
+
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.text, self.tty = "", tty
+
+    def write(self, s: str) -> int:
+        self.text += s
+        return len(s)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+def test_a_study_shows_done_failed_rate_and_eta(monkeypatch):
+    now = [50.0]
+    monkeypatch.setattr(pg.time, "perf_counter", lambda: now[0])
+    out = _Stream(tty=False)
+    p = pg.StudyProgress("montecarlo", 100, resumed=20, stream=out, every_s=5.0)
+    for status in ("completed", "error", "tripped", "completed"):
+        now[0] += 1.0
+        p.point(status)
+    # 4 points run in 4 s: 1/s, 76 left: 1:16; the resumed 20 count as done, not as rate
+    assert out.text == ""  # not yet 5 s: nothing printed off a terminal
+    now[0] += 1.0
+    p.point("completed")
+    assert out.text == (
+        "montecarlo: 25/100 points (1 failed, 1 tripped), 1.00 points/s, ETA 1:15, 0:05 elapsed\n"
+    )
+    p.point("error", "  #7: error: boom")  # a point's own line: printed with the progress
+    assert out.text.endswith(
+        "  #7: error: boom\nmontecarlo: 26/100 points (2 failed, 1 tripped)"
+        ", 1.20 points/s, ETA 1:02, 0:05 elapsed\n"
+    )
+
+
+def test_on_a_terminal_the_line_is_redrawn_in_place(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr(pg.time, "perf_counter", lambda: now[0])
+    out = _Stream(tty=True)
+    p = pg.StudyProgress("sweep", 2, stream=out)
+    now[0] = 1.0
+    p.point("completed")
+    p.point("completed", "  [2/2] #1 kp=2: completed")
+    p.close()
+    assert out.text == (
+        "\rsweep: 1/2 points, 1.00 points/s, ETA 0:01, 0:01 elapsed\x1b[K"
+        "\r\x1b[K  [2/2] #1 kp=2: completed\n"
+        "\rsweep: 2/2 points, 2.00 points/s, ETA 0:00, 0:01 elapsed\x1b[K\n"
+    )
+    assert pg.clock_text(3725) == "1:02:05"
