@@ -1,8 +1,10 @@
-"""Shared fixtures: the preset rigs, and rig YAML variants written to a temp folder."""
+"""Shared fixtures: the preset rigs, rig YAML variants written to a temp folder, a running
+Dask cluster."""
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +12,8 @@ import pytest
 import yaml
 
 from ehs_bench.core.loading import read_yaml
+
+from .daskutil import running_cluster
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -67,6 +71,14 @@ def write_experiment(tmp_path: Path):
         return path
 
     return write
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1: its address."""
+    pytest.importorskip("distributed")
+    with running_cluster(tmp_path_factory.mktemp("dask-logs")) as address:
+        yield address
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -5,17 +5,14 @@ equal those of a serial run (`--jobs 1`, one point after another) bit for bit.""
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import multiprocessing
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -27,41 +24,28 @@ from ehs_bench.reproduce import Study, case_runs
 from ehs_bench.sweep import DaskPool, dask_engine
 from ehs_bench.sweep.cluster import DAEMON_ADVICE
 
+from .daskutil import ROOT, busy_worker, main, measured
+
 distributed = pytest.importorskip("distributed")
 dask = pytest.importorskip("dask")
 
-ROOT = Path(__file__).resolve().parent.parent
 QUICKSTART = ROOT / "configs" / "experiments" / "quickstart.yaml"
 GRID = ("--grid", "kp=1000,2000,3000", "--grid", "seed=0,1")  # 6 points
 SHORT = ("--duration", "0.2")
-KEYS = ("status", "n_cycles", "metrics", "metrics_true", "counters", "trips")
 
 pytestmark = pytest.mark.xdist_group("dask")  # one cluster at a time on a small machine
 
 
-def _main(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(list(argv))
-    return code, out.getvalue(), err.getvalue()
-
-
 def _sweep(*argv: str, code: int = cli.EXIT_OK) -> tuple[dict, str]:
-    got, out, err = _main("sweep", str(QUICKSTART), *argv, "--json")
+    got, out, err = main("sweep", str(QUICKSTART), *argv, "--json")
     assert got == code, err
     return json.loads(out), err
 
 
 def _metrics(report: dict) -> dict[int, dict]:
-    """Per point index: what its run measured (JSON floats: equal text is equal bits)."""
+    """Per point index: what its run measured."""
     assert report["status"] == "completed", report
-    return {p["index"]: {k: p["summary"][k] for k in KEYS} for p in report["points"]}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return {p["index"]: measured(p["summary"]) for p in report["points"]}
 
 
 @pytest.fixture(scope="module")
@@ -69,48 +53,6 @@ def serial(tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
     report, _ = _sweep(*GRID, *SHORT, "--jobs", "1", "--out", str(tmp_path_factory.mktemp("s")))
     assert report["jobs"] == 1
     return _metrics(report)
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1: its address."""
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    logs = tmp_path_factory.mktemp("dask-logs")
-    env = os.environ | {"PYTHONPATH": str(ROOT), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    dask_cli = [sys.executable, "-m", "dask"]
-    local = ("--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0")  # never 0.0.0.0
-    argvs = [[*dask_cli, "scheduler", *local, "--port", str(port)]]
-    argvs += [[*dask_cli, "worker", address, *local, "--nthreads", "1"]] * 2
-    procs: list[subprocess.Popen] = []
-    try:
-        for i, argv in enumerate(argvs):
-            with open(logs / f"{i}.log", "w") as log:
-                procs.append(
-                    subprocess.Popen(argv, env=env, stdout=log, stderr=log, start_new_session=True)
-                )
-            if i == 0:  # the workers find the scheduler listening
-                deadline = time.monotonic() + 30
-                while time.monotonic() < deadline:
-                    with (
-                        contextlib.suppress(OSError),
-                        socket.create_connection(("127.0.0.1", port)),
-                    ):
-                        break
-                    time.sleep(0.1)
-        with distributed.Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=60)
-        yield address
-    finally:
-        for p in reversed(procs):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
 
 
 def test_local_cluster_equals_a_serial_run(serial: dict[int, dict], tmp_path: Path) -> None:
@@ -194,15 +136,6 @@ def test_a_stop_on_a_cluster_without_workers_returns_after_the_grace() -> None:
     assert time.monotonic() - t0 < 10
 
 
-def _busy_worker(client: distributed.Client) -> int | None:
-    """The pid of a worker process that is running a point, if any."""
-    pids = client.run(os.getpid)
-    for address, keys in client.processing().items():
-        if keys and address in pids:
-            return int(pids[address])
-    return None
-
-
 def test_a_killed_worker_has_its_point_rerun(cluster: str, tmp_path: Path) -> None:
     out = tmp_path / "out"
     grid = ("--grid", "kp=1000,1500,2000,2500", "--duration", "4.0")
@@ -221,7 +154,7 @@ def test_a_killed_worker_has_its_point_rerun(cluster: str, tmp_path: Path) -> No
             # both workers are in a run: each has created its point's log
             while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
                 time.sleep(0.05)
-            pid = _busy_worker(client)
+            pid = busy_worker(client)
             assert pid is not None and proc.poll() is None  # mid-study
             os.kill(pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=120)
