@@ -83,9 +83,13 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """xdist groups (`--dist loadgroup`): the wall-clock tests share one worker, so they never
-    run two at a time; every other test runs with its module, whose module-scoped fixtures
-    (a run's log, a reference solution) are then built once, not once per worker."""
+    run two at a time; a module that names its group (`pytestmark = xdist_group("dask")`: one
+    cluster at a time) shares that group's worker; every other test runs with its module, whose
+    module-scoped fixtures (a run's log, a reference solution) are then built once, not once
+    per worker."""
     for item in items:
         realtime = item.get_closest_marker("realtime") is not None
-        group = "realtime" if realtime else item.nodeid.split("::")[0]
+        named = item.get_closest_marker("xdist_group")
+        module = item.nodeid.split("::")[0]
+        group = "realtime" if realtime else named.args[0] if named else module
         item.add_marker(pytest.mark.xdist_group(group))
