@@ -1,8 +1,10 @@
-"""Shared fixtures: the preset rigs, and rig YAML variants written to a temp folder."""
+"""Shared fixtures: the preset rigs, rig YAML variants written to a temp folder, a running
+Dask cluster."""
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +12,8 @@ import pytest
 import yaml
 
 from ehs_bench.core.loading import read_yaml
+
+from .daskutil import running_cluster
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -69,11 +73,23 @@ def write_experiment(tmp_path: Path):
     return write
 
 
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1: its address."""
+    pytest.importorskip("distributed")
+    with running_cluster(tmp_path_factory.mktemp("dask-logs")) as address:
+        yield address
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """xdist groups (`--dist loadgroup`): the wall-clock tests share one worker, so they never
-    run two at a time; every other test runs with its module, whose module-scoped fixtures
-    (a run's log, a reference solution) are then built once, not once per worker."""
+    run two at a time; a module that names its group (`pytestmark = xdist_group("dask")`: one
+    cluster at a time) shares that group's worker; every other test runs with its module, whose
+    module-scoped fixtures (a run's log, a reference solution) are then built once, not once
+    per worker."""
     for item in items:
         realtime = item.get_closest_marker("realtime") is not None
-        group = "realtime" if realtime else item.nodeid.split("::")[0]
+        named = item.get_closest_marker("xdist_group")
+        module = item.nodeid.split("::")[0]
+        group = "realtime" if realtime else named.args[0] if named else module
         item.add_marker(pytest.mark.xdist_group(group))
