@@ -76,10 +76,12 @@ def main(args: argparse.Namespace) -> int:
             f"montecarlo: {study.n_samples} samples x {len(study.controllers)} controller"
             f"{'s' if len(study.controllers) > 1 else ''} ({', '.join(study.controllers)}) = "
             f"{n} runs on {study.rig}, planned in {time.perf_counter() - t_plan:.1f} s; "
-            f"{what}; in {study.out_dir}"
-            + (f"; resuming: {len(done)} already complete" if done else ""),
+            f"{what}; in {study.out_dir}",
             file=sys.stderr,
         )
+        resume = results.resume_text(len(done), n)
+        if resume:
+            print(f"montecarlo: {resume}", file=sys.stderr)
     progress = StudyProgress("montecarlo", n, resumed=len(done))
 
     def on_done(o: Outcome, _done: int, _total: int) -> None:

@@ -56,10 +56,9 @@ def _run(
     runner, every point's outcome, and how many were resumed."""
     results = store.Store(sweep.out_dir)
     done = results.finished(sweep.points, log)
-    if done and not quiet:
-        print(
-            f"sweep: resuming: {len(done)} of {len(sweep.points)} points complete", file=sys.stderr
-        )
+    resume = results.resume_text(len(done), len(sweep.points))
+    if resume and not quiet:
+        print(f"sweep: {resume}", file=sys.stderr)
     progress = StudyProgress("sweep", len(sweep.points), resumed=len(done))
 
     def on_done(o: sw.Outcome, n_done: int, total: int) -> None:

@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from ehs_bench.sweep.mcreport import FIGURES, RAN, _value
 from ehs_bench.sweep.montecarlo import MonteCarlo, judged_kb
 from ehs_bench.sweep.pool import Outcome
@@ -13,6 +15,19 @@ from ehs_bench.sweep.pool import Outcome
 
 def _numeric(values: Sequence[object]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def _bins(values: Sequence[float], n: int = 40) -> tuple[np.ndarray, bool]:
+    """Bin edges every controller's histogram shares; logarithmic when the values are
+    positive and span more than two decades (a good and a poor controller side by side)."""
+    if not values:
+        return np.linspace(0.0, 1.0, n + 1), False
+    lo, hi = min(values), max(values)
+    if lo > 0 and hi / lo > 100:
+        return np.geomspace(lo, hi, n + 1), True
+    if hi == lo:
+        hi = lo + 1.0
+    return np.linspace(lo, hi, n + 1), False
 
 
 def write_figures(study: MonteCarlo, outcomes: Sequence[Outcome]) -> list[Path]:
@@ -31,10 +46,16 @@ def write_figures(study: MonteCarlo, outcomes: Sequence[Outcome]) -> list[Path]:
 
     fig, axes = plt.subplots(1, len(FIGURES), figsize=(4.2 * len(FIGURES), 3.4), squeeze=False)
     for ax, (block, key, label, scale, unit) in zip(axes[0], FIGURES, strict=True):
-        for c, runs in by_ctl.items():
-            values = [v * scale for o in runs if (v := _value(o, block, key)) is not None]
-            if values:
-                ax.hist(values, bins=30, histtype="step", lw=1.4, label=c)
+        values = {
+            c: [v * scale for o in runs if (v := _value(o, block, key)) is not None]
+            for c, runs in by_ctl.items()
+        }
+        edges, log = _bins([v for vs in values.values() for v in vs])
+        for c, vs in values.items():
+            if vs:
+                ax.hist(vs, bins=edges, histtype="step", lw=1.4, label=c)
+        if log:
+            ax.set_xscale("log")
         if key == "max_abs_error_m" and kb is not None:
             ax.axvline(kb * scale, color="r", ls=":", lw=1, label=f"kb {kb * 1e3:g} mm")
         ax.set_xlabel(f"{label} [{unit}]")

@@ -61,6 +61,7 @@ class Store:
         self.out_dir = out_dir
         self.path = out_dir / RESULTS
         self._file: Any = None
+        self.other_inputs = 0  # finished lines in the file for inputs this study does not run
 
     def finished(self, points: Sequence[Point], log: bool) -> dict[int, Outcome]:
         """The points (by index) an earlier run of this study in the folder completed or
@@ -80,8 +81,11 @@ class Store:
             if isinstance(row, dict) and row.get("status") in FINAL and row.get("fingerprint"):
                 by_print[row["fingerprint"]] = row
         out: dict[int, Outcome] = {}
-        for p in points:
-            row = by_print.get(fingerprint(p))
+        prints = [(fingerprint(p), p) for p in points]  # equal inputs: one row serves both
+        mine = {f for f, _ in prints}
+        self.other_inputs = sum(f not in mine for f in by_print)
+        for f, p in prints:
+            row = by_print.get(f)
             if row is None:
                 continue
             s = row.get("summary")
@@ -91,6 +95,18 @@ class Store:
                 continue
             out[p.index] = Outcome(p, row["status"], s)
         return out
+
+    def resume_text(self, n_done: int, n_points: int) -> str | None:
+        """What `finished` found, as a line for stderr (None: nothing to say)."""
+        if not n_done and not self.other_inputs:
+            return None
+        text = f"resuming: {n_done} of {n_points} points complete in {self.path}"
+        if self.other_inputs:
+            text += (
+                f" ({self.other_inputs} finished results there are for other inputs: kept in "
+                "the file, not used)"
+            )
+        return text
 
     def append(self, outcome: Outcome) -> None:
         """One finished point, as one line, on disk before the next point is heard."""
