@@ -238,6 +238,12 @@ def test_a_changed_input_is_run_again(study: tuple[Path, dict], tmp_path: Path) 
     (copy / "results.jsonl").write_text((out / "results.jsonl").read_text())
     again = _study(copy, "--set", "load.force_N=-300")  # another plant: nothing carries over
     assert again["points_resumed"] == 0 and again["points_run"] == 2 * SAMPLES
+    # said on stderr (without --json): the earlier results are kept, not used
+    argv = ["montecarlo", str(CASE3), *VARY, "--samples", str(SAMPLES), *SHORT, "--jobs", "2"]
+    code, _, err = _main(*argv, "--controller", "clf,blf_hgdob", "--out", str(copy))
+    assert code == cli.EXIT_OK, err
+    assert f"resuming: {2 * SAMPLES} of {2 * SAMPLES} points complete" in err  # the first inputs
+    assert f"({2 * SAMPLES} finished results there are for other inputs" in err
 
 
 def test_log_all_writes_one_log_a_point_and_resume_needs_it(tmp_path: Path) -> None:
