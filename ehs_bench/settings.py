@@ -52,7 +52,7 @@ def _put(data: dict[str, Any], parts: list[str], value: Any, flag: str, key: str
     node = data
     for i, part in enumerate(parts):
         last = i == len(parts) - 1
-        open_mapping = i > 0 and parts[i - 1] in OPEN_MAPPINGS
+        open_mapping = last and i > 0 and parts[i - 1] in OPEN_MAPPINGS  # a new leaf only
         if not isinstance(node, dict) or (part not in node and not open_mapping):
             where = ".".join(parts[:i]) or parts[0]
             known = ", ".join(sorted(node)) if isinstance(node, dict) else "none (not a mapping)"

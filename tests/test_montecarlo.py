@@ -346,3 +346,25 @@ def test_a_sweep_grid_takes_a_dotted_key(tmp_path: Path) -> None:
     assert points[1.4]["metrics_true"] == alone["metrics_true"]
     assert points[1.4]["log"] is None and not list(tmp_path.glob("*p00*.mcap"))
     assert math.isfinite(points[0.6]["metrics_true"]["rms_error_m"])
+
+
+def test_a_varied_kb_judges_each_point_by_its_own(tmp_path: Path) -> None:
+    """kb itself varied: a point is judged by the kb it ran with, not the file's 1 mm."""
+    argv = ["montecarlo", str(CASE3), "--vary", "kb=choice(0.0001,0.01)", "--samples", "2"]
+    argv += ["--controller", "blf_hgdob", *SHORT, "--jobs", "1", "--out", str(tmp_path), "--json"]
+    code, out, err = _main(*argv)
+    assert code == cli.EXIT_OK, err
+    report = json.loads(out)
+    assert report["kb_m"] is None  # no one bound for the study
+    for row in _table(tmp_path):
+        kb, e = float(row["kb"]), float(row["true.max_abs_error_m"])
+        assert 1e-4 < e < 1e-2  # the case: about 0.1-0.6 mm, between the two bounds
+        assert row["broke_kb"] == ("true" if e >= kb else "false")
+    (stats,) = report["per_controller"]
+    assert stats["broke_kb_share"] == 0.5
+
+
+def test_a_nested_key_under_a_missing_factor_is_one_line(tmp_path: Path) -> None:
+    code, _, err = _main("run", str(CASE3), "--set", "plant_scale.m.x=1", "--out", str(tmp_path))
+    assert code == cli.EXIT_CONFIG and err.startswith("ehs-bench: error: --set plant_scale.m.x:")
+    assert err.count("\n") == 1

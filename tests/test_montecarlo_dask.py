@@ -81,8 +81,9 @@ def test_local_cluster_equals_a_serial_run(serial: dict[str, Any], tmp_path: Pat
     report, err = _montecarlo(tmp_path, "--workers", "2", "--log", "summary")
     assert (report["engine"], report["workers"], report["points_run"]) == ("dask", 2, N_POINTS)
     assert _measured(tmp_path) == serial
-    assert "montecarlo: Dask LocalCluster tcp://127.0.0.1:" in err
-    assert "dashboard http://127.0.0.1:" in err  # bound to this machine only
+    assert report["cluster"].startswith("Dask LocalCluster tcp://127.0.0.1:")
+    assert ", dashboard http://127.0.0.1:" in report["cluster"]  # bound to this machine only
+    assert err == ""  # --json: stdout is the report, stderr quiet
     assert not list(tmp_path.glob("*.mcap"))  # --log summary: no run's log, on any worker
     assert not multiprocessing.active_children()  # the cluster's processes have exited
 
@@ -93,13 +94,13 @@ def test_running_cluster_by_address_equals_a_serial_run(
     report, err = _montecarlo(tmp_path / "flag", "--scheduler", cluster, "--log", "summary")
     assert (report["engine"], report["workers"]) == ("dask", 2)
     assert _measured(tmp_path / "flag") == serial
-    assert f"montecarlo: Dask scheduler {cluster}, 2 workers" in err
+    assert report["cluster"] == f"Dask scheduler {cluster}, 2 workers"
     # Dask's convention: the address in the environment, when no flag chooses the engine
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster)
     report, err = _montecarlo(tmp_path / "env", "--log", "summary")
     assert (report["engine"], report["workers"]) == ("dask", 2)
     assert _measured(tmp_path / "env") == serial
-    assert f"montecarlo: Dask scheduler {cluster}, 2 workers" in err
+    assert report["cluster"] == f"Dask scheduler {cluster}, 2 workers"
 
 
 def test_a_rerun_on_dask_resumes_every_point(

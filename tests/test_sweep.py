@@ -156,7 +156,7 @@ def test_table_sorted_by_another_metric(tmp_path: Path) -> None:
     assert u == sorted(u)
     assert lines[7].startswith(f"best: #{rows[0][0]} kp={rows[0][1]}, seed={rows[0][2]}: ")
     assert f"--set kp={rows[0][1]} --seed {rows[0][2]}" in lines[7]  # the values as given
-    assert lines[8].startswith(f"logs and sweep.json in {out} (4 runs in ")
+    assert lines[8].startswith(f"logs, points.csv and sweep.json in {out} (4 runs in ")
     report = _strict_json((out / "sweep.json").read_text())
     assert [str(p["index"]) for p in report["points"]] == [r[0] for r in rows]
     for p in report["points"]:  # the seed axis reaches the run and its log

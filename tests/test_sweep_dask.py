@@ -58,8 +58,9 @@ def serial(tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
 def test_local_cluster_equals_a_serial_run(serial: dict[int, dict], tmp_path: Path) -> None:
     report, err = _sweep(*GRID, *SHORT, "--workers", "2", "--out", str(tmp_path))
     assert report["jobs"] == 2 and _metrics(report) == serial
-    assert "Dask LocalCluster tcp://127.0.0.1:" in err
-    assert "dashboard http://127.0.0.1:" in err  # bound to this machine only
+    assert report["cluster"].startswith("Dask LocalCluster tcp://127.0.0.1:")
+    assert ", dashboard http://127.0.0.1:" in report["cluster"]  # bound to this machine only
+    assert err == ""  # --json: stdout is the report, stderr quiet
     assert len(list(tmp_path.glob("*.mcap"))) == len(serial)  # each point's log, once
     assert not multiprocessing.active_children()  # the cluster's processes have exited
 
@@ -69,7 +70,7 @@ def test_running_cluster_by_address_equals_a_serial_run(
 ) -> None:
     report, err = _sweep(*GRID, *SHORT, "--scheduler", cluster, "--out", str(tmp_path / "flag"))
     assert report["jobs"] == 2 and _metrics(report) == serial
-    assert f"Dask scheduler {cluster}, 2 workers" in err
+    assert report["cluster"] == f"Dask scheduler {cluster}, 2 workers"
     # Dask's convention: the address in the environment, when no flag chooses the engine
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster)
     report, _ = _sweep(*GRID, *SHORT, "--out", str(tmp_path / "env"))

@@ -42,6 +42,13 @@ def stopped_by_signals(request_stop: Callable[[str], None]) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def workers_text(n: int, dask: bool) -> str:
+    """`2 Dask workers`, `1 process`: what a study ran on."""
+    if dask:
+        return f"{n} Dask worker{'s' if n != 1 else ''}"
+    return f"{n} process{'es' if n != 1 else ''}"
+
+
 def fail(code: int, message: str) -> int:
     one_line = " ".join(str(message).split())  # the contract: one line on stderr
     if len(one_line) > MAX_ERROR_CHARS:  # a value quoted whole would flood the terminal

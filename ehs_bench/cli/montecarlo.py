@@ -16,6 +16,7 @@ from ehs_bench.cli.common import (
     fail,
     stopped_by_signals,
     warn,
+    workers_text,
 )
 from ehs_bench.cli.planning import study_inputs
 from ehs_bench.core.errors import ConfigError
@@ -65,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
     """`montecarlo`: every point validated first, then run; the study side by side."""
     t_plan = time.perf_counter()
     study, engine, jobs = _plan(args)
-    warn(w for p in study.points[: len(study.controllers)] for w in p.plan.warnings)
+    warn(w for p in study.points for w in p.plan.warnings)  # each text once
     log = args.log == "all"
     results = store.Store(study.out_dir)
     done = results.finished(study.points, log)
@@ -110,6 +111,8 @@ def main(args: argparse.Namespace) -> int:
         resumed=len(done),
         stop_reason=runner.stop_reason,
     )
+    if engine is not None and engine.cluster:
+        report["cluster"] = engine.cluster
     store.write_table(
         study.out_dir, outcomes, list(study.vary), mcreport.extra_columns(study, outcomes)
     )
@@ -142,14 +145,15 @@ def _print(study: montecarlo.MonteCarlo, report: dict, figures: list[Path]) -> N
         print(line)
     if report.get("stop_reason"):
         print(f"interrupted ({report['stop_reason']})")
-    rate = report["points_per_s"]
-    print(
-        f"{report['points_run']} runs in {report['wall_s']:.1f} s"
-        + (f" ({rate:.2f} points/s)" if rate else "")
-        + f" on {report['workers']} "
-        + ("Dask worker" if report["engine"] == "dask" else "process")
-        + ("" if report["workers"] == 1 else "s" if report["engine"] == "dask" else "es")
-        + (f", {report['points_resumed']} resumed" if report["points_resumed"] else "")
-    )
+    rate, resumed = report["points_per_s"], report["points_resumed"]
+    if report["points_run"] == 0:
+        print(f"nothing to run: {resumed} points resumed, every one complete")
+    else:
+        print(
+            f"{report['points_run']} runs in {report['wall_s']:.1f} s"
+            + (f" ({rate:.2f} points/s)" if rate else "")
+            + f" on {workers_text(report['workers'], report['engine'] == 'dask')}"
+            + (f", {resumed} resumed" if resumed else "")
+        )
     shown = ", ".join(p.name for p in figures)
     print(f"points.csv, study.json{', ' + shown if shown else ''} in {study.out_dir}")

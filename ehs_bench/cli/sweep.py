@@ -16,6 +16,7 @@ from ehs_bench.cli.common import (
     fail,
     stopped_by_signals,
     warn,
+    workers_text,
 )
 from ehs_bench.cli.planning import study_inputs
 from ehs_bench.progress import StudyProgress
@@ -110,8 +111,9 @@ def _print(
     if runner.stop_reason:
         print(f"interrupted ({runner.stop_reason}): {ran} of {n} points ran")
     print(
-        f"logs and sweep.json in {out} ({ran} runs in {runner.wall_s:.1f} s on {jobs} "
-        f"process{'es' if jobs > 1 else ''})"
+        f"{'logs, ' if report['log'] == 'all' else ''}points.csv and sweep.json in {out} "
+        f"({ran} runs in {runner.wall_s:.1f} s on "
+        f"{workers_text(jobs, report['engine'] == 'dask')})"
     )
 
 
@@ -139,6 +141,9 @@ def main(args: argparse.Namespace) -> int:
         stop_reason=runner.stop_reason,
     )
     report["log"], report["points_resumed"] = args.log, resumed
+    report["engine"] = "processes" if engine is None else "dask"
+    if engine is not None and engine.cluster:
+        report["cluster"] = engine.cluster
     sw.write_report(sweep, report)
     store.write_table(sweep.out_dir, sw.sort_outcomes(outcomes, args.sort), list(sweep.grid))
     if args.json:

@@ -136,6 +136,7 @@ class DaskPool:
     wall_s: float = 0.0
     stop_grace_s: float = 30.0  # after a stop, how long the running points have to end
     n_workers: int = field(default=0, init=False)  # workers the cluster had when the run began
+    cluster: str = field(default="", init=False)  # where it ran, as `on_start` heard it
 
     def __post_init__(self) -> None:
         if (self.workers is None) == (self.scheduler is None):
@@ -181,13 +182,13 @@ class DaskPool:
                 where = f"Dask LocalCluster {cluster.scheduler_address}"
             with client:
                 self.n_workers = len(client.nthreads())
+                link = client.dashboard_link if cluster is not None else None
+                self.cluster = (
+                    f"{where}, {self.n_workers} worker{'s' if self.n_workers != 1 else ''}"
+                    + (f", dashboard {link}" if link else "")
+                )
                 if self.on_start is not None:
-                    link = client.dashboard_link if cluster is not None else None
-                    self.on_start(
-                        f"{where}, {self.n_workers} worker"
-                        f"{'s' if self.n_workers != 1 else ''}"
-                        + (f", dashboard {link}" if link else "")
-                    )
+                    self.on_start(self.cluster)
                 not_run = self._submit_all(client, tasks, on_done)
         finally:
             if cluster is not None:

@@ -53,7 +53,7 @@ def parse_grid(texts: Sequence[str] | None) -> dict[str, tuple[Any, ...]]:
     return out
 
 
-def _short(value: Any) -> str:
+def short_value(value: Any) -> str:
     """A value for the table: 1500 rather than 1500.0, unless that would hide a digit."""
     if isinstance(value, float) and math.isfinite(value):
         text = format(value, "g")
@@ -75,7 +75,7 @@ class Point:
 
     def label(self) -> str:
         """`kp=1500, ki=200`: the point as the table and messages name it."""
-        return _label(self.values)
+        return values_label(self.values)
 
 
 @dataclass(frozen=True)
@@ -92,11 +92,11 @@ class Sweep:
     base_args: tuple[str, ...] = ()  # `ehs-bench run` flags every point shares (see run_command)
 
 
-def _label(values: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k}={_short(v)}" for k, v in values.items())
+def values_label(values: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={short_value(v)}" for k, v in values.items())
 
 
-def _check_special(key: str, values: tuple[Any, ...], rig: Rig, flag: str = "--grid") -> None:
+def check_special(key: str, values: tuple[Any, ...], rig: Rig, flag: str = "--grid") -> None:
     """The special axes' values: seeds non-negative ints, rates positive Hz the rig allows."""
     for v in values:
         if key == "seed" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
@@ -109,7 +109,7 @@ def _check_special(key: str, values: tuple[Any, ...], rig: Rig, flag: str = "--g
                 )
             if v > rig.config.max_rate_hz:
                 raise ConfigError(
-                    f"{flag} rate_hz={_short(v)}: exceeds the rig's max_rate_hz "
+                    f"{flag} rate_hz={short_value(v)}: exceeds the rig's max_rate_hz "
                     f"{rig.config.max_rate_hz:g} ({rig.path})"
                 )
 
@@ -160,11 +160,11 @@ def _check_request(
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
     for key in SPECIAL:
         if key in grid:
-            _check_special(key, tuple(grid[key]), rig)
+            check_special(key, tuple(grid[key]), rig)
     return duration
 
 
-def _check_lengths(
+def check_lengths(
     base: Plan,
     grid: Mapping[str, tuple[Any, ...]],
     duration: float,
@@ -179,14 +179,14 @@ def _check_lengths(
     where_duration = "--duration" if duration_s is not None else f"{path}: duration_s"
     for rate in grid.get("rate_hz", (base.experiment.rate_hz,)):
         if "rate_hz" in grid:
-            where = f"{flag} rate_hz={_short(rate)} with {where_duration}"
+            where = f"{flag} rate_hz={short_value(rate)} with {where_duration}"
         else:
             flags = [f for f, v in (("--duration", duration_s), ("--rate", rate_flag)) if v]
             where = " with ".join(flags) or where_duration
         check_length(duration, rate, where, base.faults, base.fault_labels)
 
 
-def _point(
+def plan_point(
     base: Plan,
     experiment: ExperimentConfig,
     index: int,
@@ -207,13 +207,13 @@ def _point(
     sweep's, lockstep), with its seed and the gain conditions it fails; ConfigError naming the
     point (`--grid kp=1500, ki=200: ...`)."""
     gains = {k: v for k, v in values.items() if k not in SPECIAL and not is_config_key(k)}
-    label = _label(values)
+    label = values_label(values)
     exp, rig = apply_settings(
         experiment, base.experiment_path, base.rig, values, flag=f"{flag} {label}:"
     )
     if "rate_hz" in values:
         exp = exp.model_copy(update={"rate_hz": float(values["rate_hz"])})
-    rate_where = f"{flag} rate_hz={_short(values['rate_hz'])}" if "rate_hz" in values else None
+    rate_where = f"{flag} rate_hz={short_value(values['rate_hz'])}" if "rate_hz" in values else None
     if gains:  # the combination, in case the Gains check keys against each other
         merge_gains(base.controller_cls, raw_gains, gains, flag=f"{flag} {label}:")
     try:
@@ -289,7 +289,9 @@ def plan_sweep(
         rate_flag=rate_flag,
         force_gains=True,
         gain_overrides=sets or None,
-        rate_where=f"--grid rate_hz={_short(axes['rate_hz'][0])}" if "rate_hz" in axes else None,
+        rate_where=f"--grid rate_hz={short_value(axes['rate_hz'][0])}"
+        if "rate_hz" in axes
+        else None,
     )
     cls = base.controller_cls
     choice = base.experiment.controller
@@ -300,10 +302,10 @@ def plan_sweep(
                 apply_settings(experiment, experiment_path, rig, {key: v}, flag="--grid")
             else:
                 merge_gains(cls, raw_gains, {key: v}, flag="--grid")
-    _check_lengths(base, axes, duration, rate_flag=rate_flag, duration_s=duration_s)
+    check_lengths(base, axes, duration, rate_flag=rate_flag, duration_s=duration_s)
 
     points = [
-        _point(
+        plan_point(
             base,
             experiment,
             index,
@@ -318,7 +320,7 @@ def plan_sweep(
         )
         for index, combo in enumerate(itertools.product(*axes.values()))
     ]
-    _refuse_failing(points, force_gains)
+    refuse_failing(points, force_gains)
     return Sweep(
         experiment_path,
         base.name,
@@ -331,7 +333,7 @@ def plan_sweep(
     )
 
 
-def _refuse_failing(
+def refuse_failing(
     points: Sequence[Point], force_gains: bool, flag: str = "--grid", command: str = "sweep"
 ) -> None:
     """ConfigError naming the first point whose gains fail a necessary condition, unless

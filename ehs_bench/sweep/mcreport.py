@@ -18,8 +18,8 @@ import numpy as np
 
 from ehs_bench.bench import finite
 from ehs_bench.core.values import number_text
-from ehs_bench.sweep.grid import _short, run_command
-from ehs_bench.sweep.montecarlo import MonteCarlo, judged_kb, point_label
+from ehs_bench.sweep.grid import run_command, short_value
+from ehs_bench.sweep.montecarlo import MonteCarlo, judged_kb, point_kb, point_label
 from ehs_bench.sweep.pool import Outcome
 
 PERCENTILES = (50, 90, 95, 99)
@@ -45,8 +45,10 @@ def _percentiles(values: Sequence[float]) -> dict[str, float | None]:
     return out | {"max": float(a.max())}
 
 
-def broke_kb(o: Outcome, kb: float | None) -> bool | None:
-    """Whether a run's true |z1| reached kb (None: no bound, or the run did not run)."""
+def broke_kb(study: MonteCarlo, o: Outcome) -> bool | None:
+    """Whether a run's true |z1| reached its kb (`point_kb`; None: no bound, or the run did
+    not run)."""
+    kb = point_kb(study, o.point)
     e = _value(o, "metrics_true", "max_abs_error_m")
     if kb is None or o.status not in RAN or e is None:
         return None
@@ -63,7 +65,7 @@ def worst(outcomes: Sequence[Outcome]) -> Outcome | None:
         ran,
         key=lambda o: (
             o.status == "tripped",
-            _value(o, "metrics_true", "max_abs_error_m") or 0.0,
+            _value(o, "metrics_true", "max_abs_error_m") or math.inf,  # none: it failed
             -o.point.index,
         ),
     )
@@ -72,6 +74,7 @@ def worst(outcomes: Sequence[Outcome]) -> Outcome | None:
 def controller_stats(
     study: MonteCarlo, name: str, outcomes: Sequence[Outcome], kb: float | None
 ) -> dict[str, Any]:
+    """(`kb`: the study's bound, reported; each point is judged by `point_kb`.)"""
     """One controller's figures over its points."""
     mine = [o for o in outcomes if o.point.plan.controller_cls.name == name]
     ran = [o for o in mine if o.status in RAN]
@@ -80,7 +83,7 @@ def controller_stats(
         s: sum(o.status == s for o in mine)
         for s in ("completed", "tripped", "aborted", "error", "not run")
     }
-    broke = [b for o in ran if (b := broke_kb(o, kb)) is not None]
+    broke = [b for o in ran if (b := broke_kb(study, o)) is not None]
     out: dict[str, Any] = {
         "controller": name,
         "runs": len(mine),
@@ -173,7 +176,7 @@ def side_by_side(report: Mapping[str, Any]) -> str:
     """The controllers in columns, the study's figures in rows."""
     stats = report["per_controller"]
     kb = report["kb_m"]
-    kb_text = f"|z1| >= kb ({kb * 1e3:g} mm)" if kb is not None else "|z1| >= kb"
+    kb_text = f"|z1| >= kb ({kb * 1e3:g} mm)" if kb is not None else "|z1| >= its kb"
     rows: list[tuple[str, list[str]]] = [
         ("runs (ran)", [f"{s['runs']} ({s['ran']})" for s in stats]),
         ("tripped", [_pct(s["tripped_share"]) for s in stats]),
@@ -222,7 +225,7 @@ def worst_lines(study: MonteCarlo, report: Mapping[str, Any]) -> list[str]:
         w = s["worst"]
         if w is None:
             continue
-        values = ", ".join(f"{k}={_short(v)}" for k, v in w["values"].items())
+        values = ", ".join(f"{k}={short_value(v)}" for k, v in w["values"].items())
         out.append(
             f"worst {s['controller']}: sample {w['sample']} ({values}), {w['status']}: "
             + w["command"]
@@ -232,10 +235,10 @@ def worst_lines(study: MonteCarlo, report: Mapping[str, Any]) -> list[str]:
 
 def extra_columns(study: MonteCarlo, outcomes: Sequence[Outcome]) -> dict[int, dict[str, Any]]:
     """points.csv's study columns: whether each run broke the judged kb."""
-    kb = judged_kb(study)
-    if kb is None:
+    judged = [broke_kb(study, o) for o in outcomes]
+    if all(b is None for b in judged):
         return {}
-    return {o.point.index: {"broke_kb": broke_kb(o, kb)} for o in outcomes}
+    return {o.point.index: {"broke_kb": b} for o, b in zip(outcomes, judged, strict=True)}
 
 
 def point_text(o: Outcome) -> str:

@@ -32,11 +32,11 @@ from ehs_bench.settings import apply_settings, is_config_key
 from ehs_bench.sweep.grid import (
     SPECIAL,
     Point,
-    _check_lengths,
-    _check_special,
-    _label,
-    _point,
-    _refuse_failing,
+    check_lengths,
+    check_special,
+    plan_point,
+    refuse_failing,
+    values_label,
 )
 
 MAX_SAMPLES = 100_000  # samples x controllers runs; more is a typo (or a week)
@@ -203,7 +203,7 @@ def _check_vary(
                 raise ConfigError(
                     f"--vary seed={dist.text()}: seeds are integers: randint(a,b) or choice(...)"
                 )
-            _check_special(key, dist.values() or dist.bounds(), rig, flag="--vary")
+            check_special(key, dist.values() or dist.bounds(), rig, flag="--vary")
 
 
 def plan_montecarlo(
@@ -282,11 +282,11 @@ def plan_montecarlo(
         choice = base.experiment.controller
         raw_gains = dict(choice.gains) if choice.name == cls.name else {}
         rates = {"rate_hz": vary["rate_hz"].args} if "rate_hz" in vary else {}
-        _check_lengths(
+        check_lengths(
             base, rates, duration, rate_flag=rate_flag, duration_s=duration_s, flag="--vary"
         )
         pts = [
-            _point(
+            plan_point(
                 base,
                 experiment,
                 0,
@@ -309,7 +309,7 @@ def plan_montecarlo(
     points = tuple(
         _reindex(per_controller[c][i], i * nc + c) for i in range(n_samples) for c in range(nc)
     )
-    _refuse_failing(points, force_gains, flag="--vary", command="montecarlo")
+    refuse_failing(points, force_gains, flag="--vary", command="montecarlo")
     return MonteCarlo(
         experiment_path,
         _base_name(points[0]),
@@ -337,10 +337,20 @@ def _base_name(p: Point) -> str:
 def judged_kb(study: MonteCarlo) -> float | None:
     """The output bound the study judges every controller by: the kb of its controllers that
     have one (chapter 5's BLF controllers), when they agree; a controller without kb (CLF) is
-    judged by the same bound, as chapter 5 judges it. None if none has one or they differ."""
+    judged by the same bound, as chapter 5 judges it. None if none has one, they differ, or
+    the study varies kb (then each point is judged by its own: `point_kb`)."""
+    if "kb" in study.vary:
+        return None
     values = {v for v in (study.kb_m or {}).values() if v is not None}
     return values.pop() if len(values) == 1 else None
 
 
+def point_kb(study: MonteCarlo, point: Point) -> float | None:
+    """The bound one point is judged by: its controller's own kb (as the point ran it, a
+    varied kb included), else the study's (`judged_kb`)."""
+    own = getattr(point.plan.gains, "kb", None)
+    return float(own) if own is not None else judged_kb(study)
+
+
 def point_label(p: Point) -> str:
-    return _label(p.values)
+    return values_label(p.values)

@@ -15,7 +15,7 @@ from ehs_bench.bench import finite
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.core.values import number_text
 from ehs_bench.metrics import tracking_metrics
-from ehs_bench.sweep.grid import Sweep, _short, run_command
+from ehs_bench.sweep.grid import Sweep, run_command, short_value
 from ehs_bench.sweep.pool import Outcome
 
 METRICS = tuple(tracking_metrics(np.zeros(0), np.zeros(0), np.zeros(0)))  # the summary's keys
@@ -133,7 +133,7 @@ def table(sweep: Sweep, outcomes: Sequence[Outcome], sort: str) -> str:
         rows.append(
             [
                 str(o.point.index),
-                *(_short(o.point.values[k]) for k in keys),
+                *(short_value(o.point.values[k]) for k in keys),
                 o.status,
                 number_text(get(mt, "rms_error_m"), ".4f", 1e3),
                 number_text(get(mt, "max_abs_error_m"), ".4f", 1e3),
