@@ -247,6 +247,70 @@ def _montecarlo(p: argparse.ArgumentParser) -> None:
     _force_gains(p, "run the points whose necessary gain conditions fail")
 
 
+def _frf(p: argparse.ArgumentParser) -> None:
+    _experiment(p)
+    _tuning(p)
+    p.add_argument(
+        "--from",
+        dest="lo",
+        type=float,
+        default=1.0,
+        metavar="HZ",
+        help="lowest frequency (default 1)",
+    )
+    p.add_argument(
+        "--to",
+        dest="hi",
+        type=float,
+        default=100.0,
+        metavar="HZ",
+        help="highest frequency (default 100)",
+    )
+    p.add_argument(
+        "--points", type=int, default=20, metavar="N", help="frequencies, log-spaced (default 20)"
+    )
+    p.add_argument(
+        "--amplitude",
+        type=float,
+        default=5e-4,
+        metavar="M",
+        help="sine amplitude [m] (default 5e-4)",
+    )
+    p.add_argument(
+        "--max-speed",
+        type=float,
+        default=0.05,
+        metavar="MPS",
+        help="the amplitude falls with frequency to keep the peak speed at most this [m/s] "
+        "(default 0.05)",
+    )
+    p.add_argument(
+        "--periods",
+        type=int,
+        default=10,
+        metavar="N",
+        help="periods analysed a frequency (a multiple of 5; default 10)",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="seconds before the analysed periods (default 0.5)",
+    )
+    _jobs(p)
+    _dask(p)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("logs/frf"),
+        metavar="DIR",
+        help="logs, frf.json, frf.csv, bode.png (default logs/frf)",
+    )
+    _json(p)
+    p.add_argument("--no-figures", action="store_true", help="skip bode.png")
+
+
 def _reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
     p.add_argument(
@@ -434,6 +498,11 @@ COMMANDS = {
         "montecarlo",
         "a Monte Carlo study: a sample plan over uncertain parameters, one or more controllers",
         _montecarlo,
+    ),
+    "frf": (
+        "frf",
+        "frequency responses of the closed loop and the valve-cylinder plant (stepped sine)",
+        _frf,
     ),
     "reproduce": ("reproduce", "run the dissertation's cases and check its claims", _reproduce),
     "controllers": ("controllers", "list the controllers a run can name", _controllers),
