@@ -272,9 +272,9 @@ def _frf(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--amplitude",
         type=float,
-        default=5e-4,
+        default=1e-4,
         metavar="M",
-        help="sine amplitude [m] (default 5e-4)",
+        help="sine amplitude [m] (default 1e-4: small-signal, where a linearisation holds)",
     )
     p.add_argument(
         "--max-speed",
@@ -294,9 +294,10 @@ def _frf(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--settle",
         type=float,
-        default=0.5,
+        default=2.0,
         metavar="S",
-        help="seconds before the analysed periods (default 0.5)",
+        help="seconds before the analysed periods (default 2: a lightly damped mode's start "
+        "dies out)",
     )
     _jobs(p)
     _dask(p)
