@@ -215,6 +215,10 @@ class Description:
     def od(self) -> ObjectDictionary:
         return load_od(self.path, self.node_id)
 
+    def shared_od(self) -> ObjectDictionary:
+        """The cached parse `od` copies: for reading its shape (which objects exist) only."""
+        return _shared_od(self.path, self.node_id)
+
     def is_guarded(self, index: int, sub: int) -> bool:
         """An object no tool may write outside a run: one that arms or steers the device (the
         valve's control word, set-point, device mode, local, hold set-point, its RPDOs)."""

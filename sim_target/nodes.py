@@ -181,6 +181,24 @@ def _restricted(can_id: int) -> bool:
     return any(lo <= can_id <= hi for lo, hi in _RESTRICTED)
 
 
+# Which objects an object dictionary has never changes with a node's SDO traffic, so a twin's
+# probes (every PDO record, every sub of an array) are answered once per parse of its EDS: by
+# the id of the cached parse (`shape`), kept referenced here so that the id is not reused.
+_PRESENT: dict[int, tuple[ObjectDictionary, dict[Key, bool]]] = {}
+
+
+def _present_of(shape: ObjectDictionary | None) -> dict[Key, bool]:
+    """The probe answers shared by every twin of the parse `shape` (none given: its own)."""
+    if shape is None:
+        return {}
+    entry = _PRESENT.get(id(shape))
+    if entry is None or entry[0] is not shape:
+        if len(_PRESENT) >= 256:  # EDS files edited again and again in one process
+            _PRESENT.clear()
+        entry = _PRESENT[id(shape)] = (shape, {})
+    return entry[1]
+
+
 class TwinNode:
     """A twin's object dictionary as an SDO server, and what its objects mean to the twin.
 
@@ -201,9 +219,11 @@ class TwinNode:
         clock: Callable[[], int],
         changed: Callable[[], None],
         refuse: Key | None = None,
+        shape: ObjectDictionary | None = None,
     ) -> None:
         self.name = name
         self.nmt = nmt
+        self._present = _present_of(shape)
         self.node_id = nmt.node_id
         self.od = od
         self.clock = clock
@@ -242,7 +262,11 @@ class TwinNode:
         return var
 
     def has(self, index: int, sub: int = 0) -> bool:
-        return self.find(index, sub) is not None
+        key = (index, sub)
+        hit = self._present.get(key)
+        if hit is None:
+            hit = self._present[key] = self.find(index, sub) is not None
+        return hit
 
     def stored(self, index: int, sub: int = 0) -> Any:
         """An object's held value (as written, else the EDS default), readers not asked."""
@@ -467,7 +491,15 @@ class _Described(TwinNode):
         refuse: Key | None,
     ) -> None:
         super().__init__(
-            desc.name, nmt, desc.od(), desc.final_values(), network, clock, changed, refuse
+            desc.name,
+            nmt,
+            desc.od(),
+            desc.final_values(),
+            network,
+            clock,
+            changed,
+            refuse,
+            desc.shared_od(),
         )
         self.desc = self._desc0 = desc
         self._dynamic: frozenset[Key] = frozenset()
