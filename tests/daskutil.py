@@ -94,3 +94,30 @@ def busy_worker(client: Any) -> int | None:
         if keys and address in pids:
             return int(pids[address])
     return None
+
+
+def study_with_a_killed_worker(
+    argv: list[str], address: str, out: Path, poll_s: float = 0.05
+) -> subprocess.CompletedProcess[str]:
+    """`ehs-bench ARGV` (a study reaching the cluster at `address`, logging into `out`) as a
+    process of its own; once both workers have begun a run (each has created its point's
+    log), the worker running a point is SIGKILLed. The study's exit, stdout and stderr."""
+    import distributed
+
+    cmd = [sys.executable, "-m", "ehs_bench.cli", *argv]
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        with distributed.Client(address, timeout=30) as client:
+            deadline = time.monotonic() + 60
+            while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
+                time.sleep(poll_s)
+            pid = busy_worker(client)
+            assert pid is not None and proc.poll() is None  # mid-study
+            os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)

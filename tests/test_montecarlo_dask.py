@@ -8,11 +8,6 @@ from __future__ import annotations
 import csv
 import json
 import multiprocessing
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +15,7 @@ import pytest
 
 from ehs_bench import cli
 
-from .daskutil import ROOT, busy_worker, main, measured
+from .daskutil import ROOT, main, measured, study_with_a_killed_worker
 
 distributed = pytest.importorskip("distributed")
 
@@ -122,29 +117,9 @@ def test_a_killed_worker_has_its_point_rerun(
     # last in this module: the killed worker's nanny starts a new one, which may still be
     # joining when this test ends
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "ehs_bench.cli", "montecarlo", str(CASE3), *STUDY]
-    argv += ["--scheduler", cluster, "--log", "all", "--json", "--out", str(out)]
-    proc = subprocess.Popen(
-        argv,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=os.environ | {"PYTHONPATH": str(ROOT)},
-    )
-    try:
-        with distributed.Client(cluster, timeout=30) as client:
-            deadline = time.monotonic() + 60
-            # both workers have begun a run: each has created its point's log
-            while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
-                time.sleep(0.02)
-            pid = busy_worker(client)
-            assert pid is not None and proc.poll() is None  # mid-study
-            os.kill(pid, signal.SIGKILL)
-        _, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    argv = ["montecarlo", str(CASE3), *STUDY, "--scheduler", cluster, "--log", "all"]
+    proc = study_with_a_killed_worker([*argv, "--json", "--out", str(out)], cluster, out, 0.02)
+    stderr = proc.stderr
     assert proc.returncode == cli.EXIT_OK, stderr
     report = json.loads((out / "study.json").read_text())
     assert (report["points_run"], report["points_resumed"]) == (N_POINTS, 0)

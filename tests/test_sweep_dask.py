@@ -24,7 +24,7 @@ from ehs_bench.reproduce import Study, case_runs
 from ehs_bench.sweep import DaskPool, dask_engine
 from ehs_bench.sweep.cluster import DAEMON_ADVICE
 
-from .daskutil import ROOT, busy_worker, main, measured
+from .daskutil import ROOT, main, measured, study_with_a_killed_worker
 
 distributed = pytest.importorskip("distributed")
 dask = pytest.importorskip("dask")
@@ -140,29 +140,9 @@ def test_a_stop_on_a_cluster_without_workers_returns_after_the_grace() -> None:
 def test_a_killed_worker_has_its_point_rerun(cluster: str, tmp_path: Path) -> None:
     out = tmp_path / "out"
     grid = ("--grid", "kp=1000,1500,2000,2500", "--duration", "4.0")
-    argv = [sys.executable, "-m", "ehs_bench.cli", "sweep", str(QUICKSTART), *grid]
-    argv += ["--scheduler", cluster, "--json", "--out", str(out)]
-    proc = subprocess.Popen(
-        argv,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=os.environ | {"PYTHONPATH": str(ROOT)},
-    )
-    try:
-        with distributed.Client(cluster, timeout=30) as client:
-            deadline = time.monotonic() + 60
-            # both workers are in a run: each has created its point's log
-            while len(list(out.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            pid = busy_worker(client)
-            assert pid is not None and proc.poll() is None  # mid-study
-            os.kill(pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    argv = ["sweep", str(QUICKSTART), *grid, "--scheduler", cluster, "--json", "--out", str(out)]
+    proc = study_with_a_killed_worker(argv, cluster, out)
+    stdout, stderr = proc.stdout, proc.stderr
     assert proc.returncode == cli.EXIT_OK, stderr
     report = json.loads(stdout)
     assert report["status"] == "completed"
