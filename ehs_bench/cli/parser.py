@@ -312,6 +312,30 @@ def _frf(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip bode.png")
 
 
+def _identify(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", type=Path, help="the run's MCAP log to fit to")
+    p.add_argument("--rig", type=Path, required=True, help="the simulated rig to start from")
+    p.add_argument(
+        "--params",
+        default="h1,h2,h3,b,coulomb_N",
+        metavar="NAME[,NAME...]",
+        help="what to fit (default h1,h2,h3,b,coulomb_N; also kv, k, wn, zeta, m)",
+    )
+    p.add_argument("--validate", type=Path, metavar="LOG2.mcap", help="a second log to check on")
+    p.add_argument(
+        "--out", type=Path, required=True, metavar="FITTED.yaml", help="the fitted rig file"
+    )
+    p.add_argument(
+        "--segment",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="length of each simulated segment [s] (default 1)",
+    )
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="measured against simulated")
+    _json(p)
+
+
 def _reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("chapter", choices=["ch3", "ch4", "ch5", "all"])
     p.add_argument(
@@ -504,6 +528,11 @@ COMMANDS = {
         "frf",
         "frequency responses of the closed loop and the valve-cylinder plant (stepped sine)",
         _frf,
+    ),
+    "identify": (
+        "identify",
+        "fit the simulated plant's parameters to a logged run, write the fitted rig",
+        _identify,
     ),
     "reproduce": ("reproduce", "run the dissertation's cases and check its claims", _reproduce),
     "controllers": ("controllers", "list the controllers a run can name", _controllers),
