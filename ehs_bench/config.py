@@ -14,7 +14,7 @@ from drivers.config import BusConfig, DevicesConfig
 from drivers.schema import Strict
 from ehs_bench.core.loading import ConfigError, got, one_line, read_yaml, validate
 from ehs_bench.core.model import PlantConfig, PlantParams
-from ehs_bench.references import ReferenceConfig
+from ehs_bench.references import FileConfig, ReferenceConfig
 from ehs_bench.rt import RealtimeConfig
 from ehs_bench.safety import RULE_SENSORS, SafetyConfig, StrokeLimit
 from sim_target.config import SimulationConfig, build_load
@@ -379,7 +379,13 @@ class ExperimentConfig(Strict):
 
 
 def load_experiment(path: Path | str) -> tuple[ExperimentConfig, Path]:
-    """The experiment and the resolved path of its rig file."""
+    """The experiment and the resolved path of its rig file. A file reference's path is made
+    absolute (it is relative to the experiment file), so the run's record, a rerun from its
+    log and a study's points find the same file from anywhere."""
     path = Path(path)
     exp: ExperimentConfig = validate(ExperimentConfig, read_yaml(path), path)
+    ref = exp.reference
+    if isinstance(ref, FileConfig):
+        where = os.path.abspath(os.path.join(path.parent, os.path.expanduser(ref.path)))
+        exp = exp.model_copy(update={"reference": ref.model_copy(update={"path": where})})
     return exp, Path(os.path.normpath(path.parent / exp.rig))

@@ -147,6 +147,7 @@ def plan_run(
         )
     where = rate_where or ("--rate" if rate_flag else f"{experiment_path}: rate_hz")
     warnings = _rate_warnings(experiment, rig, mode, where)
+    check_reference(experiment, experiment_path, rig)
     faults, fault_labels = _faults(experiment, experiment_path, rig, inject)
     name = experiment.name or experiment_path.stem
     plan = Plan(
@@ -200,6 +201,35 @@ def _rate_warnings(experiment: ExperimentConfig, rig: Rig, mode: str, where: str
             raise ConfigError(f"{where}: {problem[1]}")
         warnings.append(f"{where}: {problem[1]}")
     return warnings
+
+
+def check_reference(experiment: ExperimentConfig, experiment_path: Path, rig: Rig) -> None:
+    """Before arming: the reference's lowest and highest position over the run inside the
+    rig's safety.stroke, and its peak speed within safety.velocity_max_mps
+    (`references.Extremes`: analytic bounds, or a grid fine for the reference's frequencies);
+    ConfigError naming the experiment's `reference` and the limit if not, or if the reference
+    cannot be built (a file reference's bad file: its line)."""
+    where = f"{experiment_path}: reference"
+    try:
+        ref = build_reference(experiment.reference)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    ext = ref.extremes(experiment.duration_s)
+    kind = experiment.reference.kind
+    safety = rig.config.safety
+    stroke = safety.stroke
+    if stroke is not None and (ext.x_min < stroke.min_m or ext.x_max > stroke.max_m):
+        raise ConfigError(
+            f"{where}: the {kind} reference goes from {ext.x_min:.6g} to {ext.x_max:.6g} m over "
+            f"the run, outside the rig's safety.stroke [{stroke.min_m:g}, {stroke.max_m:g}] m "
+            f"({rig.path}); the run would leave the stroke"
+        )
+    vmax = safety.velocity_max_mps
+    if vmax is not None and ext.v_max > vmax.max:
+        raise ConfigError(
+            f"{where}: the {kind} reference's peak speed {ext.v_max:.4g} m/s exceeds the "
+            f"rig's safety.velocity_max_mps {vmax.max:g} m/s ({rig.path})"
+        )
 
 
 def _faults(
