@@ -529,8 +529,8 @@ def multisine_harmonics(
 
 
 def schroeder_phases(n: int) -> tuple[float, ...]:
-    """Schroeder's phases phi_k = -pi k (k - 1) / n, k = 1..n, for n equal-amplitude
-    components: a crest factor near that of one sine instead of growing like sqrt(2 n)
+    """Schroeder's phases phi_k = -pi k (k - 1) / n, k = 1..n, for n equal-amplitude cosines:
+    a crest factor about 1.7 (one sine's is sqrt 2) instead of zero phases' sqrt(2 n)
     (M. R. Schroeder, IEEE Trans. Inf. Theory 16 (1970) 85-89)."""
     return tuple(-math.pi * k * (k - 1) / n for k in range(1, n + 1))
 
@@ -544,14 +544,16 @@ def random_phases(n: int, seed: int) -> tuple[float, ...]:
 
 @dataclass(frozen=True, slots=True)
 class Multisine:
-    """x = offset + w(t) sum_k c sin(2 pi k t / P + phi_k) over the given harmonics k.
+    """x = offset + w(t) sum_k c cos(2 pi k t / P + phi_k) over the given harmonics k.
 
-    Equal amplitudes c, scaled at construction so max |x - offset| over a period is
-    amplitude_m: the period is sampled on a grid of GRID_PER_PERIOD points a period of the
-    highest harmonic and the largest sample refined by Newton steps on x' = 0. w fades the sum
-    in with the septic smoothstep s7(t / fade_in_s) (w = 1 after, no fade for 0), so a piston
-    at rest at offset starts with no tracking error; derivatives by the product rule.
-    For t <= 0: x = offset, v = a = j = 0.
+    Cosines, as Schroeder wrote his phases for (zero phases then all peak together at t = 0:
+    crest factor sqrt(2 N)). Equal amplitudes c, scaled at construction so max |x - offset|
+    over a period is amplitude_m: the period is sampled on a grid of GRID_PER_PERIOD points a
+    period of the highest harmonic and the largest sample refined by Newton steps on x' = 0.
+    w fades the sum in with the septic smoothstep s7(t / fade_in_s) (w = 1 after, no fade for
+    0), so a piston at rest at offset starts with no tracking error; derivatives by the
+    product rule.
+    For t <= 0: with a fade x = offset, v = a = j = 0; without, the sum's value at t = 0.
     """
 
     amplitude_m: float
@@ -561,7 +563,7 @@ class Multisine:
     fade_in_s: float = 0.0
     offset_m: float = 0.0
     _w: tuple[float, ...] = field(init=False, repr=False, compare=False)
-    _c: tuple[float, ...] = field(init=False, repr=False, compare=False)  # c w^n, n = 0..3
+    _c: float = field(init=False, repr=False, compare=False)  # c, then c w^n, n = 1..3
     _cw1: tuple[float, ...] = field(init=False, repr=False, compare=False)
     _cw2: tuple[float, ...] = field(init=False, repr=False, compare=False)
     _cw3: tuple[float, ...] = field(init=False, repr=False, compare=False)
@@ -591,17 +593,17 @@ class Multisine:
         t = np.arange(n) * h
         th = np.outer(t, w) + ph
         sn, cs = np.sin(th), np.cos(th)
-        x, v, a, j = sn.sum(1), cs @ w, -(sn @ w**2), -(cs @ w**3)
+        x, v, a, j = cs.sum(1), -(sn @ w), -(cs @ w**2), sn @ w**3
         i = int(np.argmax(np.abs(x)))
         tk = float(t[i])
         for _ in range(4):  # Newton on x' = 0 from the largest sample
             thk = w * tk + ph
-            tk -= float(np.cos(thk) @ w) / float(-(np.sin(thk) @ w**2))
-        refined = abs(float(np.sin(w * tk + ph).sum()))  # a value x takes, so <= the peak
+            tk -= float(np.sin(thk) @ w) / float(np.cos(thk) @ w**2)
+        refined = abs(float(np.cos(w * tk + ph).sum()))  # a value x takes, so <= the peak
         peak = max(float(np.abs(x[i])), refined if math.isfinite(refined) else 0.0)
         c = self.amplitude_m / peak
         _set(self, "_w", tuple(float(x) for x in w))
-        _set(self, "_c", (c,) * len(ks))
+        _set(self, "_c", c)
         _set(self, "_cw1", tuple(float(c * x) for x in w))
         _set(self, "_cw2", tuple(float(c * x * x) for x in w))
         _set(self, "_cw3", tuple(float(c * x**3) for x in w))
@@ -626,19 +628,22 @@ class Multisine:
     def sample(self, t: float) -> RefSample:
         """Setpoint at time t [s]."""
         if t <= 0.0:
-            return RefSample(self.offset_m, 0.0, 0.0, 0.0)
+            if self.fade_in_s > 0.0:
+                return RefSample(self.offset_m, 0.0, 0.0, 0.0)
+            t = 0.0
         r = math.fmod(t, self.period_s)  # periodic: keeps the sines' arguments small
         x = v = a = j = 0.0
-        for w, ph, c, c1, c2, c3 in zip(
-            self._w, self.phases_rad, self._c, self._cw1, self._cw2, self._cw3, strict=True
+        for w, ph, c1, c2, c3 in zip(
+            self._w, self.phases_rad, self._cw1, self._cw2, self._cw3, strict=True
         ):
             th = w * r + ph
             s = math.sin(th)
             co = math.cos(th)
-            x += c * s
-            v += c1 * co
-            a -= c2 * s
-            j -= c3 * co
+            x += co
+            v -= c1 * s
+            a -= c2 * co
+            j += c3 * s
+        x *= self._c
         fade = self.fade_in_s
         if t < fade:
             w0, w1, w2, w3 = smoothstep7(t / fade)
