@@ -942,8 +942,9 @@ class NearRectangularConfig(Strict):
 
 
 class ChirpConfig(Strict):
-    """Swept sine from f0 to f1 (linear or logarithmic) with smooth fade in and out, then held
-    at offset; optionally with an amplitude that falls with frequency to bound the speed."""
+    """Swept sine from f0 to f1 (linear or log), faded in and out, then held at offset.
+
+    Optionally with an amplitude that falls with frequency to bound the speed (`Chirp`)."""
 
     kind: Literal["chirp"] = Field(description="selects a swept-sine (chirp) reference")
     amplitude_m: float = Field(ge=0, allow_inf_nan=False, description="amplitude A [m], >= 0")
@@ -986,8 +987,9 @@ class ChirpConfig(Strict):
 
 
 class MultisineConfig(Strict):
-    """Sum of equal-amplitude sines on a frequency grid of harmonics of 1/period_s, Schroeder
-    phases (low crest factor), scaled to a peak amplitude."""
+    """Equal-amplitude cosines on harmonics of 1/period_s, Schroeder phases, a given peak.
+
+    Schroeder's phases give a low crest factor (about 1.7); see `Multisine`."""
 
     kind: Literal["multisine"] = Field(description="selects a Schroeder-phased multisine")
     amplitude_m: float = Field(
@@ -1042,8 +1044,9 @@ class MultisineConfig(Strict):
 
 
 class RandomPhaseConfig(MultisineConfig):
-    """The same multisine with phases drawn uniformly from a seed: a smooth, PRBS-like
-    excitation for identification (each seed one realisation)."""
+    """The multisine with phases uniform from a seed: a smooth PRBS-like excitation.
+
+    For identification: each seed one realisation, the spectrum on the grid alone."""
 
     kind: Literal["random_phase"] = Field(  # type: ignore[assignment]
         description="selects a random-phase multisine"
@@ -1056,8 +1059,9 @@ class RandomPhaseConfig(MultisineConfig):
 
 
 class PrbsConfig(Strict):
-    """Maximum-length pseudo-random binary sequence of +-A about offset, with septic-smoothstep
-    transitions so the derivatives exist."""
+    """Maximum-length binary sequence of +-A about offset, with smoothstep transitions.
+
+    The septic smoothstep's transitions make x', x'' and x''' exist (`Prbs`)."""
 
     kind: Literal["prbs"] = Field(description="selects a smoothed PRBS reference")
     amplitude_m: float = Field(
@@ -1087,8 +1091,10 @@ class PrbsConfig(Strict):
 
 
 class FileConfig(Strict):
-    """A position trajectory read from a CSV file of (t, x) rows, fitted by a quintic smoothing
-    spline so x', x'' and x''' exist; the end values are held outside the file's span."""
+    """A trajectory from a CSV file of (t, x) rows, through a quintic smoothing spline.
+
+    The spline gives x', x'' and x''' (`FileReference`); outside the file's span the end
+    values are held."""
 
     kind: Literal["file"] = Field(description="selects a reference read from a CSV file")
     path: str = Field(
