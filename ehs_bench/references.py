@@ -14,7 +14,7 @@ import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal, NamedTuple, Protocol
+from typing import Annotated, Literal, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -220,7 +220,10 @@ class Step:
 # Near-rectangular
 
 
-def smoothstep7(tau: float) -> tuple[float, float, float, float]:
+Num = TypeVar("Num", float, np.ndarray)  # plain float arithmetic that numpy arrays share
+
+
+def smoothstep7(tau: Num) -> tuple[Num, Num, Num, Num]:
     """Septic smoothstep s(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7 and s', s'', s'''.
 
     s(0) = 0, s(1) = 1 and s', s'', s''' vanish at both ends, so a transition built from it
@@ -309,8 +312,8 @@ class NearRectangular:
 
 
 def _leibniz(
-    e0: float, e1: float, e2: float, e3: float, s0: float, s1: float, s2: float, s3: float
-) -> tuple[float, float, float, float]:
+    e0: Num, e1: Num, e2: Num, e3: Num, s0: Num, s1: Num, s2: Num, s3: Num
+) -> tuple[Num, Num, Num, Num]:
     """(E S), (E S)', (E S)'', (E S)''' from E, S and their first three derivatives (the
     product rule, binomial weights 1 2 1 and 1 3 3 1)."""
     return (
@@ -528,6 +531,13 @@ def multisine_harmonics(
     return tuple(ks)
 
 
+def _lines(n: int, bins: tuple[int, ...], values: np.ndarray) -> np.ndarray:
+    """The one-sided spectrum of an n-point signal with `values` at `bins` (for irfft)."""
+    out = np.zeros(n // 2 + 1, dtype=complex)
+    out[list(bins)] = values
+    return out
+
+
 def schroeder_phases(n: int) -> tuple[float, ...]:
     """Schroeder's phases phi_k = -pi k (k - 1) / n, k = 1..n, for n equal-amplitude cosines:
     a crest factor about 1.7 (one sine's is sqrt 2) instead of zero phases' sqrt(2 n)
@@ -587,13 +597,17 @@ class Multisine:
         _set(self, "phases_rad", phases)
         w = np.array([2.0 * math.pi * k / self.period_s for k in ks])
         ph = np.array(phases)
-        # one period of the unit-amplitude sum, on a grid of GRID_PER_PERIOD a highest period
+        # one period of the unit-amplitude sum and its derivatives, on a grid of
+        # GRID_PER_PERIOD points a period of the highest harmonic: the inverse real DFT of the
+        # lines (n/2) e^(i phi_k) (i w_k)^d at bins k gives sum_k w_k^d Re(i^d e^(i theta_k))
+        # exactly, in O(n log n) (a sin/cos table would be n x N)
         n = GRID_PER_PERIOD * max(ks)
         h = self.period_s / n
         t = np.arange(n) * h
-        th = np.outer(t, w) + ph
-        sn, cs = np.sin(th), np.cos(th)
-        x, v, a, j = cs.sum(1), -(sn @ w), -(cs @ w**2), sn @ w**3
+        x, v, a, j = (
+            np.fft.irfft(_lines(n, ks, 0.5 * n * np.exp(1j * ph) * (1j * w) ** d), n)
+            for d in range(4)
+        )
         i = int(np.argmax(np.abs(x)))
         tk = float(t[i])
         for _ in range(4):  # Newton on x' = 0 from the largest sample
@@ -607,22 +621,21 @@ class Multisine:
         _set(self, "_cw1", tuple(float(c * x) for x in w))
         _set(self, "_cw2", tuple(float(c * x * x) for x in w))
         _set(self, "_cw3", tuple(float(c * x**3) for x in w))
-        steady = _grid_extremes(c * x, c * v, c * a, c * j, h)
-        ext = Extremes(self.offset_m + steady.x_min, self.offset_m + steady.x_max, steady.v_max)
-        if self.fade_in_s > 0.0:
-            ext = self._fade_extremes(ext)
-        _set(self, "_ext", ext)
-
-    def _fade_extremes(self, steady: Extremes) -> Extremes:
-        """The steady extremes joined with those of the fade-in (sampled: its w' adds speed)."""
+        ext = _grid_extremes(c * x, c * v, c * a, c * j, h)
         fade = self.fade_in_s
-        n = max(2, math.ceil(fade * GRID_PER_PERIOD * max(self.harmonics) / self.period_s) + 1)
-        h = fade / (n - 1)
-        rows = np.array([self.sample(i * h) for i in range(n)], dtype=float).T
-        x, v, a, j = rows
-        ext = _grid_extremes(x, v, a, j, h)
-        return Extremes(
-            min(ext.x_min, steady.x_min), max(ext.x_max, steady.x_max), max(ext.v_max, steady.v_max)
+        if fade > 0.0:  # the fade-in on the same grid (periodic), w and its w' by Leibniz
+            tf = np.arange(math.ceil(fade / h) + 1) * h
+            m = np.arange(tf.size) % n
+            w0, w1, w2, w3 = smoothstep7(np.minimum(tf / fade, 1.0))
+            terms = (w0, w1 / fade, w2 / fade**2, w3 / fade**3, c * x[m], c * v[m], c * a[m])
+            faded = _grid_extremes(*_leibniz(*terms, c * j[m]), h)
+            ext = Extremes(
+                min(ext.x_min, faded.x_min),
+                max(ext.x_max, faded.x_max),
+                max(ext.v_max, faded.v_max),
+            )
+        _set(
+            self, "_ext", Extremes(self.offset_m + ext.x_min, self.offset_m + ext.x_max, ext.v_max)
         )
 
     def sample(self, t: float) -> RefSample:
