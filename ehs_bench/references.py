@@ -559,7 +559,7 @@ class Multisine:
     Cosines, as Schroeder wrote his phases for (zero phases then all peak together at t = 0:
     crest factor sqrt(2 N)). Equal amplitudes c, scaled at construction so max |x - offset|
     over a period is amplitude_m: the period is sampled on a grid of GRID_PER_PERIOD points a
-    period of the highest harmonic and the largest sample refined by Newton steps on x' = 0.
+    period of the highest harmonic, the largest sample refined by Newton (`_multisine_unit`).
     w fades the sum in with the septic smoothstep s7(t / fade_in_s) (w = 1 after, no fade for
     0), so a piston at rest at offset starts with no tracking error; derivatives by the
     product rule.
@@ -595,48 +595,16 @@ class Multisine:
             raise ValueError(f"{len(ks)} harmonics but {len(phases)} phases")
         _set(self, "harmonics", ks)
         _set(self, "phases_rad", phases)
-        w = np.array([2.0 * math.pi * k / self.period_s for k in ks])
-        ph = np.array(phases)
-        # one period of the unit-amplitude sum and its derivatives, on a grid of
-        # GRID_PER_PERIOD points a period of the highest harmonic: the inverse real DFT of the
-        # lines (n/2) e^(i phi_k) (i w_k)^d at bins k gives sum_k w_k^d Re(i^d e^(i theta_k))
-        # exactly, in O(n log n) (a sin/cos table would be n x N)
-        n = GRID_PER_PERIOD * max(ks)
-        h = self.period_s / n
-        t = np.arange(n) * h
-        x, v, a, j = (
-            np.fft.irfft(_lines(n, ks, 0.5 * n * np.exp(1j * ph) * (1j * w) ** d), n)
-            for d in range(4)
-        )
-        i = int(np.argmax(np.abs(x)))
-        tk = float(t[i])
-        for _ in range(4):  # Newton on x' = 0 from the largest sample
-            thk = w * tk + ph
-            tk -= float(np.sin(thk) @ w) / float(np.cos(thk) @ w**2)
-        refined = abs(float(np.cos(w * tk + ph).sum()))  # a value x takes, so <= the peak
-        peak = max(float(np.abs(x[i])), refined if math.isfinite(refined) else 0.0)
+        peak, unit = _multisine_unit(self.period_s, ks, phases, self.fade_in_s)
         c = self.amplitude_m / peak
-        _set(self, "_w", tuple(float(x) for x in w))
+        w = [2.0 * math.pi * k / self.period_s for k in ks]
+        _set(self, "_w", tuple(w))
         _set(self, "_c", c)
-        _set(self, "_cw1", tuple(float(c * x) for x in w))
-        _set(self, "_cw2", tuple(float(c * x * x) for x in w))
-        _set(self, "_cw3", tuple(float(c * x**3) for x in w))
-        ext = _grid_extremes(c * x, c * v, c * a, c * j, h)
-        fade = self.fade_in_s
-        if fade > 0.0:  # the fade-in on the same grid (periodic), w and its w' by Leibniz
-            tf = np.arange(math.ceil(fade / h) + 1) * h
-            m = np.arange(tf.size) % n
-            w0, w1, w2, w3 = smoothstep7(np.minimum(tf / fade, 1.0))
-            terms = (w0, w1 / fade, w2 / fade**2, w3 / fade**3, c * x[m], c * v[m], c * a[m])
-            faded = _grid_extremes(*_leibniz(*terms, c * j[m]), h)
-            ext = Extremes(
-                min(ext.x_min, faded.x_min),
-                max(ext.x_max, faded.x_max),
-                max(ext.v_max, faded.v_max),
-            )
-        _set(
-            self, "_ext", Extremes(self.offset_m + ext.x_min, self.offset_m + ext.x_max, ext.v_max)
-        )
+        _set(self, "_cw1", tuple(c * x for x in w))
+        _set(self, "_cw2", tuple(c * x * x for x in w))
+        _set(self, "_cw3", tuple(c * x**3 for x in w))
+        a, off = self.amplitude_m, self.offset_m
+        _set(self, "_ext", Extremes(off + a * unit.x_min, off + a * unit.x_max, a * unit.v_max))
 
     def sample(self, t: float) -> RefSample:
         """Setpoint at time t [s]."""
@@ -668,6 +636,47 @@ class Multisine:
     def extremes(self, duration_s: float) -> Extremes:
         """Over a period (and the fade-in), from the grid at construction (`_grid_extremes`)."""
         return self._ext
+
+
+@functools.lru_cache(maxsize=32)
+def _multisine_unit(
+    period_s: float, ks: tuple[int, ...], phases: tuple[float, ...], fade_in_s: float
+) -> tuple[float, Extremes]:
+    """The peak of sum_k cos(w_k t + phi_k) over a period, and the extremes of the multisine
+    scaled to amplitude 1 about 0 (steady and fade-in); cached, as planning a study builds the
+    same multisine for every point.
+
+    One period of the sum and its derivatives on a grid of GRID_PER_PERIOD points a period of
+    the highest harmonic: the inverse real DFT of the lines (n/2) e^(i phi_k) (i w_k)^d at bins
+    k gives sum_k w_k^d Re(i^d e^(i theta_k)) exactly, in O(n log n) (a sin/cos table would be
+    n x N). The largest sample is refined by Newton steps on x' = 0."""
+    w = np.array([2.0 * math.pi * k / period_s for k in ks])
+    ph = np.array(phases)
+    n = GRID_PER_PERIOD * max(ks)
+    h = period_s / n
+    x, v, a, j = (
+        np.fft.irfft(_lines(n, ks, 0.5 * n * np.exp(1j * ph) * (1j * w) ** d), n) for d in range(4)
+    )
+    i = int(np.argmax(np.abs(x)))
+    tk = i * h
+    for _ in range(4):  # Newton on x' = 0 from the largest sample
+        thk = w * tk + ph
+        tk -= float(np.sin(thk) @ w) / float(np.cos(thk) @ w**2)
+    refined = abs(float(np.cos(w * tk + ph).sum()))  # a value x takes, so <= the peak
+    peak = max(float(np.abs(x[i])), refined if math.isfinite(refined) else 0.0)
+    c = 1.0 / peak
+    ext = _grid_extremes(c * x, c * v, c * a, c * j, h)
+    if fade_in_s > 0.0:  # the fade-in on the same grid (periodic), w and its w' by Leibniz
+        tf = np.arange(math.ceil(fade_in_s / h) + 1) * h
+        m = np.arange(tf.size) % n
+        w0, w1, w2, w3 = smoothstep7(np.minimum(tf / fade_in_s, 1.0))
+        f = fade_in_s
+        terms = (w0, w1 / f, w2 / f**2, w3 / f**3, c * x[m], c * v[m], c * a[m], c * j[m])
+        faded = _grid_extremes(*_leibniz(*terms), h)
+        ext = Extremes(
+            min(ext.x_min, faded.x_min), max(ext.x_max, faded.x_max), max(ext.v_max, faded.v_max)
+        )
+    return peak, ext
 
 
 # --------------------------------------------------------------------------------------------
