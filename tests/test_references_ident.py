@@ -270,7 +270,7 @@ def test_multisine_is_scaled_to_its_peak():
     ks = multisine_harmonics(1.0, 1.0, 30.0)
     for phases in (schroeder_phases(len(ks)), random_phases(len(ks), 3)):
         ref = Multisine(0.012, 1.0, ks, phases, fade_in_s=0.0)
-        x = _period_samples(ref, 200_000)
+        x = _period_samples(ref, 100_000)  # spacing 1e-5 s: misses the peak by < 5e-7
         assert np.max(np.abs(x)) == pytest.approx(0.012, rel=1e-7)
         assert np.max(np.abs(x)) <= 0.012 * (1 + 1e-12)
 
