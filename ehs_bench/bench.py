@@ -35,7 +35,7 @@ from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, Reco
 from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
-from sim_target.target import TRUTH_KEYS, SimTarget
+from sim_target.target import SimTarget
 
 
 def open_bus(rig: Rig, mode: str) -> can.BusABC:
@@ -280,7 +280,7 @@ def execute(
     a lockstep run is held back to the wall clock so a person can watch."""
     with _assembled(plan, seed, sim_valve, refuse) as (bus, controller, target):
         sensor_names = list(plan.rig.config.devices.sensors.present())
-        layout = cycle_layout(sensor_names, controller, TRUTH_KEYS if target else None)
+        layout = cycle_layout(sensor_names, controller, target.truth_keys if target else None)
         paced = live_pace and plan.mode != "realtime"
         recorder, path = _open_recorder(plan, seed, duration_s, layout, live, paced)
         if on_live is not None and recorder.live_port is not None:

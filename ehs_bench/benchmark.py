@@ -213,6 +213,8 @@ def bare_loop(plan: Plan, n_cycles: int) -> tuple[float, np.ndarray]:
     sim = plan.rig.simulation
     if sim is None:
         raise ValueError(f"{plan.rig.path}: the bare loop needs a simulated rig")
+    if sim.chambers is not None:
+        raise ValueError(f"{plan.rig.path}: the bare loop runs (2.39) only, not `chambers`")
     dt = plan.period_s
     params = sim.true_params()
     load = build_load(sim.load)

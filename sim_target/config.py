@@ -9,6 +9,7 @@ from pydantic import Field, model_validator
 
 from drivers.schema import Strict
 from ehs_bench.core.model import PlantConfig, PlantParams
+from sim_target.chambers import ChamberHydraulics, ChamberParams
 from sim_target.plant import (
     ConstantLoad,
     Integrator,
@@ -89,6 +90,57 @@ class SensorNoise(Strict):
     )
 
 
+class ChambersConfig(Strict):
+    """The two-chamber plant (2.19)-(2.22), (2.26) instead of (2.39): PA and PB with
+    position-dependent volumes, stepped by RK4 (sim_target/chambers.py)."""
+
+    VA0: float | None = Field(
+        default=None, gt=0, description="chamber A volume at x1 = 0 [m^3]; null: physical.Vt/2"
+    )
+    VB0: float | None = Field(
+        default=None, gt=0, description="chamber B volume at x1 = 0 [m^3]; null: physical.Vt/2"
+    )
+    area_ratio: float = Field(
+        default=1.0,
+        gt=0,
+        description="AB/AA, B side over A side (AA = plant.Ap); 1: symmetric (double rod)",
+    )
+    Pr: float = Field(default=0.0, ge=0, description="return (tank) pressure [Pa]")
+    cavitation_floor_pa: float = Field(
+        default=1.0e4,
+        ge=0,
+        description="lowest pressure a chamber reaches (vapour pressure of the oil and its "
+        "dissolved air, absolute, on the scale of Ps and Pr) [Pa]",
+    )
+    cavitation_band_pa: float = Field(
+        default=1.0e5,
+        gt=0,
+        description="over this much above the floor the bulk modulus falls linearly to 0 at "
+        "the floor (entrained air, vapour) [Pa]",
+    )
+
+    def params(self, plant: PlantConfig) -> ChamberParams:
+        """The chambers' data; Vt and the internal/external leakage split from
+        `plant.physical` (which the two-chamber plant needs)."""
+        phys = plant.physical
+        if phys is None:
+            raise ValueError(
+                "chambers: the two-chamber plant needs simulation.plant.physical (Vt and the "
+                "leakage split), not h1/h2/h3 alone"
+            )
+        Ctl = phys.Cil + 0.5 * phys.Cel
+        return ChamberParams(
+            Vt=phys.Vt,
+            VA0=0.5 * phys.Vt if self.VA0 is None else self.VA0,
+            VB0=0.5 * phys.Vt if self.VB0 is None else self.VB0,
+            area_ratio=self.area_ratio,
+            Pr=self.Pr,
+            external_share=0.5 * phys.Cel / Ctl if Ctl > 0.0 else 0.0,
+            floor_pa=self.cavitation_floor_pa,
+            band_pa=self.cavitation_band_pa,
+        )
+
+
 class SimulationConfig(Strict):
     """Present in a rig YAML when the rig is simulated: what the device twins stand in front of."""
 
@@ -119,6 +171,11 @@ class SimulationConfig(Strict):
         "(tests/test_plant.py)",
     )
     initial_position_m: float = Field(default=0.0, description="x1 at t = 0 [m]")
+    chambers: ChambersConfig | None = Field(
+        default=None,
+        description="the two-chamber plant (PA, PB, position-dependent volumes, cavitation "
+        "floor) instead of (2.39); needs plant.physical and integrator rk4. Absent: (2.39)",
+    )
 
     @model_validator(mode="after")
     def _scale_keys(self) -> SimulationConfig:
@@ -130,7 +187,18 @@ class SimulationConfig(Strict):
                 )
             if not (factor > 0 and math.isfinite(factor)):
                 raise ValueError(f"plant_scale.{key}: expected a positive factor, got {factor}")
+        if self.chambers is not None:
+            if self.integrator != "rk4":
+                raise ValueError(
+                    "chambers: the two-chamber plant is stepped by classical RK4; set "
+                    f"simulation.integrator: rk4 (got {self.integrator})"
+                )
+            self.chambers.params(self.plant).check_stroke(self.true_params())
         return self
+
+    def chamber_params(self) -> ChamberParams | None:
+        """The two-chamber plant's data, or None for (2.39)."""
+        return None if self.chambers is None else self.chambers.params(self.plant)
 
     def true_params(self) -> PlantParams:
         """The simulated plant: the configured parameters times `plant_scale`."""
@@ -145,6 +213,16 @@ class SimulationConfig(Strict):
         valve's wn, or friction's stiffness near zero velocity; RK4 needs rate x step < 2.78."""
         p = self.true_params()
         oil = math.sqrt((p.h1 * p.Ap + p.k) / p.m)
+        c = self.chamber_params()
+        if c is not None:  # the stiffest oil column over the stroke: beta (AA^2/VA + AB^2/VB)
+            hy = ChamberHydraulics.of(p, c)
+            beta, AA, AB = hy.beta_e, hy.AA, hy.AB
+            oil = max(
+                math.sqrt(
+                    (beta * (AA * AA / (c.VA0 + AA * x) + AB * AB / (c.VB0 - AB * x)) + p.k) / p.m
+                )
+                for x in (p.stroke_min_m, 0.0, p.stroke_max_m)
+            )
         friction = p.b / p.m + self._tanh_rate()
         if isinstance(self.load, RotationalLoadConfig):  # its sine
             oil = math.sqrt(oil**2 + self.load.amplitude_N * self.load.spatial_rad_per_m / p.m)

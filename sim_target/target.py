@@ -23,13 +23,15 @@ from drivers.protocol import (
     decode_nmt,
     encode_heartbeat,
 )
+from sim_target.chambers import TwoChamberPlant
 from sim_target.config import SimulationConfig, build_load
 from sim_target.faults import FaultInjector, FaultSpec
 from sim_target.nodes import SensorNode, SimNetwork, TwinNode, ValveNode
-from sim_target.plant import LoadForce, Plant, State
+from sim_target.plant import LoadForce, Plant, PlantParams
 from sim_target.twins import NoiseSource, SensorTwin, ValveAmplifierTwin
 
 TRUTH_KEYS = ("x1", "x2", "x3", "x4", "x5", "f_l", "f_f", "u_ma")  # F_L, F_F of (2.39)
+CHAMBER_TRUTH_KEYS = (*TRUTH_KEYS, "p_a", "p_b")  # the two-chamber plant adds PA, PB [Pa]
 SENSOR_KEYS = ("lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell")
 MAX_CATCH_UP_PERIODS = 50  # realtime: a longer gap between SYNCs is not simulated in full
 _ARMED = (ValveState.HOLD, ValveState.ACTIVE)  # the plant's clock starts in these states
@@ -94,8 +96,12 @@ class SimTarget:
             self._load = self.faults.load(self._load)
         self.fault_events: deque[dict[str, Any]] = deque()  # begin()'s, for the runner to log
         self.integrator = sim.integrator
-        self.plant = Plant(self.params, self._load, self.integrator)
-        self.x: State = self.plant.initial_state(sim.initial_position_m)
+        self._chambers = sim.chamber_params()  # None: (2.39)
+        if self._chambers is not None:
+            self.truth_keys = CHAMBER_TRUTH_KEYS
+        self.plant = self._new_plant(self.params)
+        # State (2.39) or ChamberState (two chambers), as self.plant's; the faults see either
+        self.x: Any = self.plant.initial_state(sim.initial_position_m)
         self.t = 0.0
         self._k = 0  # periods simulated
         self.reset_after_s = reset_after_s  # realtime: a SYNC after this much silence = new run
@@ -168,13 +174,20 @@ class SimTarget:
         if not realtime:
             self.power_up()
 
+    def _new_plant(self, params: PlantParams) -> Plant | TwoChamberPlant:
+        """The configured plant on `params`: (2.39), or the two-chamber plant."""
+        if self._chambers is not None:
+            return TwoChamberPlant(params, self._chambers, self._load)
+        return Plant(params, self._load, self.integrator)
+
     # -- what the sensors see -------------------------------------------------------------
     def sensor_values(self) -> dict[str, float]:
         """True physical values at the transducers for the current state.
 
         The three-state model carries only PL = PA - PB; the chambers are split symmetrically
         about half the supply pressure (PA = (Ps + PL)/2, PB = (Ps - PL)/2), as for a matched,
-        critically centred valve on a symmetric cylinder. The load cell sits between rod and
+        critically centred valve on a symmetric cylinder. The two-chamber plant has its own PA
+        and PB (never below its cavitation floor). The load cell sits between rod and
         load and reads the force the rod transmits: k x1 + b x2 + FL.
         """
         return dict(zip(SENSOR_KEYS, self._true_values(), strict=True))
@@ -185,6 +198,10 @@ class SimTarget:
         x1, x3 = x[0], x[2]
         p = self.params
         ps = p.Ps
+        plant = self.plant
+        if type(plant) is TwoChamberPlant:
+            pa, pb = plant.pressures(x)
+            return (x1, pa, pb, ps, p.k * x1 + p.b * x[1] + plant.load_force(self.t, x1, x[1]))
         return (
             x1,
             0.5 * (ps + x3),
@@ -194,8 +211,18 @@ class SimTarget:
         )
 
     def truth(self) -> tuple[float, ...]:
-        """Plant state and forces for the log, in the order of TRUTH_KEYS."""
+        """Plant state and forces for the log, in the order of `truth_keys` (the two-chamber
+        plant: x3 = PL = PA - PB, and PA, PB at the end)."""
         x = self.x
+        plant = self.plant
+        if type(plant) is TwoChamberPlant:
+            return (
+                *plant.truth_state(x),
+                plant.load_force(self.t, x[0], x[1]),
+                plant.friction(x[1]),
+                self.valve.current_ma,
+                *plant.pressures(x),
+            )
         return (
             *x,
             self.plant.load_force(self.t, x[0], x[1]),
@@ -301,7 +328,7 @@ class SimTarget:
         """The plant's parameters under the faults at self.t (supply loss, obstacle)."""
         p = faults.plant_params(self.t, self._params0, self.x)
         if p is not self.params:
-            self.params, self.plant = p, Plant(p, self._load, self.integrator)
+            self.params, self.plant = p, self._new_plant(p)
 
     def _faulty_answer(self, faults: FaultInjector, stamp: float) -> None:
         """The answer to a SYNC with faults: events, plant, valve, sensors, then the bus."""
@@ -467,7 +494,7 @@ class SimTarget:
         self.valve.power_on()
         if self.faults is not None:
             self.faults.reset()
-            self.params, self.plant = self._params0, Plant(self._params0, self._load)
+            self.params, self.plant = self._params0, self._new_plant(self._params0)
 
     def poll(self) -> None:
         """Process every frame waiting on the bus (lockstep: called by the runner each cycle)."""

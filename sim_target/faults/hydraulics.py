@@ -81,14 +81,14 @@ class StuckSpoolFault(LastingFault):
         self, st: FaultState, t: float, u_ma: float, x: State, params: PlantParams
     ) -> tuple[float, State] | None:
         """The spool stays at its position x4 at the fault: x5 = 0, and the current that
-        holds it there, x4 / kv."""
+        holds it there, x4 / kv. x4, x5 are the state's last two (either plant's layout)."""
         if not st.start <= t < st.end:
             return None
         if st.latched is None:
-            st.latched = x[3]
+            st.latched = x[-2]
         x4: float = st.latched
         st.affected += 1
-        return x4 / params.kv, (x[0], x[1], x[2], x4, 0.0)
+        return x4 / params.kv, (*x[:-2], x4, 0.0)
 
 
 @register
