@@ -91,8 +91,10 @@ class SensorNoise(Strict):
 
 
 class ChambersConfig(Strict):
-    """The two-chamber plant (2.19)-(2.22), (2.26) instead of (2.39): PA and PB with
-    position-dependent volumes, stepped by RK4 (sim_target/chambers.py)."""
+    """The two-chamber plant (2.19)-(2.22), (2.26) instead of (2.39), stepped by RK4.
+
+    PA and PB with position-dependent volumes, metering edges from Ps and Pr, a cavitation
+    floor (sim_target/chambers.py)."""
 
     VA0: float | None = Field(
         default=None, gt=0, description="chamber A volume at x1 = 0 [m^3]; null: physical.Vt/2"

@@ -15,6 +15,7 @@ from drivers.protocol import SENSOR_PDO, VALVE_STATUS_PDO, SensorStatus
 from drivers.schema import Strict
 from ehs_bench.config import load_rig
 from ehs_bench.core.loading import ConfigError, validate
+from sim_target.chambers import ChamberParams, TwoChamberPlant
 from sim_target.faults import (
     FAULT_KINDS,
     SENSOR_NAMES,
@@ -529,29 +530,36 @@ def test_valve_fault_needs_the_twin_method(devices):
         inj.valve(0.0, object())
 
 
-def test_stuck_spool(devices):
+@pytest.mark.parametrize("two_chambers", [False, True], ids=["2.39", "two_chamber"])
+def test_stuck_spool(devices, two_chambers):
+    """Either plant: the spool (the state's last two, x4 and x5) is held, the rest kept."""
     p = rig_a_params()
-    plant = Plant(p)
+    if two_chambers:  # rig A with a 1e-4 m^3 trapped volume (beta_e = h1 Vt/(4 Ap) = 1.6e9 Pa)
+        plant = TwoChamberPlant(p, ChamberParams(Vt=1e-4, VA0=5e-5, VB0=5e-5))
+    else:
+        plant = Plant(p)
     inj = injector(devices, "stuck_spool@0.02:duration_s=0.03")
     x = plant.initial_state()
+    n = len(x)
     x4_at_fault = None
     for k in range(80):
         t = k * DT
         u_cmd = 10.0 * math.sin(2 * math.pi * 20 * t)
         u, x = inj.plant_input(t, u_cmd, x, p)
+        assert len(x) == n
         if k < 20 or k >= 50:
             assert u == u_cmd
         else:
             if x4_at_fault is None:
-                x4_at_fault = x[3]
-            assert (x[3], x[4]) == (x4_at_fault, 0.0)
+                x4_at_fault = x[-2]
+            assert (x[-2], x[-1]) == (x4_at_fault, 0.0)
             assert u == pytest.approx(x4_at_fault / p.kv)
         before = x
         x = plant.advance(x, u, t, DT, 10)
         if 20 <= k < 50:
-            assert x[3] == pytest.approx(before[3], rel=1e-9, abs=1e-15)  # the spool stays put
+            assert x[-2] == pytest.approx(before[-2], rel=1e-9, abs=1e-15)  # the spool stays put
     assert x4_at_fault != 0.0
-    assert x[3] != pytest.approx(x4_at_fault)  # released: it follows the current again
+    assert x[-2] != pytest.approx(x4_at_fault)  # released: it follows the current again
 
 
 def test_supply_loss(devices):
