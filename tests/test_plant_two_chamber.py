@@ -22,7 +22,7 @@ from ehs_bench.bench import execute_unlogged
 from ehs_bench.config import ConfigError, load_experiment, load_rig
 from ehs_bench.plan import plan_run
 from sim_target.chambers import ChamberParams, TwoChamberPlant
-from sim_target.plant import ConstantLoad, Plant, rig_b_params
+from sim_target.plant import ConstantLoad, Plant, rig_a_params, rig_b_params
 from sim_target.target import CHAMBER_TRUTH_KEYS, SimTarget
 
 DT = 1e-3
@@ -372,3 +372,44 @@ def test_bad_chambers_blocks_are_refused(
     with pytest.raises(ConfigError, match="bad.yaml") as err:
         load_rig(path)
     assert needle in str(err.value)
+
+
+def test_valve_dynamics_rig_a_matches_radau() -> None:
+    """Rig A (valve dynamics on, wn = 950 rad/s) with chambers of a 1e-4 m^3 trapped volume,
+    u = 8 sin(2 pi 2 t) mA for 0.2 s: 10 RK4 steps a period (sim_rig_a's 1e-4 s; the oil
+    column's 5840 rad/s at centre x step = 0.58) vs Radau (rtol 1e-10) on the plant's own
+    right-hand side (checked against the equations for rig B above; the spool rows are
+    (2.39)'s). Bounds 5e-9 m, 100 Pa, 5e-12 m of spool: the measured errors (2.0e-9 m, 33 Pa,
+    1.5e-12 m) with a 2.5-3x margin, and 10 -> 20 steps shrinks them 15-17x (asserted 8x..32x)
+    as RK4's own error does."""
+    p = dataclasses.replace(rig_a_params(), stroke_min_m=-0.026, stroke_max_m=0.026)
+    plant = TwoChamberPlant(p, ChamberParams(Vt=1e-4, VA0=5e-5, VB0=5e-5))
+    us = sine(200)
+    y = np.array(plant.initial_state(), dtype=float)
+    ref = [y.copy()]
+    for i, u in enumerate(us):
+        sol = solve_ivp(
+            lambda t, y, u=u: np.array(plant.derivatives(t, y, u)),
+            (i * DT, (i + 1) * DT),
+            y,
+            method="Radau",
+            rtol=1e-10,
+            atol=[1e-13, 1e-11, 1e-4, 1e-4, 1e-15, 1e-12],
+        )
+        assert sol.success, sol.message
+        y = sol.y[:, -1].copy()
+        ref.append(y)
+    ref_a = np.array(ref)
+    runs = {}
+    for n in (10, 20):
+        x = plant.initial_state()
+        out = [x]
+        for i, u in enumerate(us):
+            x = plant.advance(x, u, i * DT, DT, n)
+            out.append(x)
+        runs[n] = np.abs(np.array(out) - ref_a).max(axis=0)
+    e10, e20 = runs[10], runs[20]
+    assert np.abs(ref_a[:, 0]).max() > 1e-3
+    assert e10[0] < 5e-9 and e10[2] < 1e2 and e10[3] < 1e2 and e10[4] < 5e-12
+    for i in (0, 2, 3, 4):
+        assert 8.0 < e10[i] / e20[i] < 32.0, (i, e10, e20)
