@@ -20,9 +20,11 @@ would subtract the supply edge's flow, which no valve does.
 The hydraulic constants come from the (possibly `plant_scale`d) lumped PlantParams, so a
 scaled h1, h2 or h3 scales this plant as it scales (2.39): beta_e = h1 Vt/(4 Ap), the total
 leakage Ctl = Cil + Cel/2 = h2 Ap/h1 split as the physical block splits it, Cd w/sqrt(rho) =
-h3 Ap/h1. With VA0 = VB0 = Vt/2, AB = AA, Pr = 0 and PA + PB = Ps, PA' - PB' is (2.39)'s x3'
-exactly (h1 = 4 beta_e Ap/Vt etc.); away from the centre the volumes differ and the two models
-part (tests/test_plant_two_chamber.py).
+h3 Ap/h1. With VA0 = VB0 = Vt/2 and AB = AA, at centre and with PA + PB = Ps + Pt (Pt the
+return the edges see, `ChamberParams.return_pa`: (2.10) with the return's pressure),
+PA' - PB' is (2.39)'s x3' exactly, with (2.39)'s Ps read as Ps - Pt (the dissertation's
+Ps = Ppump - Pr under (2.8)); away from the centre the volumes differ and the two models part
+(tests/test_plant_two_chamber.py).
 
 Cavitation: a chamber's state is its fluid content expressed as a pressure, pA (pB); the
 pressure it exerts is PA = g(pA), with g(p) = p above floor + band and
@@ -84,6 +86,13 @@ class ChamberParams:
             raise ValueError(
                 f"chambers: floor_pa and Pr must be >= 0, got {self.floor_pa}, {self.Pr}"
             )
+
+    def return_pa(self) -> float:
+        """The return pressure the edges and the external leakage see: max(Pr, floor). A
+        return line below the cavitation floor would cavitate as a chamber does; without this
+        a chamber vented to Pr = 0 would keep draining through sqrt(PA - Pr) at PA = floor,
+        its content (the vapour volume) growing while the piston stands still."""
+        return max(self.Pr, self.floor_pa)
 
     def check_stroke(self, p: PlantParams) -> None:
         """Both volumes positive over the whole stroke [stroke_min_m, stroke_max_m]."""
@@ -223,7 +232,8 @@ def _make_rk4(
     Fc, inv_vs = p.coulomb_N, 1.0 / p.friction_smoothing_mps
     x_min, x_max = p.stroke_min_m, p.stroke_max_m
     beta, AA, AB, Cil, Cel, Kq = hy.beta_e, hy.AA, hy.AB, hy.Cil, hy.Cel, hy.Kq
-    VA0, VB0, Pr = c.VA0, c.VB0, c.Pr
+    VA0, VB0 = c.VA0, c.VB0
+    Pr = c.return_pa()  # the return line cannot be below the floor either
     floor, band = c.floor_pa, c.band_pa
     valve = p.valve_dynamics
     wn2, c5 = p.wn * p.wn, 2.0 * p.zeta * p.wn

@@ -63,19 +63,21 @@ def ssqrt(d: float) -> float:
 
 
 def rhs_ref(y: np.ndarray, u: float, c: ChamberParams, FL: float, Fc: float, Cel: float):
-    """(2.7) with unit steps for the edges, (2.19), (2.21) with Cel to return, (2.28)."""
+    """(2.7) with unit steps for the edges, (2.19), (2.21) with Cel to return, (2.28); the
+    return at max(Pr, floor)."""
     p = rig_b_params()
     x1, x2, qa, qb = y
     PA, PB = g_ref(qa), g_ref(qb)
     xv = p.kv * u
     kq = CD * W * math.sqrt(2.0 / RHO)
     up, down = float(xv > 0), float(xv < 0)
-    QA = kq * xv * (up * ssqrt(p.Ps - PA) + down * ssqrt(PA - c.Pr))  # (2.7) into A
-    QB = kq * xv * (up * ssqrt(PB - c.Pr) + down * ssqrt(p.Ps - PB))  # (2.7) out of B
+    Pt = max(c.Pr, FLOOR)  # the return line cavitates below the floor too
+    QA = kq * xv * (up * ssqrt(p.Ps - PA) + down * ssqrt(PA - Pt))  # (2.7) into A
+    QB = kq * xv * (up * ssqrt(PB - Pt) + down * ssqrt(p.Ps - PB))  # (2.7) out of B
     AA, AB = p.Ap, c.area_ratio * p.Ap
     VA, VB = c.VA0 + AA * x1, c.VB0 - AB * x1  # (2.19)
-    dA = BETA / VA * (QA - AA * x2 - CIL * (PA - PB) - Cel * (PA - c.Pr))  # (2.21)
-    dB = BETA / VB * (-QB + AB * x2 + CIL * (PA - PB) - Cel * (PB - c.Pr))  # (2.21)
+    dA = BETA / VA * (QA - AA * x2 - CIL * (PA - PB) - Cel * (PA - Pt))  # (2.21)
+    dB = BETA / VB * (-QB + AB * x2 + CIL * (PA - PB) - Cel * (PB - Pt))  # (2.21)
     FF = Fc * math.tanh(x2 / 1e-3)
     a = (-p.k * x1 - p.b * x2 + AA * PA - AB * PB - FF - FL) / p.m  # (2.28)
     return np.array([x2, a, dA, dB])
@@ -217,21 +219,25 @@ def test_reduces_to_2_39_near_centre(Cel: float) -> None:
     """VA0 = VB0 = Vt/2, AB = AA, Pr = 0, u = 0.4 sin(2 pi 2 t) mA (under 2 mm of motion):
     PL = PA - PB follows (2.39)'s x3 within
         eps^2 max|x3| + 2 eps max|d| + (max|d| / (Ps - max|x3|))^2 / 8 max|x3|,
-    eps = Ap max|x1| / (Vt/2), d = Ps - (PA + PB).
+    eps = Ap max|x1| / (Vt/2), d = Ps + Pt - (PA + PB), (2.39) with Ps - Pt for its Ps.
 
-    Why: (2.39) is this model with both volumes at Vt/2 and PA + PB = Ps (2.10). Expanding
-    1/VA, 1/VB = (2/Vt)(1 -+ eps + eps^2 ...), PL' = PA' - PB' gains -eps (PA + PB)' at first
-    order (which is 0 while PA + PB stays Ps: bounded by 2 eps max|d|) and terms of eps^2; the
-    edge flows sqrt(Ps - PA) + sqrt(PB) differ from (2.39)'s 2 sqrt((Ps - PL)/2) at second
-    order in d/(Ps - PL) only. Without external leakage PA + PB = Ps holds at centre (QA = QB
-    when PA + PB = Ps, (2.9)) and d stays small (measured 780 Pa, from the start-up transient);
-    rig B's leak to return pulls PA + PB down by 1.7 MPa at this small opening, which (2.39)
-    cannot see, yet PL still agrees (measured 2.4 and 19 Pa against bounds of 320 Pa and
-    4.8e4 Pa; a leak charged wrongly, Cel instead of Cel/2 in Ctl, would be 100s of kPa off).
-    Both plants at 16 RK4 steps a period (32 gives the same difference to 1e-4 Pa)."""
+    Pt = max(Pr, floor) = 1e4 Pa is the return the edges see, and (2.39)'s Ps is Ppump - Pr
+    (under (2.8)). Why the bound: (2.39) is this model with both volumes at Vt/2 and PA + PB
+    = Ps + Pt ((2.10) with the return's pressure). Expanding 1/VA, 1/VB = (2/Vt)(1 -+ eps +
+    eps^2 ...), PL' = PA' - PB' gains -eps (PA + PB)' at first order (which is 0 while
+    PA + PB stays put: bounded by 2 eps max|d|) and terms of eps^2; the edge flows
+    sqrt(Ps - PA) + sqrt(PB - Pt) differ from (2.39)'s 2 sqrt((Ps - Pt - PL)/2) at second
+    order in d/(Ps - PL) only. Without external leakage PA + PB = Ps + Pt holds at centre (QA =
+    QB then, (2.9)) and d stays small (1e4 Pa: the chambers start at Ps/2 each and PA + PB
+    moves only at second order); rig B's leak to return pulls PA + PB down by 1.7 MPa at this
+    small opening, which (2.39) cannot see, yet PL still agrees (measured 2.4 and 19 Pa
+    against bounds of 530 Pa and 4.8e4 Pa; a leak charged
+    wrongly, Cel instead of Cel/2 in Ctl, would be 100s of kPa off). Both plants at 16 RK4
+    steps a period (32 gives the same difference to 1e-4 Pa)."""
     p = dataclasses.replace(rig_b_params(), h2=4.0 * BETA * (CIL + 0.5 * Cel) / VT)
     two = TwoChamberPlant(p, chambers(Cel=Cel), ConstantLoad(-600.0))
-    one = Plant(p, ConstantLoad(-600.0), "rk4")
+    pt = max(0.0, FLOOR)
+    one = Plant(dataclasses.replace(p, Ps=p.Ps - pt), ConstantLoad(-600.0), "rk4")
     y, x = two.initial_state(), one.initial_state()
     dpl = x1max = plmax = dmax = 0.0
     for i, u in enumerate(sine(500, amplitude=0.4)):
@@ -240,13 +246,13 @@ def test_reduces_to_2_39_near_centre(Cel: float) -> None:
         pa, pb = two.pressures(y)
         dpl = max(dpl, abs((pa - pb) - x[2]))
         x1max, plmax = max(x1max, abs(x[0])), max(plmax, abs(x[2]))
-        dmax = max(dmax, abs(p.Ps - pa - pb))
+        dmax = max(dmax, abs(p.Ps + pt - pa - pb))
     eps = p.Ap * x1max / (VT / 2)
     assert 1e-4 < x1max < 2e-3  # near centre: eps ~ 1 %
     bound = eps**2 * plmax + 2.0 * eps * dmax + (dmax / (p.Ps - plmax)) ** 2 / 8.0 * plmax
     assert dpl < bound, (dpl, bound)
     if Cel == 0.0:
-        assert dmax < 0.01 * plmax  # PA + PB = Ps, (2.10), to 1 % of the pressure swing
+        assert dmax < 0.01 * plmax  # PA + PB = Ps + Pt, (2.10), to 1 % of the pressure swing
 
 
 # --------------------------------------------------------------------------- 3. cavitation
