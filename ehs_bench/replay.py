@@ -38,9 +38,15 @@ SUMMARY_SIGNALS = (
 _COMPARED = ("metrics", "metrics_true", "timing", "trips")  # checked against the logged summary
 
 
-def load(path: Path | str, *, figures: bool = False, salvage: bool = False) -> RunLog:
-    """The log, with every signal for figures or only what the summary needs."""
-    return read_log(path, signals=None if figures else SUMMARY_SIGNALS, salvage=salvage)
+def load(
+    path: Path | str, *, figures: bool = False, salvage: bool = False, compared: bool = False
+) -> RunLog:
+    """The log, with every signal for figures or only what the summary needs (`compared`:
+    and what `compare` differences)."""
+    if figures:
+        return read_log(path, salvage=salvage)
+    more = tuple(d[0] for d in DIFFERENCES if d[0] not in SUMMARY_SIGNALS) if compared else ()
+    return read_log(path, signals=(*SUMMARY_SIGNALS, *more), salvage=salvage)
 
 
 def _empty() -> np.ndarray:
@@ -425,9 +431,39 @@ def report(log: RunLog, out_dir: Path) -> list[Path]:
 
 
 # -- comparing runs ----------------------------------------------------------------------
+DIFFERENCES = (  # what `compare` differences against the first run: signal, key, scale, unit
+    ("measurement.position_m", "position_m", 1e3, "mm"),
+    ("measurement.pressure_a_pa", "pressure_a_pa", 1e-6, "MPa"),
+    ("measurement.pressure_b_pa", "pressure_b_pa", 1e-6, "MPa"),
+    ("measurement.load_pressure_pa", "load_pressure_pa", 1e-6, "MPa"),
+)
+
+
+def differences(first: RunLog, other: RunLog) -> dict[str, float] | None:
+    """RMS of `other` - `first`, cycle by cycle over the cycles both have, of the measured
+    position and pressures (the twin against the rig); None when their rates differ (their
+    cycles are not the same instants)."""
+    if first.rate_hz != other.rate_hz:
+        return None
+    out: dict[str, float] = {}
+    for signal, key, _, _ in DIFFERENCES:
+        a, b = first.cycles.get(signal), other.cycles.get(signal)
+        if a is None or b is None:
+            continue
+        n = min(len(a), len(b))
+        if n:
+            d = np.asarray(b[:n], dtype=float) - np.asarray(a[:n], dtype=float)
+            out[key] = float(np.sqrt(np.mean(d * d)))
+    return out
+
+
 def compare(logs: Sequence[RunLog]) -> dict[str, Any]:
-    """Each run's replayed summary, in the order given."""
-    return {"runs": [summarize(lg) for lg in logs]}
+    """Each run's replayed summary, in the order given; each after the first with the RMS
+    difference of its measured position and pressures from the first's (`differences`)."""
+    runs = [summarize(lg) for lg in logs]
+    for lg, s in zip(logs[1:], runs[1:], strict=True):
+        s["rms_difference_to_first"] = differences(logs[0], lg)
+    return {"runs": runs}
 
 
 def _label(i: int, s: dict[str, Any]) -> str:
@@ -458,6 +494,17 @@ def compare_text(report_: dict[str, Any]) -> str:
         ("overruns", [str(s["timing"]["overruns"]) for s in runs]),
         ("trips", [str(len(s["trips"])) for s in runs]),
     ]
+    for _, key, scale, unit in DIFFERENCES:
+        cells = ["-"] + [
+            _num(d[key], scale, ".4f")
+            if (d := s.get("rms_difference_to_first")) and key in d
+            else "-"
+            for s in runs[1:]
+        ]
+        if any(c != "-" for c in cells):
+            rows.append(
+                (f"rms diff to 1: {key.removesuffix('_m').removesuffix('_pa')} [{unit}]", cells)
+            )
     w = 2 + max(len(cell) for _, cells in rows for cell in cells)
     lines = [f"  {label:28s}" + "".join(f"{c:>{w}s}" for c in cells) for label, cells in rows]
     for i, s in enumerate(runs):

@@ -142,3 +142,26 @@ def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
         full = ["identify", str(some), "--rig", str(NOMINAL), "--out", str(tmp_path / "f.yaml")]
         code, _, err = _main(*full, *argv)
         assert code == cli.EXIT_CONFIG and needle in err and err.count("\n") == 1, err
+
+
+def test_compare_gives_the_rms_difference_to_the_first_run(tmp_path: Path) -> None:
+    """The twin against the rig: each run's measured position and pressures minus the first
+    run's, cycle by cycle (here two noise seeds of one experiment), recomputed from the logs."""
+    from ehs_bench.logread import read_log
+
+    quick = ROOT / "configs" / "experiments" / "quickstart.yaml"
+    logs = []
+    for seed in ("0", "1"):
+        argv = ["run", str(quick), "--duration", "0.3", "--seed", seed, "--out", str(tmp_path)]
+        code, out, err = _main(*argv, "--json")
+        assert code == cli.EXIT_OK, err
+        logs.append(json.loads(out)["log"])
+    code, out, err = _main("compare", *logs, logs[0], "--json")
+    assert code == cli.EXIT_OK, err
+    first, second, same = json.loads(out)["runs"]
+    assert "rms_difference_to_first" not in first
+    a, b = read_log(logs[0]).cycles, read_log(logs[1]).cycles
+    for key in ("position_m", "pressure_a_pa", "pressure_b_pa"):
+        d = b[f"measurement.{key}"] - a[f"measurement.{key}"]
+        assert second["rms_difference_to_first"][key] == float(np.sqrt(np.mean(d * d))) > 0
+        assert same["rms_difference_to_first"][key] == 0.0

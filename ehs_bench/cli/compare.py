@@ -18,7 +18,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         figure_path(args.plot, "--plot")
     try:
-        logs = [replay.load(p) for p in args.logs]
+        logs = [replay.load(p, compared=True) for p in args.logs]
         report = replay.compare(logs)
         if args.plot:
             save(lambda: replay.compare_plot(logs, args.plot), "--plot")
