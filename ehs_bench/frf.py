@@ -2,11 +2,11 @@
 linearised model's, sampled as the bench samples it.
 
 Measured: one run per frequency f, the reference a sine at f; after a settling time the
-response at f is the single-bin DFT of an exact whole number P of periods (the run's f is
-snapped so that P periods are a whole number of cycles: no leakage), H = Y(f) / X(f); the
-coherence is that of M equal segments of the window, |sum Xm* Ym|^2 / (sum |Xm|^2 sum |Ym|^2):
-1 for a noise-free linear response, lower where noise or a nonlinearity takes the output's
-power elsewhere.
+window is an exact whole number P of periods (the run's f is snapped so that P periods are a
+whole number of cycles: no leakage), cut into M equal segments whose single-bin DFTs Xm, Ym
+at f give the H1 estimate sum Xm* Ym / sum |Xm|^2 and the coherence |sum Xm* Ym|^2 /
+(sum |Xm|^2 sum |Ym|^2): 1 for a noise-free linear response, lower where noise or a
+nonlinearity takes the output's power elsewhere.
 
 The two responses: closed loop, reference xd -> position x1; and the valve-cylinder plant,
 applied current u -> velocity x2 (the simulated plant's true x2 where the log has it, else
@@ -43,19 +43,20 @@ def snapped_frequency(f_hz: float, rate_hz: float, periods: int) -> tuple[float,
 
 def single_bin(
     x: np.ndarray, y: np.ndarray, f_hz: float, rate_hz: float, segments: int
-) -> tuple[complex, complex, float]:
-    """X(f), Y(f) over the whole window (a whole number of periods), and the coherence of
-    `segments` equal parts of it (each a whole number of periods too)."""
+) -> tuple[complex, float]:
+    """The H1 estimate of y's response to x at f, sum Xm* Ym / sum |Xm|^2 over `segments`
+    equal parts of the window (each a whole number of periods: Xm, Ym their single-bin DFTs
+    at f), and the coherence |sum Xm* Ym|^2 / (sum |Xm|^2 sum |Ym|^2)."""
     n = len(x)
-    k = np.arange(n)
-    basis = np.exp(-2j * math.pi * f_hz * k / rate_hz)
-    xs, ys = x * basis, y * basis
+    basis = np.exp(-2j * math.pi * f_hz * np.arange(n) / rate_hz)
     parts = np.array_split(np.arange(n), segments)
-    xm = np.array([xs[p].sum() for p in parts])
-    ym = np.array([ys[p].sum() for p in parts])
-    den = float(np.sum(np.abs(xm) ** 2) * np.sum(np.abs(ym) ** 2))
-    coherence = float(abs(np.sum(np.conj(xm) * ym)) ** 2 / den) if den > 0 else 0.0
-    return complex(xs.sum()), complex(ys.sum()), coherence
+    xm = np.array([(x[p] * basis[p]).sum() for p in parts])
+    ym = np.array([(y[p] * basis[p]).sum() for p in parts])
+    sxy = complex(np.sum(np.conj(xm) * ym))
+    sxx, syy = float(np.sum(np.abs(xm) ** 2)), float(np.sum(np.abs(ym) ** 2))
+    if sxx == 0.0:
+        return 0j, 0.0
+    return sxy / sxx, (abs(sxy) ** 2 / (sxx * syy) if syy > 0 else 0.0)
 
 
 # -- the model --------------------------------------------------------------------------------

@@ -40,12 +40,13 @@ def test_single_bin_reads_gain_and_phase_exactly_and_noise_lowers_coherence() ->
     t = np.arange(800) / rate  # 10 periods
     x = np.sin(2 * math.pi * f * t) + 0.3  # an offset: a whole-period DFT ignores it
     y = 0.25 * np.sin(2 * math.pi * f * t - 0.7) - 1.0
-    X, Y, coh = frf.single_bin(x, y, f, rate, 5)
-    assert abs(Y / X) == pytest.approx(0.25, rel=1e-12)
-    assert np.angle(Y / X) == pytest.approx(-0.7, abs=1e-12)
+    h, coh = frf.single_bin(x, y, f, rate, 5)
+    assert abs(h) == pytest.approx(0.25, rel=1e-12)
+    assert np.angle(h) == pytest.approx(-0.7, abs=1e-12)
     assert coh == pytest.approx(1.0, abs=1e-12)
     noisy = y + np.random.default_rng(0).normal(0, 0.5, len(t))
-    assert frf.single_bin(x, noisy, f, rate, 5)[2] < 0.99
+    h, coh = frf.single_bin(x, noisy, f, rate, 5)
+    assert coh < 0.99 and abs(h) == pytest.approx(0.25, rel=0.2)  # H1: noise on y unbiased
 
 
 # -- the model -------------------------------------------------------------------------------

@@ -98,16 +98,16 @@ def _measure(path: Path, f: float, n: int, rate: float, truth: bool) -> dict[str
     xd = c["reference.x"][w]
     x1 = c["plant.x1"][w] if truth else c["measurement.position_m"][w]
     u = c["current.applied_ma"][w]
-    X, Y, coh_cl = frf.single_bin(xd, x1, f, rate, SEGMENTS)
-    _, U, coh_u = frf.single_bin(xd, u, f, rate, SEGMENTS)
+    h_cl, coh_cl = frf.single_bin(xd, x1, f, rate, SEGMENTS)
+    h_u, coh_u = frf.single_bin(xd, u, f, rate, SEGMENTS)
     if truth:
-        _, V, coh_v = frf.single_bin(xd, c["plant.x2"][w], f, rate, SEGMENTS)
+        h_v, coh_v = frf.single_bin(xd, c["plant.x2"][w], f, rate, SEGMENTS)
     else:  # velocity: the position's response times j w
-        V, coh_v = Y * 2j * math.pi * f, coh_cl
+        h_v, coh_v = h_cl * 2j * math.pi * f, coh_cl
     return {
-        "closed_loop": Y / X,
+        "closed_loop": h_cl,
         "closed_loop_coherence": coh_cl,
-        "plant": V / U,
+        "plant": h_v / h_u,
         "plant_coherence": min(coh_u, coh_v),
     }
 
