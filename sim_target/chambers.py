@@ -48,7 +48,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from ehs_bench.core.model import PlantParams
-from sim_target.plant import ConstantLoad, LoadForce, _no_load
+from sim_target.plant import ConstantLoad, LoadForce, _no_load, friction_force, load_at
 
 __all__ = [
     "ChamberHydraulics",
@@ -193,13 +193,12 @@ class TwoChamberPlant:
         return (x[0], x[1], pa - pb, x[4], x[5])
 
     def friction(self, x2: float) -> float:
-        """FF = Fc*tanh(x2/v_s), as `Plant.friction`."""
-        p = self.params
-        return p.coulomb_N * math.tanh(x2 / p.friction_smoothing_mps)
+        """FF, as (2.39)'s plant has it (`plant.friction_force`)."""
+        return friction_force(self.params, x2)
 
     def load_force(self, t: float, x1: float, x2: float) -> float:
-        """FL [N] (0 without a load)."""
-        return 0.0 if self.load is None else float(self.load.force(t, x1, x2))
+        """FL [N], as (2.39)'s plant has it (`plant.load_at`)."""
+        return load_at(self.load, t, x1, x2)
 
     def derivatives(self, t: float, x: ChamberState, u_ma: float) -> ChamberState:
         """The right-hand side `advance` integrates (with valve dynamics off x4 = kv u and the

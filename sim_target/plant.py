@@ -162,6 +162,16 @@ Integrator = Literal["etdrk4", "rk4"]
 INTEGRATORS: tuple[Integrator, ...] = ("etdrk4", "rk4")
 
 
+def friction_force(p: PlantParams, x2: float) -> float:
+    """FF = Fc*tanh(x2/v_s): Coulomb friction smoothed as in Remark 3.1."""
+    return p.coulomb_N * math.tanh(x2 / p.friction_smoothing_mps)
+
+
+def load_at(load: LoadForce | None, t: float, x1: float, x2: float) -> float:
+    """FL [N] (0 without a load)."""
+    return 0.0 if load is None else float(load.force(t, x1, x2))
+
+
 class Plant:
     """The EHS plant (2.39) with smoothed Coulomb friction, a load and hard end stops.
 
@@ -203,12 +213,11 @@ class Plant:
 
     def friction(self, x2: float) -> float:
         """FF = Fc*tanh(x2/v_s): Coulomb friction smoothed as in Remark 3.1."""
-        p = self.params
-        return p.coulomb_N * math.tanh(x2 / p.friction_smoothing_mps)
+        return friction_force(self.params, x2)
 
     def load_force(self, t: float, x1: float, x2: float) -> float:
         """FL [N] (0 without a load)."""
-        return 0.0 if self.load is None else float(self.load.force(t, x1, x2))
+        return load_at(self.load, t, x1, x2)
 
     def derivatives(self, t: float, x: State, u_ma: float) -> State:
         """Right-hand side of (2.39) at (t, x, u), as integrated by `advance`.
