@@ -2,7 +2,8 @@
 
     commands   ehs_bench.cli, sweep, reproduce, replay, rerun, export, configdoc
     assembly   ehs_bench.config, .plan, .bench: files into typed config, a run planned and assembled
-               (.settings: the command line's dotted config keys applied to the files)
+               (.settings: the command line's dotted config keys applied to the files;
+               .identify: the simulated plant fitted to a log)
                (.benchmark: the bench's speed, beside a bare plant + controller loop)
                (the rig file's `simulation:` and the experiment's `faults:` are sim_target's types;
                the simulated target is built here and nowhere else in the bench)
@@ -26,7 +27,7 @@ import grimp
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ehs_bench", "drivers", "sim_target")
 COMMANDS = ("cli", "sweep", "reproduce", "replay", "rerun", "export", "configdoc")
-ASSEMBLY = ("config", "plan", "bench", "benchmark", "settings")
+ASSEMBLY = ("config", "plan", "bench", "benchmark", "settings", "identify")
 # who may import whom, directly (a layer may always import itself)
 MAY_IMPORT = {
     "drivers": set(),
