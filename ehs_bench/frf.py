@@ -34,11 +34,15 @@ from ehs_bench.core.model import PlantParams
 
 
 # -- measured ---------------------------------------------------------------------------------
-def snapped_frequency(f_hz: float, rate_hz: float, periods: int) -> tuple[float, int]:
-    """The frequency nearest f whose `periods` periods are a whole number of cycles, and that
-    number of cycles (the analysis window)."""
-    n = max(1, round(periods * rate_hz / f_hz))
-    return periods * rate_hz / n, n
+def snapped_frequency(
+    f_hz: float, rate_hz: float, periods: int, segments: int = 1
+) -> tuple[float, int]:
+    """The frequency nearest f whose `periods` periods are a whole number of cycles that
+    splits into `segments` equal parts of whole periods each, and that number of cycles (the
+    analysis window)."""
+    per_segment = periods // segments
+    n = max(1, round(per_segment * rate_hz / f_hz))
+    return per_segment * rate_hz / n, n * segments
 
 
 def single_bin(
@@ -49,7 +53,7 @@ def single_bin(
     at f), and the coherence |sum Xm* Ym|^2 / (sum |Xm|^2 sum |Ym|^2)."""
     n = len(x)
     basis = np.exp(-2j * math.pi * f_hz * np.arange(n) / rate_hz)
-    parts = np.array_split(np.arange(n), segments)
+    parts = np.array_split(np.arange(n), segments)  # equal: n is a multiple (snapped_frequency)
     xm = np.array([(x[p] * basis[p]).sum() for p in parts])
     ym = np.array([(y[p] * basis[p]).sum() for p in parts])
     sxy = complex(np.sum(np.conj(xm) * ym))

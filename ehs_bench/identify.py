@@ -230,3 +230,19 @@ def validate(
     theta, _ = solve(problem)
     x1, x3 = problem.simulate(theta)
     return {"x1": _nrmse(rec.x1, x1), "x3": _nrmse(rec.x3, x3)}, {"x1": x1, "x3": x3}
+
+
+WEAK_STD = 0.5  # a relative standard error above this: the log does not pin the parameter
+WEAK_CORRELATION = 0.99  # nor when it moves with another this closely
+
+
+def unidentified(fit: Fit) -> set[str]:
+    """The fitted parameters the log does not tell apart: a relative standard error above
+    WEAK_STD, or a correlation with another beyond WEAK_CORRELATION."""
+    weak = {n for n in fit.names if not fit.std_rel[n] < WEAK_STD}
+    c = fit.correlation
+    for i, a in enumerate(fit.names):
+        for j, b in enumerate(fit.names):
+            if i < j and abs(c[i, j]) > WEAK_CORRELATION:
+                weak |= {a, b}
+    return weak

@@ -45,7 +45,7 @@ def load(
     and what `compare` differences)."""
     if figures:
         return read_log(path, salvage=salvage)
-    more = tuple(d[0] for d in DIFFERENCES if d[0] not in SUMMARY_SIGNALS) if compared else ()
+    more = ("cycle", *(d[0] for d in DIFFERENCES)) if compared else ()
     return read_log(path, signals=(*SUMMARY_SIGNALS, *more), salvage=salvage)
 
 
@@ -440,20 +440,20 @@ DIFFERENCES = (  # what `compare` differences against the first run: signal, key
 
 
 def differences(first: RunLog, other: RunLog) -> dict[str, float] | None:
-    """RMS of `other` - `first`, cycle by cycle over the cycles both have, of the measured
-    position and pressures (the twin against the rig); None when their rates differ (their
-    cycles are not the same instants)."""
+    """RMS of `other` - `first`, cycle by cycle over the cycles both have (by cycle number),
+    of the measured position and pressures (the twin against the rig); None when their rates
+    differ (their cycles are not the same instants)."""
     if first.rate_hz != other.rate_hz:
         return None
+    # the same cycles (by number: a late realtime cycle leaves no row) of both runs
+    _, ia, ib = np.intersect1d(first.cycles["cycle"], other.cycles["cycle"], return_indices=True)
     out: dict[str, float] = {}
     for signal, key, _, _ in DIFFERENCES:
         a, b = first.cycles.get(signal), other.cycles.get(signal)
-        if a is None or b is None:
+        if a is None or b is None or not len(ia):
             continue
-        n = min(len(a), len(b))
-        if n:
-            d = np.asarray(b[:n], dtype=float) - np.asarray(a[:n], dtype=float)
-            out[key] = float(np.sqrt(np.mean(d * d)))
+        d = np.asarray(b, dtype=float)[ib] - np.asarray(a, dtype=float)[ia]
+        out[key] = float(np.sqrt(np.mean(d * d)))
     return out
 
 

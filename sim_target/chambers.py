@@ -94,6 +94,12 @@ class ChamberParams:
         its content (the vapour volume) growing while the piston stands still."""
         return max(self.Pr, self.floor_pa)
 
+    def check_supply(self, p: PlantParams) -> None:
+        """The configured supply above the cavitation floor (checked on the rig file only: a
+        supply-loss fault may take Ps below it, and the edges' flow then reverses)."""
+        if not self.floor_pa < p.Ps:
+            raise ValueError(f"chambers: the cavitation floor {self.floor_pa} is not below Ps")
+
     def check_stroke(self, p: PlantParams) -> None:
         """Both volumes positive over the whole stroke [stroke_min_m, stroke_max_m]."""
         AA, AB = p.Ap, self.area_ratio * p.Ap
@@ -109,8 +115,6 @@ class ChamberParams:
                 f"chambers.VB0: chamber B is empty before the extended stop: VB0 - AB x1 = "
                 f"{vb:.3g} m^3 at x1 = {p.stroke_max_m} m"
             )
-        if not self.floor_pa < p.Ps:
-            raise ValueError(f"chambers: the cavitation floor {self.floor_pa} is not below Ps")
 
 
 @dataclass(frozen=True, slots=True)

@@ -195,7 +195,9 @@ class SimulationConfig(Strict):
                     "chambers: the two-chamber plant is stepped by classical RK4; set "
                     f"simulation.integrator: rk4 (got {self.integrator})"
                 )
-            self.chambers.params(self.plant).check_stroke(self.true_params())
+            chambers = self.chambers.params(self.plant)
+            chambers.check_stroke(self.true_params())
+            chambers.check_supply(self.true_params())
         return self
 
     def chamber_params(self) -> ChamberParams | None:

@@ -134,14 +134,36 @@ def test_the_fitted_rig_follows_a_second_log_within_2_percent(
 def test_bad_inputs_are_one_line(tmp_path: Path) -> None:
     some = tmp_path / "x.mcap"
     some.write_bytes(b"not a log")
+    rig_a = ROOT / "configs" / "rigs" / "sim_rig_a.yaml"
     for argv, needle in (
         (["--params", "h1,zz"], "--params h1,zz: expected distinct names"),
+        (["--params", "wn"], "--params wn: " + str(NOMINAL) + " simulates no valve dynamics"),
+        (["--params", "h3,kv"], "they enter (2.39) only as their product"),
+        (["--rig", str(rig_a), "--params", "coulomb_N"], "simulation.plant.coulomb_N = 0"),
         (["--out", str(tmp_path / "f.txt")], "expected a .yaml file"),
+        (["--out", str(NOMINAL)], "is the input rig"),
+        (["--plot", "/proc/nope/p.png"], "--plot /proc/nope/p.png"),
         ([], "not an MCAP log"),
     ):
         full = ["identify", str(some), "--rig", str(NOMINAL), "--out", str(tmp_path / "f.yaml")]
         code, _, err = _main(*full, *argv)
-        assert code == cli.EXIT_CONFIG and needle in err and err.count("\n") == 1, err
+        assert code == cli.EXIT_CONFIG and needle in err and err.count("\n") == 1, (argv, err)
+        assert not (tmp_path / "f.yaml").exists()  # refused before any fit or write
+    # a missing validation log is found before the (long) fit of a good one
+    case3 = ROOT / "configs" / "cases" / "ch5" / "case3.yaml"
+    code, out, err = _main("run", str(case3), "--duration", "0.3", "--out", str(tmp_path), "--json")
+    assert code == cli.EXIT_OK, err
+    full = [
+        "identify",
+        json.loads(out)["log"],
+        "--rig",
+        str(NOMINAL),
+        "--out",
+        str(tmp_path / "f.yaml"),
+    ]
+    code, _, err = _main(*full, "--validate", str(tmp_path / "missing.mcap"))
+    assert code == cli.EXIT_CONFIG and err.startswith("ehs-bench: error: --validate: ")
+    assert not (tmp_path / "f.yaml").exists()
 
 
 def test_compare_gives_the_rms_difference_to_the_first_run(tmp_path: Path) -> None:

@@ -419,3 +419,30 @@ def test_valve_dynamics_rig_a_matches_radau() -> None:
     assert e10[0] < 5e-9 and e10[2] < 1e2 and e10[3] < 1e2 and e10[4] < 5e-12
     for i in (0, 2, 3, 4):
         assert 8.0 < e10[i] / e20[i] < 32.0, (i, e10, e20)
+
+
+def test_a_supply_lost_below_the_cavitation_floor_trips_the_run(tmp_path: Path) -> None:
+    """A pump that stops (Ps below the 1e4 Pa floor): the edges' flow reverses, the supply
+    rule stops the run; never an internal error of the plant's own check."""
+    import json
+
+    from ehs_bench import cli
+
+    exp = tmp_path / "loss.yaml"
+    rig = Path(__file__).resolve().parents[1] / "configs" / "rigs" / "sim_rig_b_c5_noise_2ch.yaml"
+    exp.write_text(
+        "name: loss\n"
+        f"rig: {rig}\n"
+        "controller: {name: blf_hgdob}\n"
+        "reference: {kind: sine, amplitude_m: 0.005, frequency_hz: 0.5}\n"
+        "duration_s: 1.0\nrate_hz: 1000.0\n"
+        "faults: [{kind: supply_loss, at_s: 0.3, fraction: 0.0005, ramp_s: 0}]\n"
+    )
+    code = cli.main(["run", str(exp), "--out", str(tmp_path), "--json"])
+    assert code == cli.EXIT_TRIPPED
+    (log,) = tmp_path.glob("*.mcap")
+    from ehs_bench.logread import read_log
+
+    summary = read_log(log).summary
+    assert summary is not None and summary["status"] == "tripped"
+    assert any("supply" in t["limit"] for t in summary["trips"]), json.dumps(summary["trips"])

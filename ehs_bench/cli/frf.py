@@ -52,7 +52,10 @@ def _frequencies(args: argparse.Namespace, rate_hz: float) -> list[tuple[float, 
         raise ConfigError(f"--points: expected at least 2, got {n}")
     if args.periods < SEGMENTS or args.periods % SEGMENTS:
         raise ConfigError(f"--periods: expected a multiple of {SEGMENTS}, got {args.periods}")
-    out = [frf.snapped_frequency(float(f), rate_hz, args.periods) for f in np.geomspace(lo, hi, n)]
+    out = [
+        frf.snapped_frequency(float(f), rate_hz, args.periods, SEGMENTS)
+        for f in np.geomspace(lo, hi, n)
+    ]
     return list(dict(out).items())  # a frequency snapped twice is measured once
 
 
@@ -95,6 +98,11 @@ def _measure(path: Path, f: float, n: int, rate: float, truth: bool) -> dict[str
     """The two responses at f from one run's log (its last n cycles)."""
     c = read_log(path).cycles
     w = slice(len(c["t"]) - n, len(c["t"]))
+    if np.any(np.diff(c["cycle"][w]) != 1):  # a late realtime cycle leaves no row
+        raise ConfigError(
+            f"{path}: the run skipped cycles in its analysed periods (late realtime cycles); "
+            "its samples are not evenly spaced: rerun on a quieter machine"
+        )
     xd = c["reference.x"][w]
     x1 = c["plant.x1"][w] if truth else c["measurement.position_m"][w]
     u = c["current.applied_ma"][w]

@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 
 from ehs_bench import identify as idf
-from ehs_bench.cli.common import EXIT_OK
+from ehs_bench.cli.common import EXIT_OK, check_out_dir, figure_path
 from ehs_bench.config import Rig, load_rig, read_rig_yaml
 from ehs_bench.core.errors import ConfigError
 from ehs_bench.core.model import PlantParams
@@ -41,12 +41,30 @@ PLANT_KEYS = (
 )
 
 
-def _names(text: str) -> list[str]:
+def _names(text: str, base: PlantParams, rig: Path) -> list[str]:
+    """The parameters to fit, each one the log can tell apart: refused are a value of 0 in
+    the rig (a fit scales the rig's value), the valve's wn and zeta on a plant without valve
+    dynamics, and h3 with kv (they enter (2.39) only as their product)."""
     names = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in idf.FITTABLE]
     if bad or not names or len(set(names)) != len(names):
         raise ConfigError(
             f"--params {text}: expected distinct names from {', '.join(idf.FITTABLE)}"
+        )
+    for n in names:
+        if getattr(base, n) == 0:
+            raise ConfigError(
+                f"--params {n}: {rig} has simulation.plant.{n} = 0; a fit scales the rig's "
+                "value, so give it a nonzero first guess there"
+            )
+        if n in ("wn", "zeta") and not base.valve_dynamics:
+            raise ConfigError(
+                f"--params {n}: {rig} simulates no valve dynamics (valve_dynamics: false): "
+                f"{n} does not enter the plant"
+            )
+    if "h3" in names and "kv" in names:
+        raise ConfigError(
+            "--params h3,kv: they enter (2.39) only as their product h3 kv; fit one of them"
         )
     return names
 
@@ -66,6 +84,12 @@ def _record(path: Path, rig: Rig, flag: str) -> tuple[idf.Record, float]:
         )
     if len(log.cycles["t"]) < 200:
         raise ConfigError(f"{flag} {path}: {len(log.cycles['t'])} cycles; a fit needs 200 or more")
+    gaps = int(np.count_nonzero(np.diff(log.cycles["cycle"]) != 1))
+    if gaps:
+        raise ConfigError(
+            f"{flag} {path}: the log skips cycles in {gaps} places (late realtime cycles leave "
+            "no row); a fit simulates every period, so it needs a log without skips"
+        )
     scale = rig.config.devices.descriptions()["valve"].current
     assert scale is not None  # a valve's description has one
 
@@ -140,16 +164,24 @@ def main(args: argparse.Namespace) -> int:
             f"--rig {args.rig}: simulation.chambers: identify fits the load-pressure model "
             "(2.39); give the rig without its `chambers` block"
         )
-    names = _names(args.params)
+    base = sim.true_params()
+    names = _names(args.params, base, args.rig)
     if args.segment <= 0:
         raise ConfigError(f"--segment: expected a positive length [s], got {args.segment}")
     if args.out.suffix not in (".yaml", ".yml"):
         raise ConfigError(f"--out {args.out}: expected a .yaml file to write")
+    if args.out.resolve() == Path(args.rig).resolve():
+        raise ConfigError(f"--out {args.out}: is the input rig; write the fitted one elsewhere")
+    if args.out.is_dir():
+        raise ConfigError(f"--out {args.out}: is a folder; expected a .yaml file to write")
+    check_out_dir(args.out.parent, f"--out {args.out}")
+    if args.plot is not None:
+        figure_path(args.plot, "--plot")
     rec, rate = _record(args.log, rig, "LOG")
+    vrec = None if args.validate is None else _record(args.validate, rig, "--validate")[0]
     load = build_load(sim.load)
     substeps = sim.substeps(1.0 / rate)
     seg_n = max(50, round(args.segment * rate))
-    base = sim.true_params()
     if not args.json:
         print(
             f"identify: {', '.join(names)} of {rig.config.name} from {args.log} "
@@ -158,8 +190,7 @@ def main(args: argparse.Namespace) -> int:
         )
     fit = idf.fit(rec, base, names, load, substeps, seg_n)
     validation = None
-    if args.validate is not None:
-        vrec, _ = _record(args.validate, rig, "--validate")
+    if vrec is not None:
         nrmse, simulated = idf.validate(vrec, fit.params, load, substeps, seg_n)
         validation = (vrec, nrmse, simulated)
     data = _fitted_rig(rig, fit, args.log)
@@ -167,6 +198,7 @@ def main(args: argparse.Namespace) -> int:
     load_rig(args.out)  # what was written loads, or a ConfigError names it
     if args.plot is not None:
         _plot(args.plot, fit, rec, validation)
+    weak = idf.unidentified(fit)
     report = {
         "log": str(args.log),
         "rig": str(args.rig),
@@ -176,10 +208,13 @@ def main(args: argparse.Namespace) -> int:
                 "nominal": fit.nominal[n],
                 "fitted": fit.fitted[n],
                 "std_rel": fit.std_rel[n],
+                "identifiable": n not in weak,
             }
             for n in names
         },
-        "correlation": np.round(fit.correlation, 4).tolist(),
+        "correlation": [
+            [round(float(v), 4) if np.isfinite(v) else None for v in row] for row in fit.correlation
+        ],
         "nrmse": fit.nrmse,
         "validation_nrmse": None if validation is None else validation[1],
         "evaluations": fit.iterations,
@@ -192,7 +227,7 @@ def main(args: argparse.Namespace) -> int:
         change = fit.fitted[n] / fit.nominal[n] - 1 if fit.nominal[n] else float("nan")
         print(
             f"{n:>10} {fit.nominal[n]:12.5g} {fit.fitted[n]:12.5g} {change:+8.2%} "
-            f"{fit.std_rel[n]:8.2%}"
+            f"{fit.std_rel[n]:8.2%}" + ("  not identifiable from this log" if n in weak else "")
         )
     if len(names) > 1:
         print(
