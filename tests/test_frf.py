@@ -31,8 +31,8 @@ def _main(*argv: str) -> tuple[int, str, str]:
 
 # -- the estimate ----------------------------------------------------------------------------
 def test_a_snapped_frequency_fits_whole_periods_in_whole_cycles() -> None:
-    f, n = frf.snapped_frequency(73.0, 1000.0, 10)
-    assert n == 137 and f * n / 1000.0 == pytest.approx(10.0, abs=1e-12)
+    f, n = frf.snapped_frequency(73.0, 1000.0, 10, 5)
+    assert n == 5 * 27 and f * n / 1000.0 == pytest.approx(10.0, abs=1e-12)  # 2 periods a part
 
 
 def test_single_bin_reads_gain_and_phase_exactly_and_noise_lowers_coherence() -> None:
@@ -115,7 +115,7 @@ def test_rig_a_matches_the_linearised_model_within_1_db_and_5_deg(tmp_path: Path
     """Issue 14's acceptance: 1 to 100 Hz on simulated rig A (PI+FF at 1 kHz). Small signal
     (20 um): rig A's oil column (929 Hz) aliases to 71 Hz at 1 kHz and is damped there by the
     orifice's flow-pressure term, which the linearisation at rest (spool closed) lacks; at
-    0.1 mm the point at 73.5 Hz is 1.7 dB / 5.7 deg off, at 20 um 0.3 dB / 3.3 deg."""
+    0.1 mm the point at 74.1 Hz is 1.2 dB / 5.2 deg off, at 20 um 0.2 dB / 2.4 deg."""
     argv = ["frf", str(QUICKSTART), "--points", "16", "--to", "100", "--amplitude", "2e-5"]
     code, out, err = _main(*argv, "--jobs", "2", "--out", str(tmp_path), "--json")
     assert code == cli.EXIT_OK, err
