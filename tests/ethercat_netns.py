@@ -9,7 +9,6 @@ import multiprocessing as mp
 import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]

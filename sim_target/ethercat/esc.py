@@ -59,8 +59,12 @@ REG_FMMU, REG_SM = 0x0600, 0x0800
 EEP_READ, EEP_WRITE, EEP_RELOAD = 0x0100, 0x0200, 0x0400
 EEP_WRITE_ENABLE, EEP_READ8, EEP_ERROR_CMD, EEP_BUSY = 0x0001, 0x0040, 0x2000, 0x8000
 # only the ESC sets these (writes from the master are dropped, the WKC still counts them)
-_READ_ONLY = [(0x0000, 0x0010), (REG_DL_STATUS, 0x0112), (REG_AL_STATUS, 0x0136),
-              (REG_PDI_CONTROL, 0x0142)]
+_READ_ONLY = [
+    (0x0000, 0x0010),
+    (REG_DL_STATUS, 0x0112),
+    (REG_AL_STATUS, 0x0136),
+    (REG_PDI_CONTROL, 0x0142),
+]
 
 
 @dataclass
@@ -171,7 +175,9 @@ class Esc:
         """The active FMMUs: (logical start, length, physical start, type 1 read / 2 write)."""
         out = []
         for i in range(self.mem[0x0004]):
-            ls, ln, _, _, ps, _, typ, act = struct.unpack_from("<IHBBHBBB", self.mem, REG_FMMU + 16 * i)
+            ls, ln, _, _, ps, _, typ, act = struct.unpack_from(
+                "<IHBBHBBB", self.mem, REG_FMMU + 16 * i
+            )
             if act & 1 and ln:
                 out.append((ls, ln, ps, typ))
         return out
@@ -197,7 +203,9 @@ class Esc:
         """The device's side: its input values into the inputs SyncManager's buffer."""
         sm = self.sii.sm_of(4)
         if sm is None or len(data) != sm.length:
-            raise ValueError(f"{self.sii.name}: inputs are {sm and sm.length} bytes, not {len(data)}")
+            raise ValueError(
+                f"{self.sii.name}: inputs are {sm and sm.length} bytes, not {len(data)}"
+            )
         self.mem[sm.start : sm.start + sm.length] = data
 
     def outputs(self) -> bytes:
@@ -259,7 +267,7 @@ class Segment:
             if mode == _BCAST:
                 if rd:  # a broadcast read ORs every slave's bytes
                     old = s.read(ado, n)
-                    got = bytes(a | b for a, b in zip(data, old))
+                    got = bytes(a | b for a, b in zip(data, old, strict=True))
                 if wr:
                     s.write(ado, bytes(data))
                 if rd:

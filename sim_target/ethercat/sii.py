@@ -248,8 +248,9 @@ def load_esi(path: str | Path, device: str | None = None, serial: int = 0) -> Si
     for i, f in enumerate(dev.findall("Fmmu")):
         usage = FMMU_USAGE.get((f.text or "").strip())
         if usage is None:
-            raise EsiError(f"{_where(p, f'Device/Fmmu[{i}]')}: {f.text!r} is not one of "
-                           f"{sorted(FMMU_USAGE)}")
+            raise EsiError(
+                f"{_where(p, f'Device/Fmmu[{i}]')}: {f.text!r} is not one of {sorted(FMMU_USAGE)}"
+            )
         fmmus.append(usage)
 
     eeprom = dev.find("Eeprom")
@@ -284,9 +285,10 @@ def load_esi(path: str | Path, device: str | None = None, serial: int = 0) -> Si
         b = b""
         for q in pdos:
             b += struct.pack("<HBBBBH", q.index, len(q.entries), q.sm, 0, strings.index(q.name), 0)
-            for e in q.entries:
+            for ent in q.entries:
+                name_i = strings.index(ent.name)
                 b += struct.pack(
-                    "<HBBBBH", e.index, e.subindex, strings.index(e.name), e.data_type, e.bitlen, 0
+                    "<HBBBBH", ent.index, ent.subindex, name_i, ent.data_type, ent.bitlen, 0
                 )
         pdo_bytes[ctype] = b
     body = strings.category() + _category(CAT_GENERAL, bytes(general))
@@ -295,8 +297,10 @@ def load_esi(path: str | Path, device: str | None = None, serial: int = 0) -> Si
     if sms:
         body += _category(
             CAT_SYNCM,
-            b"".join(struct.pack("<HHBBBB", s.start, s.length, s.control, 0, s.enable, s.kind)
-                     for s in sms),
+            b"".join(
+                struct.pack("<HHBBBB", s.start, s.length, s.control, 0, s.enable, s.kind)
+                for s in sms
+            ),
         )
     for ctype in (CAT_TXPDO, CAT_RXPDO):
         if pdo_bytes[ctype]:

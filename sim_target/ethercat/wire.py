@@ -34,7 +34,7 @@ def serve(ifname: str, segment: Segment, control: Connection | None = None) -> N
     """
     sock = open_socket(ifname)
     mute = False
-    waits: list[object] = [sock] if control is None else [sock, control]
+    waits: list[socket.socket | Connection] = [sock] if control is None else [sock, control]
     try:
         while True:
             ready, _, _ = select.select(waits, [], [])
