@@ -55,6 +55,10 @@ def main() -> None:
 
     def ask(*msg: object) -> object:
         ours.send(msg)
+        if not ours.poll(5):
+            raise RuntimeError(
+                f"the segment server did not answer {msg[0]!r} (alive: {proc.is_alive()})"
+            )
         return ours.recv()
 
     ask("frames")  # the server is up and listening

@@ -254,7 +254,7 @@ def test_pysoem_brings_the_segment_up_over_a_veth_pair(capsys: pytest.CaptureFix
         pytest.skip("ethercat e2e NOT RUN: no unshare(1) on this machine")
     script = ROOT / "tests/ethercat_netns.py"
     r = subprocess.run(
-        [unshare, "-n", sys.executable, str(script)], capture_output=True, text=True, timeout=60
+        [unshare, "-n", sys.executable, str(script)], capture_output=True, text=True, timeout=30
     )
     if r.returncode != 0 and "unshare" in r.stderr and "Operation not permitted" in r.stderr:
         pytest.skip(f"ethercat e2e NOT RUN: unshare -n refused: {r.stderr.strip()}")
