@@ -233,6 +233,14 @@ def test_wkc_drops_when_a_slave_leaves_op(seg: Segment) -> None:
     assert one(seg, esc.LRW, 0, 0, bytes(18))[2] == 0
 
 
+def test_writes_past_the_memory_change_nothing(seg: Segment) -> None:
+    one(seg, esc.FPWR, 0x1001, 0x1FFE, b"\xaa" * 4)  # half inside, half past the 8 KiB
+    fm = struct.pack("<IHBBHBBB3x", 0, 4, 0, 7, 0x1FFE, 0, 2, 1)  # an FMMU reaching past it
+    one(seg, esc.FPWR, 0x1001, 0x0600, fm)
+    assert [len(s.mem) for s in seg.slaves] == [esc.MEMORY] * 2
+    assert seg.slaves[0].mem[0x1FFE:] == b"\xaa\xaa" and seg.slaves[0].fmmus() == []
+
+
 def test_frames_that_are_not_whole_ecat_frames_are_not_answered(seg: Segment) -> None:
     good = frame((esc.BRD, 0, 0, b"\0\0"), (esc.FPRD, 0x1002, 0x0010, b"\0\0"))
     out = seg.process(good)

@@ -109,6 +109,8 @@ class Esc:
     def write(self, ado: int, data: bytes) -> None:
         """A master's write: read-only registers are kept, then the written registers act."""
         end = min(ado + len(data), MEMORY)
+        if end <= ado:  # past the memory: nothing to write (never grow the bytearray)
+            return
         keep = [(a, b, bytes(self.mem[a:b])) for a, b in _READ_ONLY if a < end and ado < b]
         self.mem[ado:end] = data[: end - ado]
         for a, b, old in keep:
@@ -178,7 +180,7 @@ class Esc:
             ls, ln, _, _, ps, _, typ, act = struct.unpack_from(
                 "<IHBBHBBB", self.mem, REG_FMMU + 16 * i
             )
-            if act & 1 and ln:
+            if act & 1 and ln and ps + ln <= MEMORY:  # one reaching past the RAM: unmapped
                 out.append((ls, ln, ps, typ))
         return out
 
