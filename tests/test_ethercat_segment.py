@@ -121,6 +121,7 @@ def test_sii_categories_hold_name_sms_fmmus_and_pdos() -> None:
             "Device/Mailbox",
         ),
         (lambda t: t.replace("<Id>#x00EB5000</Id>", "<Id>#xEBZZ</Id>"), "Vendor/Id"),
+        (lambda t: t.replace("<ByteSize>", "<Data>00</Data><ByteSize>"), "Eeprom/Data"),
     ],
 )
 def test_a_bad_esi_is_refused_naming_file_and_element(tmp_path: Path, edit, element) -> None:
@@ -129,6 +130,14 @@ def test_a_bad_esi_is_refused_naming_file_and_element(tmp_path: Path, edit, elem
     with pytest.raises(EsiError) as e:
         load_esi(bad)
     assert str(bad) in str(e.value) and element in str(e.value)
+
+
+def test_a_sync_manager_outside_the_process_ram_is_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "far.xml"
+    bad.write_text(AI4.read_text().replace('StartAddress="#x1100"', 'StartAddress="#x1FF8"'))
+    with pytest.raises(ValueError, match="far.xml: SyncManager at 0x1FF8"):
+        Segment([load_esi(bad)])
+    Segment([load_esi(AI4)])  # 0x1100 + 16: inside
 
 
 def test_an_unreadable_esi_is_refused(tmp_path: Path) -> None:

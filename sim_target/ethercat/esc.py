@@ -76,6 +76,12 @@ class Esc:
     mem: bytearray = field(default_factory=lambda: bytearray(MEMORY))
 
     def __post_init__(self) -> None:
+        for sm in self.sii.sms:
+            if not (0x1000 <= sm.start and sm.start + sm.length <= MEMORY):
+                raise ValueError(
+                    f"{self.sii.source}: SyncManager at 0x{sm.start:04X} (+{sm.length}) is "
+                    f"outside the ESC's process RAM 0x1000..0x{MEMORY - 1:04X}"
+                )
         m = self.mem
         m[REG_TYPE], m[0x0001], m[0x0004], m[0x0005], m[0x0006] = 0x11, 1, 8, 8, 4
         m[0x0007] = 0x0F  # port descriptor: 4 ports, EBUS/MII bits don't matter to SOEM

@@ -259,6 +259,11 @@ def load_esi(path: str | Path, device: str | None = None, serial: int = 0) -> Si
     if eeprom is not None:
         if eeprom.findtext("ByteSize"):
             byte_size = _number(eeprom.findtext("ByteSize"), p, "Eeprom/ByteSize")
+        if eeprom.find("Data") is not None:
+            raise EsiError(
+                f"{_where(p, 'Eeprom/Data')}: a stored EEPROM image is not used; remove it and "
+                "the image is generated from the description"
+            )
         hexcfg = (eeprom.findtext("ConfigData") or "").strip()
         try:
             config = bytes.fromhex(hexcfg).ljust(14, b"\0")
