@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,10 +65,21 @@ def _amplitude(args: argparse.Namespace, f_hz: float) -> float:
     return min(args.amplitude, args.max_speed / (2 * math.pi * f_hz))
 
 
+@dataclass(frozen=True)
+class Frequency:
+    """One frequency's run: its plan, the (snapped) frequency, the analysed cycles at the
+    end of the run, and the run's length."""
+
+    plan: Plan
+    f_hz: float
+    window: int
+    duration_s: float
+
+
 def _plans(
     args: argparse.Namespace, exp: ExperimentConfig, rig: Rig, gains: dict[str, Any]
-) -> list[tuple[Plan, float, int, float, int]]:
-    """One plan per frequency: (plan, f, window cycles, duration, settle cycles)."""
+) -> list[Frequency]:
+    """One run per frequency, each a sine after `--settle` (at least a period)."""
     if args.amplitude <= 0 or args.max_speed <= 0:
         raise ConfigError("--amplitude, --max-speed: expected positive values")
     rate = exp.rate_hz
@@ -90,7 +102,7 @@ def _plans(
             rate_flag=args.rate is not None,
             gain_overrides=gains or None,
         )
-        out.append((plan, f, n, duration, settle))
+        out.append(Frequency(plan, f, n, duration))
     return out
 
 
@@ -121,14 +133,14 @@ def _measure(path: Path, f: float, n: int, rate: float, truth: bool) -> dict[str
 
 
 def _run_all(
-    args: argparse.Namespace, plans: list[tuple[Plan, float, int, float, int]], rig: Rig
+    args: argparse.Namespace, plans: list[Frequency], rig: Rig
 ) -> tuple[list[dict[str, Any] | None], str]:
     """Each frequency's run: its summary (None if it did not run) and how it ran."""
     if not rig.simulated:  # the rig itself: one run after another, each supervised
         out: list[dict[str, Any] | None] = []
-        for plan, _f, _n, duration, _s in plans:
-            result, path = execute(plan, seed=plan.experiment.seed, duration_s=duration)
-            out.append(summary(plan, result, path))
+        for q in plans:
+            result, path = execute(q.plan, seed=q.plan.experiment.seed, duration_s=q.duration_s)
+            out.append(summary(q.plan, result, path))
             if result.status != "completed":
                 break
         return out + [None] * (len(plans) - len(out)), "the rig, one run at a time"
@@ -141,8 +153,8 @@ def _run_all(
     )
     jobs = pool_jobs(args.jobs, len(plans), shared_bus(rig))
     points = [
-        Point(i, {"frequency_hz": f}, plan, plan.experiment.seed, duration)
-        for i, (plan, f, _n, duration, _s) in enumerate(plans)
+        Point(i, {"frequency_hz": q.f_hz}, q.plan, q.plan.experiment.seed, q.duration_s)
+        for i, q in enumerate(plans)
     ]
 
     class _Study:
@@ -163,10 +175,10 @@ def main(args: argparse.Namespace) -> int:
     exp, rig = apply_settings(exp, args.experiment, rig, config)
     check_out_dir(args.out, "--out")
     plans = _plans(args, exp, rig, gains)
-    warn(w for plan, *_ in plans for w in plan.warnings)
+    warn(w for q in plans for w in q.plan.warnings)
     rate = exp.rate_hz
     if not args.json:
-        lo, hi = plans[0][1], plans[-1][1]
+        lo, hi = plans[0].f_hz, plans[-1].f_hz
         print(
             f"frf: {len(plans)} frequencies {lo:.3g}-{hi:.3g} Hz, {args.periods} periods each "
             f"after {args.settle:g} s, on {rig.config.name}; logs in {args.out}",
@@ -174,11 +186,12 @@ def main(args: argparse.Namespace) -> int:
         )
     summaries, how = _run_all(args, plans, rig)
     truth = rig.simulated
-    model = _model(plans, rig, rate, [p[1] for p in plans])
-    dense = list(np.geomspace(plans[0][1], plans[-1][1], 300))
+    model = _model(plans, rig, rate, [q.f_hz for q in plans])
+    dense = list(np.geomspace(plans[0].f_hz, plans[-1].f_hz, 300))
     curve = list(zip(dense, _model(plans, rig, rate, dense), strict=True))
     rows: list[dict[str, Any]] = []
-    for (_plan, f, n, _d, _s), s, m in zip(plans, summaries, model, strict=True):
+    for q, s, m in zip(plans, summaries, model, strict=True):
+        f, n = q.f_hz, q.window
         row: dict[str, Any] = {"frequency_hz": f, "amplitude_m": _amplitude(args, f)}
         if s is None or s.get("log") is None or s["status"] != "completed":
             row["status"] = "not run" if s is None else s["status"]
@@ -209,7 +222,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _model(
-    plans: list[tuple[Plan, float, int, float, int]], rig: Rig, rate: float, f: list[float]
+    plans: list[Frequency], rig: Rig, rate: float, f: list[float]
 ) -> list[dict[str, complex | None]]:
     """The linearised model's responses at the frequencies `f` (simulated rig only; the
     closed loop for pi_ff, the one linear controller)."""
@@ -217,7 +230,7 @@ def _model(
     sim = rig.simulation
     if sim is None or not isinstance(sim.load, ConstantLoadConfig):
         return none
-    plan = plans[0][0]
+    plan = plans[0].plan
     lin = frf.linearise(
         sim.true_params(),
         getattr(plan.experiment.reference, "offset_m", 0.0),
@@ -271,12 +284,12 @@ def _response_figures(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
 
 def _report(
     rows: list[dict[str, Any]],
-    plans: list[tuple[Plan, float, int, float, int]],
+    plans: list[Frequency],
     rig: Rig,
     how: str,
     args: argparse.Namespace,
 ) -> dict[str, Any]:
-    plan = plans[0][0]
+    plan = plans[0].plan
     return {
         "experiment": str(args.experiment),
         "rig": rig.config.name,

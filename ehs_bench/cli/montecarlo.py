@@ -86,7 +86,8 @@ def main(args: argparse.Namespace) -> int:
     progress = StudyProgress("montecarlo", n, resumed=len(done))
 
     def on_done(o: Outcome, _done: int, _total: int) -> None:
-        results.append(o) if o.status in store.FINAL else None
+        if o.status in store.FINAL:
+            results.append(o)
         line = None
         if o.status == "error":
             line = f"  {mcreport.point_text(o)}: error: {o.error}"

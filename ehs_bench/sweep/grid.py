@@ -128,16 +128,14 @@ def _check_request(
     """What a sweep refuses before planning any run: a real rig or realtime mode, no grid, a
     key both fixed and swept, too many points, a bad length or seed or special axis; the
     length of each run [s]."""
-    if not rig.simulated:
-        raise ConfigError(
-            f"{rig.path}: no `simulation` block: a sweep runs only on a simulated rig, in "
-            "lockstep (sweeping gains unattended on hydraulics is unsafe); "
-            "run each point with `ehs-bench run` instead"
-        )
-    if experiment.mode == "realtime":
-        raise ConfigError(
-            f"{experiment_path}: mode: a sweep runs in lockstep only; the file asks for realtime"
-        )
+    check_lockstep_rig(
+        experiment,
+        experiment_path,
+        rig,
+        "a sweep",
+        " (sweeping gains unattended on hydraulics is unsafe); run each point with "
+        "`ehs-bench run` instead",
+    )
     if not grid:
         raise ConfigError("--grid: expected at least one, e.g. --grid kp=1500,3000")
     for key, flag, given in (
@@ -153,15 +151,67 @@ def _check_request(
     if n_points > MAX_POINTS:
         sizes = " x ".join(str(len(v)) for v in grid.values())
         raise ConfigError(f"--grid: {sizes} = {n_points} points; a sweep runs at most {MAX_POINTS}")
+    duration = check_length_and_seed(experiment, duration_s, seed)
+    for key in SPECIAL:
+        if key in grid:
+            check_special(key, tuple(grid[key]), rig)
+    return duration
+
+
+def check_lockstep_rig(
+    experiment: ExperimentConfig, experiment_path: Path, rig: Rig, what: str, advice: str = ""
+) -> None:
+    """A study (`what`: "a sweep") runs on a simulated rig, in lockstep; ConfigError if not."""
+    if not rig.simulated:
+        raise ConfigError(
+            f"{rig.path}: no `simulation` block: {what} runs only on a simulated rig, in "
+            f"lockstep{advice}"
+        )
+    if experiment.mode == "realtime":
+        raise ConfigError(
+            f"{experiment_path}: mode: {what} runs in lockstep only; the file asks for realtime"
+        )
+
+
+def check_length_and_seed(
+    experiment: ExperimentConfig, duration_s: float | None, seed: int | None
+) -> float:
+    """Each run's length [s] (--duration, else the file's), and --seed, checked."""
     duration = experiment.duration_s if duration_s is None else duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
-    for key in SPECIAL:
-        if key in grid:
-            check_special(key, tuple(grid[key]), rig)
     return duration
+
+
+def plan_shared(
+    experiment: ExperimentConfig,
+    experiment_path: Path,
+    rig: Rig,
+    *,
+    controller: str | None,
+    out_dir: Path,
+    rate_flag: bool,
+    sets: Mapping[str, Any],
+    rate_where: str | None = None,
+) -> tuple[Plan, dict[str, Any]]:
+    """What a study's points share, planned once: the controller, the shared --set gains, the
+    rig's model and max rate, the faults; and the experiment's own gains for that controller
+    (none if --controller names another), the base each point's values are merged into."""
+    base = plan_run(
+        experiment,
+        experiment_path,
+        rig,
+        controller=controller,
+        out_dir=out_dir,
+        rate_flag=rate_flag,
+        force_gains=True,
+        gain_overrides=dict(sets) or None,
+        rate_where=rate_where,
+    )
+    choice = base.experiment.controller
+    return base, dict(choice.gains) if choice.name == base.controller_cls.name else {}
 
 
 def check_lengths(
@@ -279,23 +329,19 @@ def plan_sweep(
     if "rate_hz" in axes:  # the file's rate is not run: plan the shared part at a swept one
         experiment = experiment.model_copy(update={"rate_hz": float(axes["rate_hz"][0])})
 
-    # the shared part: controller, --set, the rig's model and max rate, faults
-    base = plan_run(
+    base, raw_gains = plan_shared(
         experiment,
         experiment_path,
         rig,
         controller=controller,
         out_dir=out_dir,
         rate_flag=rate_flag,
-        force_gains=True,
-        gain_overrides=sets or None,
+        sets=sets,
         rate_where=f"--grid rate_hz={short_value(axes['rate_hz'][0])}"
         if "rate_hz" in axes
         else None,
     )
     cls = base.controller_cls
-    choice = base.experiment.controller
-    raw_gains = dict(choice.gains) if choice.name == cls.name else {}
     for key, axis in axes.items():  # each value on its own: the message names the key
         for v in axis if key not in SPECIAL else ():  # (the special axes: checked above)
             if is_config_key(key):

@@ -27,14 +27,16 @@ import numpy as np
 from ehs_bench.config import ExperimentConfig, Rig
 from ehs_bench.core.loading import ConfigError
 from ehs_bench.core.values import read_values, split_assignment, value_text
-from ehs_bench.plan import plan_run
 from ehs_bench.settings import apply_settings, is_config_key
 from ehs_bench.sweep.grid import (
     SPECIAL,
     Point,
+    check_length_and_seed,
     check_lengths,
+    check_lockstep_rig,
     check_special,
     plan_point,
+    plan_shared,
     refuse_failing,
     values_label,
 )
@@ -229,15 +231,7 @@ def plan_montecarlo(
     `experiment` and `rig` have `--rate` and `--set`'s dotted keys applied; `sets` are the
     gains every point shares."""
     sets = dict(sets or {})
-    if not rig.simulated:
-        raise ConfigError(
-            f"{rig.path}: no `simulation` block: a Monte Carlo study runs only on a simulated "
-            "rig, in lockstep"
-        )
-    if experiment.mode == "realtime":
-        raise ConfigError(
-            f"{experiment_path}: mode: a study runs in lockstep only; the file asks for realtime"
-        )
+    check_lockstep_rig(experiment, experiment_path, rig, "a Monte Carlo study")
     if not 1 <= n_samples * len(controllers) <= MAX_SAMPLES:
         raise ConfigError(
             f"--samples: {n_samples} samples x {len(controllers)} controllers; expected 1 to "
@@ -246,11 +240,7 @@ def plan_montecarlo(
     if not 0 <= study_seed < 2**63:
         raise ConfigError(f"--study-seed: expected a non-negative integer, got {study_seed}")
     _check_vary(vary, rig, sets, {"rate_hz": rate_flag, "seed": seed is not None})
-    duration = experiment.duration_s if duration_s is None else duration_s
-    if not (duration > 0 and math.isfinite(duration)):
-        raise ConfigError(f"--duration: expected a positive number of seconds, got {duration}")
-    if seed is not None and seed < 0:
-        raise ConfigError(f"--seed: expected a non-negative integer, got {seed}")
+    duration = check_length_and_seed(experiment, duration_s, seed)
     experiment = experiment.model_copy(update={"mode": "lockstep"})
     for key, dist in vary.items():  # each key at its edges: the message names the key
         for v in dist.values() or dist.bounds():
@@ -264,23 +254,20 @@ def plan_montecarlo(
         if "rate_hz" in vary:
             first = vary["rate_hz"].args[0]
             experiment = experiment.model_copy(update={"rate_hz": float(first)})
-        base = plan_run(
+        base, raw_gains = plan_shared(
             experiment,
             experiment_path,
             rig,
             controller=c,
             out_dir=out_dir,
             rate_flag=rate_flag,
-            force_gains=True,
-            gain_overrides=sets or None,
+            sets=sets,
         )
         cls = base.controller_cls
         if cls.name in names:
             raise ConfigError(f"--controller: {cls.name} given twice")
         names.append(cls.name)
         kb[cls.name] = getattr(base.gains, "kb", None)
-        choice = base.experiment.controller
-        raw_gains = dict(choice.gains) if choice.name == cls.name else {}
         rates = {"rate_hz": vary["rate_hz"].args} if "rate_hz" in vary else {}
         check_lengths(
             base, rates, duration, rate_flag=rate_flag, duration_s=duration_s, flag="--vary"
