@@ -338,13 +338,50 @@ def check_bus(
             )
 
 
+ETHERCAT = "ethercat"  # bus.interface of an EtherCAT segment (pysoem), not a python-can bus
+
+
+class SlaveConfig(Strict):
+    """One slave of an EtherCAT segment, in segment order: the device it carries and its ESI."""
+
+    device: str = Field(
+        description="the device of `devices` whose process data this slave carries: valve, "
+        "lvdt, pressure_a, pressure_b, pressure_supply or load_cell"
+    )
+    esi: str = Field(
+        description="its ESI file (EtherCAT Slave Information XML): beside the rig file, or "
+        "shipped in configs/devices; the identity the slave must report, its PDOs"
+    )
+    type: str | None = Field(
+        default=None, description="the ESI's <Device><Type> when the file describes several"
+    )
+
+
 class BusConfig(Strict):
-    """Which python-can bus the bench opens; drivers and twins are handed it, never open one."""
+    """Which link the bench opens: a python-can bus, or an EtherCAT segment (`ethercat`);
+    drivers and twins are handed it, never open one."""
 
     interface: str = Field(
         default="ehs_loopback",
         description="python-can interface: ehs_loopback or virtual (simulated rig, one process), "
-        "remote (python-can-remote), socketcan, pcan, kvaser, ...",
+        "remote (python-can-remote), socketcan, pcan, kvaser, ...; or ethercat (an EtherCAT "
+        "segment on the network interface `ifname`, through pysoem)",
+    )
+    ifname: str | None = Field(
+        default=None,
+        description="ethercat: the network interface the segment hangs on, e.g. eth1",
+    )
+    slaves: list[SlaveConfig] | None = Field(
+        default=None,
+        description="ethercat: the slaves in segment order, each carrying one device; the "
+        "bench refuses a segment whose slaves' identities differ",
+    )
+    receive_timeout_us: int = Field(
+        default=0,
+        ge=0,
+        le=1_000_000,
+        description="ethercat, realtime: how long a cycle waits for its frame [us]; 0 = half "
+        "the control period",
     )
     channel: str = Field(default="ehs-sim", description="python-can channel, e.g. can0")
     bitrate: int | None = Field(default=None, gt=0, description="bit/s, for interfaces that set it")
@@ -354,8 +391,28 @@ class BusConfig(Strict):
 
     @model_validator(mode="after")
     def _python_can_takes_it(self) -> BusConfig:
+        if self.interface == ETHERCAT:
+            if not self.ifname:
+                raise ValueError("ifname: an ethercat bus needs the network interface, e.g. eth1")
+            if not self.slaves:
+                raise ValueError("slaves: an ethercat bus lists its slaves in segment order")
+            if self.bitrate is not None or self.options:
+                raise ValueError(
+                    "bitrate/options: are python-can keys; an ethercat bus takes ifname, "
+                    "slaves and receive_timeout_us"
+                )
+            return self
+        for key in ("ifname", "slaves"):
+            if getattr(self, key) is not None:
+                raise ValueError(
+                    f"{key}: only for interface: ethercat (this bus is {self.interface})"
+                )
         check_bus(self.interface, self.channel, self.bitrate, self.options)
         return self
+
+    @property
+    def is_ethercat(self) -> bool:
+        return self.interface == ETHERCAT
 
     @model_validator(mode="after")
     def _not_own(self) -> BusConfig:

@@ -63,10 +63,11 @@ class TpdoClient:
         shared by the sensors' clients and the valve's misses at every switch between them,
         i.e. every cycle (2 % of a lockstep cycle's wire instructions, callgrind)."""
         super().__init_subclass__(**kwargs)
-        if "handle" not in cls.__dict__:
-            f = TpdoClient.handle
-            own = FunctionType(f.__code__.replace(), f.__globals__, f.__name__)
-            cls.handle = functools.update_wrapper(own, f)  # type: ignore[method-assign]
+        for name in ("handle", "take"):
+            if name not in cls.__dict__:
+                f = getattr(TpdoClient, name)
+                own = FunctionType(f.__code__.replace(), f.__globals__, f.__name__)
+                setattr(cls, name, functools.update_wrapper(own, f))
 
     def begin_cycle(self) -> None:
         """`begin_cycle_of` this client alone (RigDrivers does all of its clients at once)."""
@@ -77,9 +78,17 @@ class TpdoClient:
         end_cycle_of((self,))
 
     def handle(self, msg: can.Message) -> None:
+        """A CAN frame of the device's TPDO: its payload taken as `take` does."""
         data = msg.data
-        length = self.length
-        if msg.dlc != length or len(data) != length or msg.is_remote_frame:
+        if msg.dlc != len(data) or msg.is_remote_frame:
+            self.malformed += 1
+            return
+        self.take(data)
+
+    def take(self, data: bytes | bytearray) -> None:
+        """One process-data payload of the device (a frame's, or its slave's EtherCAT
+        inputs): decoded, counted, the rolling counter checked."""
+        if len(data) != self.length:
             self.malformed += 1
             return
         accepted = self._accept(data)

@@ -48,11 +48,15 @@ class ValveAmplifierClient(TpdoClient):
 
     def setpoint_frame(self, current_ma: float, control_word: int, stamp: float) -> can.Message:
         """The RPDO carrying `current_ma` with `control_word`; the caller sends it."""
+        return data_frame(self.rpdo_cob_id, self.setpoint_payload(current_ma, control_word), stamp)
+
+    def setpoint_payload(self, current_ma: float, control_word: int) -> bytes:
+        """The set-point PDO's payload (an RPDO frame's, or the slave's EtherCAT outputs)."""
         if control_word & _R and not self.control_word & _R:
             self.emcy_latched = False  # a fault reset is requested: the device will confirm
         self.control_word = control_word
         data, self.last_setpoint_ma = self._encode_setpoint(control_word, current_ma)
-        return data_frame(self.rpdo_cob_id, data, stamp)
+        return data
 
     @property
     def local(self) -> bool:

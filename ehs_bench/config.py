@@ -11,6 +11,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from drivers.config import BusConfig, DevicesConfig
+from drivers.ethercat import map_slaves
 from drivers.schema import Strict
 from ehs_bench.core.loading import ConfigError, got, one_line, read_yaml, validate
 from ehs_bench.core.model import PlantConfig, PlantParams
@@ -41,7 +42,10 @@ class RigConfig(Strict):
     )
     name: str = Field(description="rig name, recorded in logs and summaries")
     description: str = Field(default="", description="free text")
-    bus: BusConfig = Field(default_factory=BusConfig, description="the CAN bus the bench opens")
+    bus: BusConfig = Field(
+        default_factory=BusConfig,
+        description="the link the bench opens: a CAN bus or an EtherCAT segment",
+    )
     devices: DevicesConfig = Field(description="valve amplifier, transducers, SYNC")
     max_rate_hz: float = Field(default=10000.0, gt=0, description="fastest control rate allowed")
     safety: SafetyConfig = Field(
@@ -61,6 +65,13 @@ class RigConfig(Strict):
         default=None,
         description="plant and sensor models (see `simulation` below); absent for a real rig",
     )
+
+    @model_validator(mode="after")
+    def _slaves_carry_the_devices(self) -> RigConfig:
+        """An EtherCAT segment's slaves carry the rig's devices with their own objects."""
+        if self.bus.slaves is not None:
+            map_slaves(self.bus.slaves, self.devices)
+        return self
 
     @model_validator(mode="after")
     def _limits_fit_the_sensors(self) -> RigConfig:
@@ -203,18 +214,24 @@ def _overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
 
 
 def _locate_descriptions(data: dict[str, Any], path: Path) -> None:
-    """Each device's `eds` as the file beside the rig file that names it, when there is one
-    (else it stays a name: a shipped description, or an error naming it on validation)."""
+    """Each device's `eds` (and each EtherCAT slave's `esi`) as the file beside the rig file
+    that names it, when there is one (else it stays a name: a shipped description, or an error
+    naming it on validation)."""
     devices = data.get("devices")
     if not isinstance(devices, dict):
         return
     sensors = devices.get("sensors")
     entries = [devices.get("valve"), *(sensors.values() if isinstance(sensors, dict) else ())]
-    for entry in entries:
-        if isinstance(entry, dict) and isinstance(entry.get("eds"), str):
-            beside = path.parent / entry["eds"]
+    bus = data.get("bus")
+    slaves = bus.get("slaves") if isinstance(bus, dict) else None
+    located = [(e, "eds") for e in entries]
+    if isinstance(slaves, list):
+        located += [(e, "esi") for e in slaves]
+    for entry, key in located:
+        if isinstance(entry, dict) and isinstance(entry.get(key), str):
+            beside = path.parent / entry[key]
             if beside.is_file():
-                entry["eds"] = str(beside.resolve())
+                entry[key] = str(beside.resolve())
 
 
 def read_rig_yaml(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
