@@ -62,7 +62,7 @@ class Capture(Batcher):
 
     def __init__(self, layout: CycleLayout) -> None:
         self.layout = layout  # the Runner checks it against its own
-        self.frames, self.frames_window_s, self.cycle_every = "all", 5.0, 1
+        self.link, self.frames, self.frames_window_s, self.cycle_every = "can", "all", 5.0, 1
         self.flush_every = FLUSH_EVERY
         self.on_failure: Callable[[str], None] | None = None
         self.batches: list[tuple[Any, ...]] = []

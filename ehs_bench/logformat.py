@@ -11,6 +11,11 @@ as ROS 2 writes it) with a ros2msg schema in the file, which Foxglove decodes na
 - /can/frames carries the frames of one cycle as a sequence of fixed 32-byte entries
   (`FRAME_ENTRY`): one message a cycle rather than one a frame, since MCAP's per-message
   overhead (a 31-byte record, a 16-byte index entry) would be larger than the frame.
+- /ethercat/frames (a run on EtherCAT, instead of /can/frames) carries one process-data
+  exchange a message: its stamp, working counter and the output and input images as byte
+  sequences (`exchange_body`, `decode_exchange`). One exchange a cycle, so a message an
+  exchange is as many messages as one a cycle would be, and the flat schema lets Foxglove
+  plot the working counter directly.
 - /bench/events (a few a run) carries strings: the kind, the message, the data as JSON text.
 """
 
@@ -26,6 +31,7 @@ from typing import Any
 import numpy as np
 
 TOPIC_FRAMES = "/can/frames"
+TOPIC_ETHERCAT = "/ethercat/frames"
 TOPIC_CYCLE = "/bench/cycle"
 TOPIC_TIMING = "/bench/timing"
 TOPIC_EVENTS = "/bench/events"
@@ -33,6 +39,7 @@ TOPIC_EVENTS = "/bench/events"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR_LE encapsulation (representation id 0x0001)
+_U32 = struct.Struct("<I")  # a CDR sequence's or string's length
 _SEPARATOR = "=" * 80
 # ros2msg field names (rosidl): lowercase, digits and single underscores, starting with a letter
 _FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
@@ -288,6 +295,70 @@ def frames_size(n: int) -> int:
     return _FRAMES_HEAD.size + n * FRAME_ENTRY.size - (FRAME_TAIL if n else 0)
 
 
+# -- /ethercat/frames: one process-data exchange --------------------------------------------
+ETHERCAT_SCHEMA_NAME = "ehs_bench/EthercatExchange"
+ETHERCAT_SCHEMA = """\
+# one process-data exchange: a logical read-write datagram (LRW) over the whole process image
+float64 timestamp  # bus clock when the frame was sent [s] (lockstep: simulated time)
+int16 wkc  # working counter that came back; negative: no frame back (-1: lost)
+int16 expected_wkc  # what a frame every slave processed brings back
+uint8[] sent  # the output image the frame carried
+uint8[] received  # the input image that came back (empty: lost, or a wrong working counter)
+"""
+# the body up to the first sequence's bytes: timestamp (8-aligned at 0), wkc, expected_wkc,
+# the length of `sent`; `received`'s length follows `sent`, 4-aligned from the body's start
+_EXCHANGE_HEAD = struct.Struct("<dhhI")
+EXCHANGE_HEAD_DTYPE = np.dtype(
+    {
+        "names": ["timestamp", "wkc", "expected_wkc"],
+        "formats": ["<f8", "<i2", "<i2"],
+        "offsets": [4, 12, 14],  # in the payload, after the CDR header
+        "itemsize": 16,
+    }
+)
+
+
+def exchange_body(stamp: float, sent: bytes, received: bytes, wkc: int, expected: int) -> bytes:
+    """A /ethercat/frames payload without its CDR header: it starts with the stamp, as a
+    FRAME_ENTRY does, so the recorder's around_trips ring reads both alike (FRAME_STAMP)."""
+    pad = b"\0" * (-len(sent) % 4)
+    return b"".join(
+        (
+            _EXCHANGE_HEAD.pack(stamp, wkc, expected, len(sent)),
+            sent,
+            pad,
+            _U32.pack(len(received)),
+            received,
+        )
+    )
+
+
+def decode_exchange(payload: bytes | memoryview) -> tuple[float, int, int, bytes, bytes]:
+    """A /ethercat/frames payload: (timestamp, wkc, expected_wkc, sent, received)."""
+    buf = bytes(payload)
+    if len(buf) < 4 + _EXCHANGE_HEAD.size + 4 or buf[:4] != CDR_HEADER:
+        raise ValueError("not a CDR EtherCAT exchange")
+    stamp, wkc, expected, n_out = _EXCHANGE_HEAD.unpack_from(buf, 4)
+    pos = 4 + _EXCHANGE_HEAD.size
+    sent = buf[pos : pos + n_out]
+    pos += n_out + (-n_out % 4)
+    if pos + 4 > len(buf):
+        raise ValueError("an EtherCAT exchange's output image runs past its end")
+    (n_in,) = _U32.unpack_from(buf, pos)
+    if pos + 4 + n_in != len(buf):
+        raise ValueError(f"an EtherCAT exchange of {len(buf)} bytes does not end at its inputs")
+    return stamp, wkc, expected, sent, buf[pos + 4 :]
+
+
+def exchange_heads(payloads: list[bytes] | list[memoryview]) -> np.ndarray:
+    """The timestamp, wkc and expected_wkc of many /ethercat/frames payloads as one
+    EXCHANGE_HEAD_DTYPE record array (the images left out: they vary in length)."""
+    size = EXCHANGE_HEAD_DTYPE.itemsize
+    if any(len(p) < size + 4 or bytes(p[:4]) != CDR_HEADER for p in payloads):
+        raise ValueError("not a CDR EtherCAT exchange")
+    return np.frombuffer(b"".join(bytes(p[:size]) for p in payloads), EXCHANGE_HEAD_DTYPE)
+
+
 # -- /bench/events ----------------------------------------------------------------------------
 EVENT_SCHEMA_NAME = "ehs_bench/Event"
 EVENT_SCHEMA = """\
@@ -298,7 +369,6 @@ string message
 string data  # a JSON object ("" when the event has none)
 """
 _EVENT_HEAD = struct.Struct("<4sdq")
-_U32 = struct.Struct("<I")
 
 
 def _cdr_string(s: str, off: int) -> bytes:

@@ -22,6 +22,8 @@ from ehs_bench import __version__
 from ehs_bench.logfile import LogFile, end_damaged
 from ehs_bench.logformat import (
     CDR_HEADER,
+    ETHERCAT_SCHEMA,
+    ETHERCAT_SCHEMA_NAME,
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     FRAME_ENTRY,
@@ -33,6 +35,7 @@ from ehs_bench.logformat import (
     SCHEMA_ENCODING,
     TIMING,
     TOPIC_CYCLE,
+    TOPIC_ETHERCAT,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
     TOPIC_TIMING,
@@ -73,16 +76,32 @@ class _Session:
     """An open log: its channels, encoders, message counts and the first write error."""
 
     def __init__(
-        self, foxglove: Any, ctx: Any, writer: Any, out: LogFile, path: str, layout: CycleLayout
+        self,
+        foxglove: Any,
+        ctx: Any,
+        writer: Any,
+        out: LogFile,
+        path: str,
+        layout: CycleLayout,
+        link: str = "can",
     ) -> None:
         self.writer, self.out, self.path = writer, out, path
-        self.frames = _channel(foxglove, ctx, TOPIC_FRAMES, FRAMES_SCHEMA_NAME, FRAMES_SCHEMA)
+        # the link's traffic: /can/frames, or (EtherCAT) /ethercat/frames instead
+        self.ethercat = link == "ethercat"
+        if self.ethercat:
+            self.link_topic = TOPIC_ETHERCAT
+            self.frames = _channel(
+                foxglove, ctx, TOPIC_ETHERCAT, ETHERCAT_SCHEMA_NAME, ETHERCAT_SCHEMA
+            )
+        else:
+            self.link_topic = TOPIC_FRAMES
+            self.frames = _channel(foxglove, ctx, TOPIC_FRAMES, FRAMES_SCHEMA_NAME, FRAMES_SCHEMA)
         self.cycles = _channel(foxglove, ctx, TOPIC_CYCLE, layout.name, layout.schema())
         self.timings = _channel(foxglove, ctx, TOPIC_TIMING, TIMING.name, TIMING.schema())
         self.events = _channel(foxglove, ctx, TOPIC_EVENTS, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
         self.cycle_size = layout.body.size
         self.heads: dict[int, bytes] = {}  # frames_head by frame count
-        self.counts = dict.fromkeys((TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
+        self.counts = dict.fromkeys((self.link_topic, TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS), 0)
         self.reported = False
 
     def write_batch(
@@ -95,19 +114,28 @@ class _Session:
         timings: bytes,
         events: list,
     ) -> None:
-        """A batch from the Recorder: packed bodies, sliced into messages here."""
+        """A batch from the Recorder: packed bodies, sliced into messages here (`groups`: per
+        message its frame entries, or on EtherCAT its exchange's bytes)."""
         frames_ch, heads, entry = self.frames, self.heads, FRAME_ENTRY.size
         stamp, mv = FRAME_STAMP.unpack_from, memoryview(frames)
-        off = 0
-        for k in groups:
-            end = off + k * entry
-            head = heads.get(k)
-            if head is None:
-                head = heads[k] = frames_head(k)
-            # CDR ends at the last entry's data: its padding is left off
-            frames_ch(head + mv[off : end - FRAME_TAIL], int(stamp(frames, off)[0] * 1e9), None)
-            off = end
         hdr = CDR_HEADER
+        off = 0
+        if self.ethercat:
+            for k in groups:
+                end = off + k
+                frames_ch(hdr + mv[off:end], int(stamp(frames, off)[0] * 1e9), None)
+                off = end
+            link_messages = len(groups)
+        else:
+            for k in groups:
+                end = off + k * entry
+                head = heads.get(k)
+                if head is None:
+                    head = heads[k] = frames_head(k)
+                # CDR ends at the last entry's data: its padding is left off
+                frames_ch(head + mv[off : end - FRAME_TAIL], int(stamp(frames, off)[0] * 1e9), None)
+                off = end
+            link_messages = off // entry
         for ch, stamps, bodies, size in (
             (self.cycles, cycle_ns, cycles, self.cycle_size),
             (self.timings, timing_ns, timings, TIMING.body.size),
@@ -118,7 +146,7 @@ class _Session:
         for ns, ev in events:
             self.events(encode_event(ev), ns, None)
         counts = self.counts
-        counts[TOPIC_FRAMES] += off // entry
+        counts[self.link_topic] += link_messages
         counts[TOPIC_CYCLE] += len(cycle_ns)
         counts[TOPIC_TIMING] += len(timing_ns)
         counts[TOPIC_EVENTS] += len(events)
@@ -180,8 +208,11 @@ def writer_main(
     limit: int | None = None,
     live: tuple[str, int] | None = None,
     level: int = 0,
+    link: str = "can",
 ) -> None:
     """The writer process: receive batches until 'close' or the pipe closes, then finalise.
+
+    `link`: "can" logs the frames on /can/frames, "ethercat" the exchanges on /ethercat/frames.
 
     `live` (host, port): also serve the log's channels over the Foxglove WebSocket protocol
     until the file is finalised; the ready reply carries the port bound (port 0: any free).
@@ -218,7 +249,7 @@ def writer_main(
         outbox.send(("error", out.reason(path) or f"cannot create {path}: {exc}"))
         os.close(out.fd)
         return
-    session = _Session(foxglove, ctx, writer, out, path, layout)
+    session = _Session(foxglove, ctx, writer, out, path, layout, link)
     try:
         writer.write_metadata("writer", {"library": f"ehs-bench {__version__}"})
         for name, data in metadata.items():

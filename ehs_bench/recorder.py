@@ -14,6 +14,12 @@ the loop's process dies, the writer sees the pipe close and still finalises the 
 What it keeps: every cycle, or every `cycle_every`-th (`log.cycle_every`); every frame
 (`frames="all"`), none, or (`"around_trips"`) a ring of the last `frames_window_s` of frames
 that is written when a safety rule fires, with the frames of the window after it.
+
+The link's traffic: over CAN (`link="can"`) the frames of a cycle, one /can/frames message;
+over EtherCAT (`link="ethercat"`) every process-data exchange, one /ethercat/frames message
+each (`Recorder.exchange`), and no /can/frames channel. Both go through the same `frames`
+modes and the same around_trips ring: a packed frame entry and a packed exchange both start
+with their bus stamp.
 """
 
 from __future__ import annotations
@@ -38,10 +44,12 @@ from ehs_bench.logformat import (
     TIMING,
     TIMING_FIELDS,
     TOPIC_CYCLE,
+    TOPIC_ETHERCAT,
     TOPIC_EVENTS,
     TOPIC_FRAMES,
     TOPIC_TIMING,
     CycleLayout,
+    exchange_body,
 )
 from ehs_bench.logwriter import writer_main
 
@@ -51,6 +59,7 @@ if TYPE_CHECKING:
 __all__ = [
     "TIMING_FIELDS",
     "TOPIC_CYCLE",
+    "TOPIC_ETHERCAT",
     "TOPIC_EVENTS",
     "TOPIC_FRAMES",
     "TOPIC_TIMING",
@@ -59,6 +68,7 @@ __all__ = [
     "RecorderError",
 ]
 FRAMES_MODES = ("all", "none", "around_trips")
+LINKS = ("can", "ethercat")  # the link's traffic: /can/frames or /ethercat/frames
 _RULE_EVENTS = frozenset(("trip", "warning"))  # a safety rule fired: around_trips writes
 
 FLUSH_EVERY = 100  # cycles per batch shipped to the writer (lockstep: fewer, larger sends)
@@ -79,9 +89,9 @@ class RecorderError(RuntimeError):
     """The log could not be written."""
 
 
-def _last_stamp(entries: bytes) -> float:
-    """The bus timestamp of the last of the packed frame entries in `entries`."""
-    return float(FRAME_STAMP.unpack_from(entries, len(entries) - FRAME_ENTRY.size)[0])
+def _stamp(record: bytes) -> float:
+    """The bus timestamp a packed frame entry or exchange starts with."""
+    return float(FRAME_STAMP.unpack_from(record)[0])
 
 
 def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
@@ -99,11 +109,13 @@ def _writer_context() -> mp.context.SpawnContext | mp.context.ForkServerContext:
 
 
 class Batcher:
-    """The loop side of the log: a cycle, its timing and every frame packed into CDR bodies
-    as they come (structs compiled once from the layouts), shipped as batches of a few byte
-    strings every `flush_every` cycles through `_send` (the Recorder's pipe)."""
+    """The loop side of the log: a cycle, its timing and every frame (or EtherCAT exchange)
+    packed into CDR bodies as they come (structs compiled once from the layouts), shipped as
+    batches of a few byte strings every `flush_every` cycles through `_send` (the Recorder's
+    pipe)."""
 
     layout: CycleLayout
+    link: str  # LINKS
     frames: str  # FRAMES_MODES
     frames_window_s: float  # around_trips: the frames kept before and after a rule fires
     cycle_every: int  # keep every Nth cycle on /bench/cycle and /bench/timing
@@ -114,14 +126,21 @@ class Batcher:
             raise ValueError(
                 f"frames must be one of {', '.join(FRAMES_MODES)}, not {self.frames!r}"
             )
+        if self.link not in LINKS:
+            raise ValueError(f"link must be one of {', '.join(LINKS)}, not {self.link!r}")
         if self.cycle_every < 1:
             raise ValueError(f"cycle_every must be >= 1, not {self.cycle_every}")
         self._pack_cycle = self.layout.body.pack
         self._pack_timing = TIMING.body.pack
         self._pack_frame = FRAME_ENTRY.pack
-        self._record_frames = self.frames != "none"
-        self._frames: list[bytes] = []  # packed FRAME_ENTRY entries
-        self._groups: list[int] = []  # frames per /can/frames message
+        # CAN frames on a CAN link only, exchanges on an EtherCAT link only
+        self._record_frames = self.frames != "none" and self.link == "can"
+        self._record_exchanges = self.frames != "none" and self.link == "ethercat"
+        # packed records, each starting with its bus stamp: FRAME_ENTRY entries (can) or
+        # exchange bodies (ethercat)
+        self._frames: list[bytes] = []
+        # per message: how many entries (a /can/frames message) or bytes (an exchange's)
+        self._groups: list[int] = []
         self._cut_at = 0  # frames before this index are in a group already
         self._cycle_ns: list[int] = []
         self._cycles: list[bytes] = []  # packed cycle bodies
@@ -133,7 +152,7 @@ class Batcher:
         # cycle not kept with its timing, [ns, body, ns, body] (the stop event brings it in)
         self._event_cycle = -1
         self._held: list[Any] = []
-        # around_trips: batches of frames (last timestamp, entries, groups), the newest last;
+        # around_trips: batches of records (last timestamp, records, groups), the newest last;
         # the bus time until which frames are written (a rule fired); the ring's batches of
         # the window before a rule fired, to go out with the next batch
         self._ring: deque[tuple[float, bytes, list[int]]] = deque()
@@ -157,6 +176,19 @@ class Batcher:
                     msg.data,  # CAN FD: its first 8 bytes (the bench's links are classic CAN)
                 )
             )
+
+    def exchange(self, stamp: float, sent: bytes, received: bytes, wkc: int, expected: int) -> None:
+        """One EtherCAT process-data exchange (the drivers' `exchanged`): the bus stamp [s],
+        the output image sent, the input image received (empty: none), the working counter
+        (negative: the frame was lost) and the expected one; a /ethercat/frames message of
+        its own, kept as `frames` keeps frames."""
+        if self._record_exchanges:
+            body = exchange_body(stamp, sent, received, wkc, expected)
+            self._frames.append(body)
+            self._groups.append(len(body))
+            self._cut_at += 1  # a message already: `_cut` has nothing to group
+        elif self.link != "ethercat":
+            raise ValueError("an EtherCAT exchange given to the recorder of a CAN log")
 
     def _cut(self) -> None:
         """The frames since the last cut become one /can/frames message."""
@@ -221,7 +253,7 @@ class Batcher:
         (not from here: the loop is between the verdict and the setpoint that carries it),
         and the frames of the window after it."""
         if self._frames:
-            last = _last_stamp(self._frames[-1])
+            last = _stamp(self._frames[-1])
         else:
             last = self._ring[-1][0] if self._ring else -math.inf
         was_open = self._open_until >= last
@@ -236,8 +268,9 @@ class Batcher:
         self._since_flush = 0
         frames, groups = b"".join(self._frames), self._groups
         if self._frames:
+            last = _stamp(self._frames[-1])
             self._frames, self._groups, self._cut_at = [], [], 0
-            if self.frames == "around_trips" and not self._keep(frames, groups):
+            if self.frames == "around_trips" and not self._keep(frames, groups, last):
                 frames, groups = b"", []
         if self._release:  # around_trips: the window before a rule fired, before these
             frames = b"".join([*(e for e, _ in self._release), frames])
@@ -258,12 +291,12 @@ class Batcher:
             self._events = []
             self._send(batch)
 
-    def _keep(self, frames: bytes, groups: list[int]) -> bool:
-        """around_trips: whether these frames go out now (a rule fired within the window
-        before them); if not, they join the ring, which keeps the last frames_window_s."""
-        if self._open_until >= FRAME_STAMP.unpack_from(frames)[0]:  # the window covers some
+    def _keep(self, frames: bytes, groups: list[int], last: float) -> bool:
+        """around_trips: whether these records (the last stamped `last`) go out now (a rule
+        fired within the window before them); if not, they join the ring, which keeps the
+        last frames_window_s."""
+        if self._open_until >= _stamp(frames):  # the window covers some
             return True
-        last = _last_stamp(frames)
         ring = self._ring
         ring.append((last, frames, groups))
         while ring and ring[0][0] < last - self.frames_window_s:
@@ -298,6 +331,9 @@ class Recorder(Batcher):
     # (host, port): the writer also serves the log's channels to Foxglove clients (--live);
     # `live_port` is the port it bound (port 0: any free one)
     live: tuple[str, int] | None = None
+    # the link whose traffic is logged (LINKS): CAN frames through `frame` on /can/frames, or
+    # EtherCAT exchanges through `exchange` on /ethercat/frames (no /can/frames channel then)
+    link: str = "can"
 
     def __post_init__(self) -> None:
         self._init_batches()
@@ -326,6 +362,7 @@ class Recorder(Batcher):
                 LOG_BYTES_LIMIT,
                 self.live,
                 self.compression_level,
+                self.link,
             ),
             name="ehs-bench-log-writer",
             daemon=False,
