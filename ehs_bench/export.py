@@ -1,5 +1,6 @@
-"""A run's raw CAN traffic (/can/frames) out of its MCAP log: to Vector ASC or BLF or python-can
-CSV files with python-can's own writers, or played back onto a python-can bus.
+"""A run's raw link traffic out of its MCAP log: the CAN frames (/can/frames) to Vector ASC or
+BLF or python-can CSV files with python-can's own writers, or played back onto a python-can bus;
+an EtherCAT run's process-data exchanges (/ethercat/frames) to pcap or CSV (`export_ethercat`).
 
 Each logged frame becomes a `can.Message` with its bus timestamp, id, extended/remote/error
 flags, dlc, data, and `is_rx` from the logged direction (`rx`: the bench received it, i.e. the
@@ -24,6 +25,22 @@ What each format keeps (python-can 4.6):
 
 A remote frame carries its dlc and no data in every format (python-can's Message drops data
 on remote frames).
+
+An EtherCAT log has no CAN frames: its exchanges go to
+
+- pcap (classic libpcap, microsecond stamps, LINKTYPE_ETHERNET), which Wireshark dissects as
+  EtherCAT: per exchange the frame the master sent and, unless it was lost, the one that came
+  back. The frames are rebuilt from the logged process image, not captured: the log holds the
+  output and input images and the working counters, so each frame is the one SOEM sends for
+  the bench's single-group image (`ethercat_frame`): broadcast destination, source
+  01:01:01:01:01:01 (the reply's with the locally administered bit set, 03:..., as the first
+  ESC returns it), EtherType 0x88A4, one LRW datagram at logical address 0 over outputs then
+  inputs, index 0, working counter 0 out and the logged one back. Not recorded, so not
+  rebuilt: the datagram index SOEM used, the input bytes the outgoing frame carried (written
+  as zeros), the input bytes of a reply with a wrong working counter (the drivers log none:
+  zeros), the reply's own arrival time (it gets the exchange's stamp) and the padding of a
+  frame shorter than Ethernet's 60 bytes (zeros).
+- CSV: one row per exchange, t (repr), wkc, expected, sent and received in hex.
 """
 
 from __future__ import annotations
@@ -51,7 +68,7 @@ from mcap.reader import make_reader
 from drivers.dbc import DbcError, FrameDecoder, load_dbc
 from ehs_bench.bench import close_bus
 from ehs_bench.core.loading import ConfigError
-from ehs_bench.logformat import TOPIC_FRAMES, decode_frames
+from ehs_bench.logformat import TOPIC_ETHERCAT, TOPIC_FRAMES, decode_exchange, decode_frames
 from ehs_bench.logread import LogError
 
 __all__ = [
@@ -59,7 +76,10 @@ __all__ = [
     "ExportResult",
     "PlaybackResult",
     "count_frames",
+    "ethercat_frame",
     "export",
+    "export_ethercat",
+    "iter_exchanges",
     "iter_frames",
     "parse_bus",
     "to_bus",
@@ -85,9 +105,8 @@ def _open(path: Path) -> Any:
         raise LogError(f"{path}: cannot open: {exc.strerror}") from None
 
 
-def _frames_summary(path: Path) -> tuple[list[int], str, int]:
-    """The /can/frames channel ids of a finished log, their encoding, their message count;
-    LogError if there are none, or if it is not a finished MCAP log."""
+def _summary(path: Path) -> Any:
+    """A finished log's summary; LogError if it is not a finished MCAP log."""
     with _open(path) as f:
         try:
             summary = make_reader(f).get_summary()
@@ -97,11 +116,39 @@ def _frames_summary(path: Path) -> tuple[list[int], str, int]:
             ) from None
     if summary is None or summary.statistics is None:
         raise LogError(f"{path}: the log has no summary section (was the run killed?)")
-    ids = [c for c, ch in summary.channels.items() if ch.topic == TOPIC_FRAMES]
+    return summary
+
+
+def _frames_summary(path: Path, topic: str = TOPIC_FRAMES) -> tuple[list[int], str, int]:
+    """The channel ids of `topic` (/can/frames) in a finished log, their encoding, their
+    message count; LogError if there are none, or if it is not a finished MCAP log."""
+    summary = _summary(path)
+    ids = [c for c, ch in summary.channels.items() if ch.topic == topic]
     n = sum(summary.statistics.channel_message_counts.get(c, 0) for c in ids)
     if n == 0:
-        raise LogError(f"{path}: no frames on {TOPIC_FRAMES} (was the run's log.frames none?)")
+        raise LogError(f"{path}: no frames on {topic} (was the run's log.frames none?)")
     return ids, summary.channels[ids[0]].message_encoding, n
+
+
+def link_of(log_path: Path | str) -> str:
+    """ "ethercat" for the log of a run over EtherCAT (its /ethercat/frames channel, or, with
+    log.frames none, its rig's bus.interface), else "can"; LogError if it is not a finished
+    MCAP log."""
+    path = Path(log_path)
+    summary = _summary(path)
+    if any(ch.topic == TOPIC_ETHERCAT for ch in summary.channels.values()):
+        return "ethercat"
+    if any(ch.topic == TOPIC_FRAMES for ch in summary.channels.values()):
+        return "can"
+    with _open(path) as f:
+        try:
+            for m in make_reader(f).iter_metadata():
+                if m.name == "config" and "rig" in m.metadata:
+                    bus = json.loads(m.metadata["rig"]).get("bus", {})
+                    return "ethercat" if bus.get("interface") == "ethercat" else "can"
+        except Exception:  # noqa: BLE001 - no readable config: taken as CAN, as before
+            pass
+    return "can"
 
 
 def count_frames(log_path: Path | str) -> int:
@@ -113,17 +160,17 @@ def count_frames(log_path: Path | str) -> int:
     return sum(_U32.unpack_from(data, 4)[0] for data in _frame_messages(path))
 
 
-def _frame_messages(path: Path) -> Iterator[bytes]:
-    """The payloads on /can/frames in file order; LogError (one line) if the library cannot
-    read the file through (a corrupted chunk)."""
+def _frame_messages(path: Path, topic: str = TOPIC_FRAMES) -> Iterator[bytes]:
+    """The payloads on `topic` (/can/frames) in file order; LogError (one line) if the library
+    cannot read the file through (a corrupted chunk)."""
     with _open(path) as f:
         reader = make_reader(f)
         try:
-            for _, _, message in reader.iter_messages(topics=[TOPIC_FRAMES], log_time_order=False):
+            for _, _, message in reader.iter_messages(topics=[topic], log_time_order=False):
                 yield message.data
         except Exception as exc:  # noqa: BLE001 - the mcap reader raises many kinds
             raise LogError(
-                f"{path}: cannot read {TOPIC_FRAMES} through ({type(exc).__name__}: {exc}); "
+                f"{path}: cannot read {topic} through ({type(exc).__name__}: {exc}); "
                 "`ehs-bench replay --salvage` reads what precedes the damage"
             ) from None
 
@@ -328,7 +375,9 @@ def _is_kind(path: Path, key: str) -> bool:
     if key == "blf":
         return head.startswith(b"LOGG")
     if key == "csv":
-        return head.startswith((_CSV_HEADER, _DECODED_HEADER))
+        return head.startswith((_CSV_HEADER, _DECODED_HEADER, _ETHERCAT_CSV_HEADER))
+    if key == "pcap":
+        return head[:4] in _PCAP_MAGICS
     first = head.lstrip().split(b"\n", 1)[0]  # asc: a text header
     return first.startswith((b"date ", b"base ", b"//"))
 
@@ -372,8 +421,18 @@ def export(
     """
     key = str(fmt).lower().lstrip(".")
     writer_cls = FORMATS.get(key)
+    if writer_cls is None and key not in ETHERCAT_FORMATS:
+        raise ConfigError(f"--format: unknown format {fmt!r}; expected one of: asc, blf, csv, pcap")
+    if link_of(log_path) == "ethercat":
+        raise ConfigError(
+            f"{log_path}: is the log of an EtherCAT run ({TOPIC_ETHERCAT}, no CAN frames); "
+            "export_ethercat writes it (as `ehs-bench export` does)"
+        )
     if writer_cls is None:
-        raise ConfigError(f"--format: unknown format {fmt!r}; expected one of: asc, blf, csv")
+        raise ConfigError(
+            f"--format {key}: {log_path} is the log of a CAN run ({TOPIC_FRAMES}); {key} is "
+            "written of an EtherCAT run's frames: use asc, blf or csv"
+        )
     out = Path(out_path)
     decoder = None
     if dbc is not None:
@@ -432,6 +491,181 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+# -- EtherCAT: /ethercat/frames to pcap or CSV ---------------------------------------------
+ETHERCAT_FORMATS = ("pcap", "csv")
+MASTER_MAC = b"\x01" * 6  # the source address SOEM sends from (its primary port)
+_BROADCAST = b"\xff" * 6
+ETHERTYPE_ETHERCAT = 0x88A4
+LRW = 0x0C  # logical read-write (ETG.1000.4 table 13)
+_ETHERCAT_TYPE_COMMANDS = 1  # the EtherCAT header's type: EtherCAT commands (DLPDU)
+_ETH_HEAD = struct.Struct("!6s6sH")  # destination, source, EtherType (network order)
+_ECAT_HEAD = struct.Struct("<H")  # length (11 bits), reserved, type (4 bits)
+_DATAGRAM_HEAD = struct.Struct("<BBIHH")  # cmd, idx, logical address, length/flags, IRQ
+_WKC = struct.Struct("<H")
+ETH_MIN_FRAME = 60  # Ethernet's minimum frame without its FCS: shorter ones are padded
+MAX_IMAGE = 1500 - _ECAT_HEAD.size - _DATAGRAM_HEAD.size - _WKC.size  # one datagram, one frame
+LINKTYPE_ETHERNET = 1
+_PCAP_HEADER = struct.Struct("<IHHiIII")  # magic, version 2.4, zone, sigfigs, snaplen, link
+_PCAP_RECORD = struct.Struct("<IIII")  # seconds, microseconds, captured and original length
+_PCAP_MAGIC = 0xA1B2C3D4  # microsecond stamps
+_PCAP_MAGICS = {  # either byte order, micro- or nanosecond: a pcap file an export may replace
+    struct.pack(order + "I", m) for order in "<>" for m in (_PCAP_MAGIC, 0xA1B23C4D)
+}
+_ETHERCAT_CSV_HEADER = b"t,wkc,expected,sent,received"
+
+
+def ethercat_frame(data: bytes, wkc: int, reply: bool) -> bytes:
+    """The Ethernet frame (no FCS) of one LRW datagram over the image `data` (outputs, then
+    inputs) at logical address 0, as SOEM sends it for a one-group image: to broadcast from
+    MASTER_MAC, or (`reply`) as the first ESC returns it, with the locally administered bit
+    (0x02) of the source's first byte set; working counter `wkc`; padded to 60 bytes."""
+    if len(data) > MAX_IMAGE:
+        raise ValueError(
+            f"a process image of {len(data)} bytes: one datagram in one frame holds at most "
+            f"{MAX_IMAGE} (SOEM would split it)"
+        )
+    src = bytes([MASTER_MAC[0] | 0x02]) + MASTER_MAC[1:] if reply else MASTER_MAC
+    datagram = b"".join(
+        (_DATAGRAM_HEAD.pack(LRW, 0, 0, len(data), 0), data, _WKC.pack(wkc & 0xFFFF))
+    )
+    frame = b"".join(
+        (
+            _ETH_HEAD.pack(_BROADCAST, src, ETHERTYPE_ETHERCAT),
+            _ECAT_HEAD.pack(len(datagram) | _ETHERCAT_TYPE_COMMANDS << 12),
+            datagram,
+        )
+    )
+    return frame.ljust(ETH_MIN_FRAME, b"\0")
+
+
+Exchange = tuple[float, int, int, bytes, bytes]  # t, wkc, expected, sent, received
+
+
+def iter_exchanges(log_path: Path | str) -> Iterator[Exchange]:
+    """The logged EtherCAT exchanges in the order they were logged: (t [s], wkc (negative:
+    lost), expected wkc, output image sent, input image received)."""
+    path = Path(log_path)
+    _frames_summary(path, TOPIC_ETHERCAT)  # the channel has messages, the log is finished
+    for data in _frame_messages(path, TOPIC_ETHERCAT):
+        try:
+            yield decode_exchange(data)
+        except ValueError as exc:
+            raise LogError(
+                f"{path}: a {TOPIC_ETHERCAT} message is not an exchange ({exc})"
+            ) from None
+
+
+@dataclass(frozen=True)
+class EthercatExportResult:
+    path: Path
+    format: str
+    exchanges: int  # exchanges written
+    lost: int  # of which no frame came back (pcap: no reply written)
+    wrong_wkc: int  # of which the reply's working counter was not the expected one
+    packets: int  # pcap: frames written (sent and replies); csv: rows
+    start_timestamp: float | None
+    end_timestamp: float | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path),
+            "format": self.format,
+            "exchanges": self.exchanges,
+            "lost": self.lost,
+            "wrong_wkc": self.wrong_wkc,
+            "packets": self.packets,
+            "start_timestamp": self.start_timestamp,
+            "end_timestamp": self.end_timestamp,
+        }
+
+
+def _input_size(path: Path) -> int:
+    """The bytes of the input image: those of the first exchange that brought inputs back (the
+    image is the same all run); 0 if none did."""
+    return next((len(x[4]) for x in iter_exchanges(path) if x[4]), 0)
+
+
+def _pcap_record(stamp: float, frame: bytes) -> bytes:
+    sec, usec = divmod(round(stamp * 1e6), 1_000_000)
+    return _PCAP_RECORD.pack(sec, usec, len(frame), len(frame)) + frame
+
+
+def export_ethercat(
+    log_path: Path | str,
+    fmt: str,
+    out_path: Path | str,
+    *,
+    force: bool = False,
+    dbc: Path | str | None = None,
+) -> EthercatExportResult:
+    """Write an EtherCAT run's /ethercat/frames to `out_path` as pcap (the frames rebuilt from
+    the logged process images: see the module's docstring for what is and is not recorded) or
+    CSV, in the order they were logged.
+
+    Written under a temporary name and renamed over `out_path` when complete, as `export`.
+    ConfigError for a CAN-only format (asc, blf) or `dbc` (this log has no CAN frames), an
+    unknown format or an output `export` would refuse too; LogError for a log without
+    exchanges (log.frames none) or without the topic (a CAN log)."""
+    key = str(fmt).lower().lstrip(".")
+    log = Path(log_path)
+    if key in FORMATS and key not in ETHERCAT_FORMATS:
+        raise ConfigError(
+            f"--format {key}: {log} is the log of an EtherCAT run ({TOPIC_ETHERCAT}, no CAN "
+            "frames); it exports to pcap or csv"
+        )
+    if key not in ETHERCAT_FORMATS:
+        raise ConfigError(f"--format: unknown format {fmt!r}; expected one of: pcap, csv")
+    if dbc is not None:
+        raise ConfigError(
+            f"--dbc {dbc}: {log} is the log of an EtherCAT run: it has no CAN frames to decode"
+        )
+    out = Path(out_path)
+    _check_out(log, out, key, force)
+    n_in = _input_size(log) if key == "pcap" else 0
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    tmp = Path(tmp_name)
+    n = lost = wrong = packets = 0
+    t0 = t1 = None
+    try:
+        try:
+            with open(tmp, "wb") as f:
+                if key == "pcap":
+                    f.write(_PCAP_HEADER.pack(_PCAP_MAGIC, 2, 4, 0, 0, 65535, LINKTYPE_ETHERNET))
+                else:
+                    f.write(_ETHERCAT_CSV_HEADER + b"\n")
+                for t, wkc, expected, sent, received in iter_exchanges(log):
+                    n += 1
+                    lost += wkc < 0
+                    wrong += wkc >= 0 and wkc != expected
+                    t0 = t if t0 is None else min(t0, t)
+                    t1 = t if t1 is None else max(t1, t)
+                    if key == "csv":
+                        f.write(f"{t!r},{wkc},{expected},{sent.hex()},{received.hex()}\n".encode())
+                        packets += 1
+                        continue
+                    try:
+                        f.write(_pcap_record(t, ethercat_frame(sent + bytes(n_in), 0, False)))
+                        packets += 1
+                        if wkc >= 0:
+                            inputs = received or bytes(n_in)
+                            f.write(_pcap_record(t, ethercat_frame(sent + inputs, wkc, True)))
+                            packets += 1
+                    except ValueError as exc:
+                        raise LogError(f"{log}: exchange at t={t!r}: {exc}") from None
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed export leaves nothing behind
+    return EthercatExportResult(out, key, n, lost, wrong, packets, t0, t1)
 
 
 # -- playback onto a bus -------------------------------------------------------------------

@@ -406,7 +406,12 @@ def _replay(p: argparse.ArgumentParser) -> None:
 
 def _export(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", type=Path, help="the run's MCAP log")
-    p.add_argument("--format", required=True, choices=["asc", "blf", "csv"], help="file format")
+    p.add_argument(
+        "--format",
+        choices=["asc", "blf", "csv", "pcap"],
+        help="file format (default: OUT's suffix); a CAN log: asc, blf, csv; an EtherCAT "
+        "log: pcap (its frames, rebuilt from the logged process image), csv",
+    )
     p.add_argument("out", type=Path, help="the file to write")
     p.add_argument(
         "--force",
@@ -538,7 +543,11 @@ COMMANDS = {
     "controllers": ("controllers", "list the controllers a run can name", _controllers),
     "init": ("init", "write the preset rigs, experiments and cases into a folder", _init),
     "replay": ("replay", "recompute a run's summary and figures from its log", _replay),
-    "export": ("export", "write a log's CAN frames for other CAN tools", _export),
+    "export": (
+        "export",
+        "write a log's CAN frames for other CAN tools, an EtherCAT log's as pcap",
+        _export,
+    ),
     "export-dbc": (
         "export_dbc",
         "write the rig's CAN frames as a DBC file (scaling, units, value tables)",
