@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import re
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -350,7 +351,7 @@ def decode_exchange(payload: bytes | memoryview) -> tuple[float, int, int, bytes
     return stamp, wkc, expected, sent, buf[pos + 4 :]
 
 
-def exchange_heads(payloads: list[bytes] | list[memoryview]) -> np.ndarray:
+def exchange_heads(payloads: Sequence[bytes | memoryview]) -> np.ndarray:
     """The timestamp, wkc and expected_wkc of many /ethercat/frames payloads as one
     EXCHANGE_HEAD_DTYPE record array (the images left out: they vary in length)."""
     size = EXCHANGE_HEAD_DTYPE.itemsize

@@ -153,6 +153,8 @@ def summarize(log: RunLog) -> dict[str, Any]:
         out["silent_at_end"] = stop_data["silent"]
     if log.faults:
         out["faults"] = log.faults
+    if log.exchanges is not None:  # an EtherCAT run: its logged process-data exchanges
+        out["ethercat"] = dict(log.exchanges)
     out["log"] = str(log.path)
     out |= _integrity(log, n)
     error = log.metadata.get("log_error", {}).get("error")
@@ -236,6 +238,12 @@ def human(s: dict[str, Any]) -> str:
     lines.append(
         f"  {'overruns, skipped cycles':26s} {tm['overruns']}, {tm.get('skipped_cycles', 0)}"
     )
+    ex = s.get("ethercat")
+    if ex is not None:
+        lines.append(
+            f"  {'EtherCAT exchanges logged':26s} {ex['logged']}: {ex['lost']} lost, "
+            f"{ex['wrong_wkc']} with a wrong working counter"
+        )
     for f in s.get("faults", []):
         lines.append(f"  fault: t = {f.get('t', float('nan')):g} s: {f.get('message', f)}")
     lines += outcome_lines(s)

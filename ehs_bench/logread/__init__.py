@@ -7,7 +7,9 @@ CRC-checked by the library; from each, the /bench/cycle and /bench/timing messag
 through the chunk's message index and decoded as one JSON array, and their values go
 straight into per-signal arrays (ehs_bench.logread.table; preallocated from the summary's
 message counts when the file has them, grown by doubling when not). So a long log is held
-once, as arrays, and one chunk's JSON at a time; /can/frames is skipped without being parsed.
+once, as arrays, and one chunk's JSON at a time; /can/frames is skipped without being parsed,
+and of /ethercat/frames (an EtherCAT run) only the working counters are read, to count the
+exchanges lost and those with a wrong count (`RunLog.exchanges`).
 
 Hand-written, because the library cannot do it (or not at a usable speed; the reasons and
 figures are in mcapfile's docstring): picking a chunk's wanted messages by its message index,
@@ -27,7 +29,7 @@ import os
 from collections.abc import Collection
 from pathlib import Path
 
-from ehs_bench.logformat import TOPIC_CYCLE, TOPIC_TIMING
+from ehs_bench.logformat import TOPIC_CYCLE, TOPIC_ETHERCAT, TOPIC_TIMING
 from ehs_bench.logread.mcapfile import (
     MAGIC,
     Sink,
@@ -91,12 +93,16 @@ def read_log(
         sink.tables[TOPIC_CYCLE].arrays(),
         sink.tables[TOPIC_TIMING].arrays(),
         sink.events,
+        exchanges=sink.exchanges,
     )
     if end == "complete" and counts is not None and t_range is None:
-        for topic, table in sink.tables.items():
-            if table.n != counts.get(topic, 0):
+        read = {topic: table.n for topic, table in sink.tables.items()}
+        if sink.exchanges is not None:
+            read[TOPIC_ETHERCAT] = sink.exchanges["logged"]
+        for topic, n in read.items():
+            if n != counts.get(topic, 0):
                 raise LogError(
-                    f"{path}: corrupted: {table.n} {topic} messages read, its summary says "
+                    f"{path}: corrupted: {n} {topic} messages read, its summary says "
                     f"{counts.get(topic, 0)}"
                 )
     log.integrity = _integrity(log, sink, size, counts is not None, end, damage, summary_note)

@@ -62,15 +62,18 @@ from mcap.summary import Summary
 
 from ehs_bench.logformat import (
     CDR_HEADER,
+    ETHERCAT_SCHEMA_NAME,
     EVENT_SCHEMA_NAME,
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     TOPIC_CYCLE,
+    TOPIC_ETHERCAT,
     TOPIC_EVENTS,
     TOPIC_TIMING,
     FixedLayout,
     SchemaError,
     decode_event,
+    exchange_heads,
 )
 from ehs_bench.logread.runlog import LogError
 from ehs_bench.logread.table import Table
@@ -99,7 +102,8 @@ _OPCODE: dict[type[McapRecord], int] = {
 }
 _UNFINISHED = (1 << 64) - 1  # the length a streaming writer leaves in a chunk it never closed
 _MESSAGE_HEAD = 22  # channel id u16, sequence u32, log time u64, publish time u64
-_WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS)
+# /ethercat/frames: only its working counters are read (counted), never its images
+_WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS, TOPIC_ETHERCAT)
 _COMPRESSIONS = ("", "zstd", "lz4")
 _U8 = struct.Struct("<BQ")
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, length of the entries
@@ -135,6 +139,8 @@ class Sink:
             TOPIC_TIMING: Table(counts.get(TOPIC_TIMING) if exact else None, None),
         }
         self.events: list[dict[str, Any]] = []
+        # an EtherCAT log: its exchanges counted (logged, lost, wrong_wkc); None: no such topic
+        self.exchanges: dict[str, int] | None = None
         self.metadata: dict[str, dict[str, str]] = {}
         self.topics: dict[int, str] = {}  # channel id -> topic
         self.schemas: dict[int, Schema] = {}
@@ -154,9 +160,17 @@ class Sink:
         if ch.topic not in _WANTED:
             return
         enc = ch.message_encoding
+        sc = self.schemas.get(ch.schema_id)
+        if ch.topic == TOPIC_ETHERCAT:
+            if enc != MESSAGE_ENCODING or sc is None or sc.name != ETHERCAT_SCHEMA_NAME:
+                raise LogError(
+                    f"{self.path}: {ch.topic} is {enc!r} with schema "
+                    f"{sc.name if sc is not None else 'none'!r}, not an EtherCAT exchange"
+                )
+            self.exchanges = self.exchanges or {"logged": 0, "lost": 0, "wrong_wkc": 0}
+            return
         if enc == "json":
             return
-        sc = self.schemas.get(ch.schema_id)
         if enc != MESSAGE_ENCODING or sc is None or sc.encoding != SCHEMA_ENCODING:
             raise LogError(
                 f"{self.path}: {ch.topic} is {enc!r} "
@@ -215,9 +229,22 @@ class Sink:
     def add(
         self, payloads: dict[str, list[Payload]], blocks: dict[str, np.ndarray], pos: int
     ) -> None:
-        """Decoded messages into the events and the tables."""
+        """Decoded messages into the events, the tables and the exchange counts."""
         for data in payloads[TOPIC_EVENTS]:
             self.events.append(self.event(data, pos))
+        if payloads[TOPIC_ETHERCAT] and self.exchanges is not None:
+            try:
+                heads = exchange_heads(payloads[TOPIC_ETHERCAT])
+            except ValueError as exc:
+                raise Damaged(
+                    f"an exchange in the chunk at byte {pos} is malformed ({exc})"
+                ) from None
+            wkc = heads["wkc"]
+            self.exchanges["logged"] += len(heads)
+            self.exchanges["lost"] += int(np.count_nonzero(wkc < 0))
+            self.exchanges["wrong_wkc"] += int(
+                np.count_nonzero((wkc >= 0) & (wkc != heads["expected_wkc"]))
+            )
         for topic in (TOPIC_CYCLE, TOPIC_TIMING):
             msgs = payloads[topic]
             layout = self.fixed.get(topic)

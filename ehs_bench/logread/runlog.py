@@ -35,7 +35,8 @@ class RunLog:
     `cycles` and `timing` hold one array per flattened field (`group.field`), float64 except
     integer fields (int64: `cycle`, `status.*`, `overruns`, ...) and booleans (`stale.*`,
     `current.saturated`); JSON null is NaN. `events` are all of the log's events, whatever
-    the time range.
+    the time range. `exchanges`, for the log of an EtherCAT run: its /ethercat/frames
+    counted, {"logged", "lost", "wrong_wkc"} (whatever the time range; None: not EtherCAT).
     """
 
     path: Path
@@ -43,6 +44,7 @@ class RunLog:
     cycles: dict[str, np.ndarray] = field(default_factory=dict)
     timing: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
+    exchanges: dict[str, int] | None = None
     integrity: LogIntegrity | None = None
 
     def _config(self, key: str) -> dict[str, Any]:
