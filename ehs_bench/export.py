@@ -39,7 +39,9 @@ An EtherCAT log has no CAN frames: its exchanges go to
   rebuilt: the datagram index SOEM used, the input bytes the outgoing frame carried (written
   as zeros), the input bytes of a reply with a wrong working counter (the drivers log none:
   zeros), the reply's own arrival time (it gets the exchange's stamp) and the padding of a
-  frame shorter than Ethernet's 60 bytes (zeros).
+  frame shorter than Ethernet's 60 bytes (zeros). The drivers configure no distributed
+  clocks (no config_dc; the ESIs declare none), so SOEM's frame holds no second datagram (the
+  FRMW of the reference clock's time) and none is rebuilt.
 - CSV: one row per exchange, t (repr), wkc, expected, sent and received in hex.
 """
 
@@ -125,6 +127,12 @@ def _frames_summary(path: Path, topic: str = TOPIC_FRAMES) -> tuple[list[int], s
     summary = _summary(path)
     ids = [c for c, ch in summary.channels.items() if ch.topic == topic]
     n = sum(summary.statistics.channel_message_counts.get(c, 0) for c in ids)
+    if n == 0 and topic == TOPIC_FRAMES:
+        if any(ch.topic == TOPIC_ETHERCAT for ch in summary.channels.values()):
+            raise LogError(
+                f"{path}: is the log of an EtherCAT run: no CAN frames, its exchanges are on "
+                f"{TOPIC_ETHERCAT} (`ehs-bench export LOG OUT.pcap` writes them)"
+            )
     if n == 0:
         raise LogError(f"{path}: no frames on {topic} (was the run's log.frames none?)")
     return ids, summary.channels[ids[0]].message_encoding, n

@@ -17,6 +17,7 @@ import pytest
 from mcap.reader import make_reader
 
 from ehs_bench import cli
+from ehs_bench.core.errors import ConfigError
 from ehs_bench.export import export, export_ethercat, iter_exchanges, link_of
 from ehs_bench.logformat import (
     CDR_HEADER,
@@ -359,8 +360,11 @@ def test_the_cli_exports_by_suffix_and_refuses_a_format_of_the_other_link(
     code, out, err = _cli(capsys, "export", can_log, tmp_path / "y.pcap")
     assert code == cli.EXIT_CONFIG and out == "" and len(err.splitlines()) == 1
     assert "--format pcap" in err and str(can_log) in err and "CAN" in err
-    with pytest.raises(Exception, match="EtherCAT"):
+    with pytest.raises(ConfigError, match="EtherCAT"):
         export(ecat_log, "csv", tmp_path / "z.csv")
+    code, out, err = _cli(capsys, "replay", ecat_log, "--to-bus", "virtual:elog")
+    assert code == cli.EXIT_CONFIG and len(err.splitlines()) == 1
+    assert "EtherCAT run: no CAN frames" in err
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(("x.", "y.", "z.", "."))]
 
 
