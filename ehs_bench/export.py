@@ -37,9 +37,10 @@ An EtherCAT log has no CAN frames: its exchanges go to
   ESC returns it), EtherType 0x88A4, one LRW datagram at logical address 0 over outputs then
   inputs, index 0, working counter 0 out and the logged one back. Not recorded, so not
   rebuilt: the datagram index SOEM used, the input bytes the outgoing frame carried (SOEM
-  sends the inputs it last received, which the slaves overwrite: written as zeros), the input bytes of a reply with a wrong working counter (the drivers log none:
-  zeros), the reply's own arrival time (it gets the exchange's stamp) and the padding of a
-  frame shorter than Ethernet's 60 bytes (zeros). The drivers configure no distributed
+  sends the inputs it last received, which the slaves overwrite: written as zeros), the input
+  bytes of a reply with a wrong working counter (the drivers log none: zeros), the reply's own
+  arrival time (it gets the exchange's stamp) and the padding of a frame shorter than
+  Ethernet's 60 bytes (zeros). The drivers configure no distributed
   clocks (no config_dc; the ESIs declare none), so SOEM's frame holds no second datagram (the
   FRMW of the reference clock's time) and none is rebuilt.
 - CSV: one row per exchange, t (repr), wkc, expected, sent and received in hex.
