@@ -161,6 +161,7 @@ class EthercatRigDrivers:
         ifname: str,
         *,
         receive_timeout_us: int = 0,
+        lockstep: bool = False,
         exchanged: Exchanged | None = None,
     ) -> None:
         self.master = master
@@ -174,6 +175,7 @@ class EthercatRigDrivers:
         self._names = [*self.sensors, "valve"]
         self._by_device = {"valve": self.valve, **self.sensors}
         self.receive_timeout_us = receive_timeout_us
+        self.lockstep = lockstep  # the simulated segment steps its plant per frame
         self.expected_wkc = 0
         self._inputs: list[tuple[Callable[[bytes], None], Any]] = []  # (client.take, slave)
         self._valve_slave: Any = None
@@ -307,7 +309,7 @@ class EthercatRigDrivers:
 
     def collect(self, deadline_ns: int) -> None:
         """Wait for the frame until the deadline (or `receive_timeout_us`) and take it."""
-        timeout = self.receive_timeout_us
+        timeout = LOCKSTEP_TIMEOUT_US if self.lockstep else self.receive_timeout_us
         if not timeout:
             timeout = max(1, (deadline_ns - time.perf_counter_ns()) // 1000)
         self._receive(timeout)
@@ -376,10 +378,6 @@ class EthercatRigDrivers:
         self.write(0.0, int(CW_DISABLED), stamp)
         if self.configured and not self._in_cycle:
             self._exchange(FLUSH_TIMEOUT_US)
-
-    def reset_fault(self, stamp: float) -> None:
-        """A rising edge of R with the valve DISABLED at 0 mA (as RigDrivers.reset_fault)."""
-        self.write(0.0, int(CW_DISABLED), stamp)
 
     # -- what the supervisor and the summary read -----------------------------------------
     def link_problem(self) -> str:

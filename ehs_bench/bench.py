@@ -21,6 +21,7 @@ import can
 from drivers.bringup import bring_up
 from drivers.config import DevicesConfig
 from drivers.protocol import EMCY_BASE, HEARTBEAT_BASE
+from drivers.ethercat import EthercatRigDrivers, map_slaves
 from drivers.rig import RigDrivers
 from drivers.sdo import DEFAULT_TIMEOUT_S, SDO_REQUEST_BASE, SDO_RESPONSE_BASE, BusNetwork
 from ehs_bench import __version__, rt
@@ -57,6 +58,43 @@ def open_bus(rig: Rig, mode: str) -> can.BusABC:
         raise ConfigError(
             f"{rig.path}: bus: cannot open {bus_cfg.interface}:{bus_cfg.channel}: {why}"
         ) from None
+
+
+def open_master(rig: Rig) -> Any:
+    """A pysoem master opened on the EtherCAT rig's interface (bus.ifname); ConfigError naming
+    the key when pysoem is missing or the interface cannot be opened (no such interface, or no
+    CAP_NET_RAW: raw sockets need root or that capability)."""
+    bus_cfg = rig.config.bus
+    try:
+        import pysoem  # noqa: PLC0415 - the ethercat extra; a CAN bench does not need it
+    except ImportError:
+        raise ConfigError(
+            f"{rig.path}: bus: interface ethercat needs pysoem (pip install 'ehs-bench[ethercat]')"
+        ) from None
+    master = pysoem.Master()
+    try:
+        master.open(bus_cfg.ifname)
+    except Exception as exc:  # noqa: BLE001 - pysoem raises ConnectionError, OSError, ...
+        raise ConfigError(
+            f"{rig.path}: bus.ifname: cannot open {bus_cfg.ifname} for EtherCAT ({exc}); the "
+            "interface must exist and the bench needs CAP_NET_RAW (root, or "
+            "setcap cap_net_raw+ep on the interpreter)"
+        ) from None
+    return master
+
+
+def close_master(master: Any) -> str:
+    """Back to INIT and the socket closed, on any exit path; '' or why it failed."""
+    try:
+        master.state = 0x01
+        master.write_state()
+    except Exception:  # noqa: BLE001,S110 - a dead segment: closing is all that is left
+        pass
+    try:
+        master.close()
+        return ""
+    except Exception as exc:  # noqa: BLE001
+        return f"{type(exc).__name__}: {exc}"
 
 
 def close_bus(bus: can.BusABC) -> str:
@@ -153,6 +191,12 @@ def rig_link(rig: Rig, timeout_s: float = DEFAULT_TIMEOUT_S) -> Iterator[RigLink
     """Open the rig's bus (and, for a simulated rig, the target as `run` builds it, in
     lockstep: its devices power up into PRE-OPERATIONAL); the buses closed on leaving. No NMT
     command, no SYNC and no setpoint is sent by this: the caller's SDO alone."""
+    if rig.config.bus.is_ethercat:
+        raise ConfigError(
+            f"{rig.path}: bus.interface: ethercat: SDO access to EtherCAT slaves is CoE over "
+            "their mailbox, and the slaves this bench drives have none (fixed process data); "
+            "their identity is checked from the SII at every run's bring-up"
+        )
     with contextlib.ExitStack() as buses:
         bus = open_bus(rig, "lockstep")
         buses.callback(close_bus, bus)
@@ -235,6 +279,12 @@ def _assembled(
     buses are closed on every exit path (see `execute` for `sim_valve`, `refuse`)."""
     rig = plan.rig
     controller = plan.controller_cls(plan.gains, plan.context())
+    if rig.config.bus.is_ethercat:
+        with contextlib.ExitStack() as links:
+            master = open_master(rig)
+            links.callback(close_master, master)
+            yield master, controller, None
+        return
     with contextlib.ExitStack() as buses:
         bus = open_bus(rig, plan.mode)
         buses.callback(close_bus, bus)
@@ -349,6 +399,7 @@ def _open_recorder(
             flush_every=FLUSH_EVERY_REALTIME if realtime or paced else FLUSH_EVERY,
             wait_for_writer=not realtime,
             live=live,
+            link="ethercat" if plan.rig.config.bus.is_ethercat else "can",
         )
     except RecorderError as exc:  # e.g. a full disk: nothing has run, no log is kept
         path.unlink(missing_ok=True)  # (the file is this run's: created exclusively)
@@ -370,23 +421,16 @@ def _runner(
     """Drivers, pacer and supervisor for the rig, and the runner that owns the cycle."""
     devices, realtime = plan.rig.config.devices, plan.mode == "realtime"
     limit = devices.valve.current_limit_ma
-    drivers = RigDrivers(
-        bus,
-        devices,
-        tap=recorder.frame if recorder is not None and recorder.frames != "none" else None,
-        heartbeat_clock=time.monotonic if realtime else None,
-    )
-    network = sdo_network(drivers, target, realtime)
     supervisor = Supervisor(
         plan.rig.config.safety,
         plan.period_s,
         limit,
         needed_sensors(plan.controller_cls.needs, list(devices.sensors.present())),
     )
-    return Runner(
-        drivers,
-        controller,
-        build_reference(plan.experiment.reference),
+    make = partial(
+        Runner,
+        controller=controller,
+        reference=build_reference(plan.experiment.reference),
         period_s=plan.period_s,
         n_slots=round(duration_s * plan.experiment.rate_hz),
         current_limit_ma=limit,
@@ -402,8 +446,46 @@ def _runner(
         progress=progress,
         supervisor=supervisor,
         stop_file=stop_file,
-        bring_up=rig_bring_up(plan.rig, network),
     )
+    if plan.rig.config.bus.is_ethercat:
+        ecat = _ethercat_drivers(plan, bus, recorder)
+        return make(ecat, bring_up=_ethercat_bring_up(ecat, recorder, realtime))
+    drivers = RigDrivers(
+        bus,
+        devices,
+        tap=recorder.frame if recorder is not None and recorder.frames != "none" else None,
+        heartbeat_clock=time.monotonic if realtime else None,
+    )
+    network = sdo_network(drivers, target, realtime)
+    return make(drivers, bring_up=rig_bring_up(plan.rig, network))
+
+
+def _ethercat_drivers(plan: Plan, master: Any, recorder: Recorder | None) -> EthercatRigDrivers:
+    """The rig's device clients on the EtherCAT segment, every exchange to the log."""
+    rig = plan.rig.config
+    assert rig.bus.slaves is not None and rig.bus.ifname is not None
+    return EthercatRigDrivers(
+        master,
+        rig.devices,
+        map_slaves(rig.bus.slaves, rig.devices),
+        rig.bus.ifname,
+        receive_timeout_us=rig.bus.receive_timeout_us,
+        lockstep=plan.mode != "realtime",
+        exchanged=recorder.exchange if recorder is not None and recorder.frames != "none" else None,
+    )
+
+
+def _ethercat_bring_up(
+    drivers: EthercatRigDrivers, recorder: Recorder | None, realtime: bool
+) -> BringUp:
+    """The segment's scan and checks as the runner's bring-up, each step an `ethercat` event."""
+
+    def log(message: str, data: dict[str, Any]) -> None:
+        if recorder is not None:
+            stamp = time.time_ns() if realtime else 0
+            recorder.event(stamp, 0.0, 0, "ethercat", message, data)
+
+    return lambda _logged: drivers.bring_up(log)
 
 
 def _log_plan(plan: Plan, recorder: Recorder) -> None:

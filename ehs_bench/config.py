@@ -313,7 +313,8 @@ class LogConfig(Strict):
     dir: str = Field(default="logs", description="run output folder, relative to the cwd")
     frames: Literal["all", "none", "around_trips"] = Field(
         default="all",
-        description="CAN frames on /can/frames: every one, none, or around_trips: the last "
+        description="the link's frames (CAN: /can/frames; EtherCAT: its process-data exchanges "
+        "on /ethercat/frames): every one, none, or around_trips: the last "
         "`frames_window_s` of frames kept in memory and written when a safety rule fires (a trip "
         "or a warning), with the frames of the window after it (true/false: all/none)",
     )

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 
 from drivers.bringup import Exchange
 from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
+from drivers.ethercat import EthercatRigDrivers
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
 from ehs_bench.cycle_record import CycleRecord, CycleState
@@ -99,7 +100,7 @@ class Runner:
 
     def __init__(
         self,
-        drivers: RigDrivers,
+        drivers: RigDrivers | EthercatRigDrivers,
         controller: Controller,
         reference: Reference,
         *,
@@ -114,7 +115,7 @@ class Runner:
         stop_file: Path | None = None,
         bring_up: BringUp | None = None,
     ) -> None:
-        if not pacer.realtime and target is None:
+        if not pacer.realtime and target is None and not getattr(drivers, "lockstep", False):
             raise ValueError("lockstep pacing needs the simulated target to step")
         self.drivers = drivers
         self.controller = controller

@@ -187,6 +187,11 @@ class SafetyConfig(Strict):
         "heartbeat) came in this many consecutive cycles: a second master on the bus; in "
         "pre-flight one such frame refuses the run",
     )
+    ethercat_state: CountLimit = Field(
+        default_factory=lambda: CountLimit(cycles=1),
+        description="EtherCAT: a slave found outside OP (read after a wrong working counter) "
+        "this many consecutive cycles",
+    )
     heartbeat_timeout_s: float | None = Field(
         default=None, gt=0, description="a device's heartbeat older than this trips [s]"
     )

@@ -142,6 +142,31 @@ class ForeignMaster(Rule):
             )
 
 
+class EthercatState(Rule):
+    """An EtherCAT slave outside OP (`link_problem` of drivers.ethercat.EthercatRigDrivers),
+    `cycles` consecutive cycles; applies to a rig on EtherCAT only."""
+
+    __slots__ = ("lim", "cycles", "n", "problem")
+
+    def __init__(self, lim: CountLimit) -> None:
+        self.lim = lim
+        self.cycles = lim.cycles
+        self.n = 0
+
+    def bind(self, rig: SupervisedRig) -> bool:
+        problem = getattr(rig, "link_problem", None)
+        if problem is None:
+            return False
+        self.problem = problem
+        return True
+
+    def check(self, cy: CycleInput) -> None:
+        text = self.problem()
+        n = self.n = self.n + 1 if text else 0
+        if n >= self.cycles:
+            cy.fire(("ethercat_state", text, self.lim.action, {}))
+
+
 class Heartbeat(Rule):
     """A device's heartbeat older than `heartbeat_timeout_s` on the bus clock."""
 
@@ -397,7 +422,7 @@ def build_rules(cfg: SafetyConfig, needs: tuple[str, ...], dt_s: float) -> list[
             BrokenWire(name, cfg.broken_wire),
         ]
     rules += [Blind(cfg), StaleValve(cfg.stale), ValveFault(cfg.valve_fault)]
-    rules.append(ForeignMaster(cfg.foreign_master))
+    rules += [ForeignMaster(cfg.foreign_master), EthercatState(cfg.ethercat_state)]
     if cfg.heartbeat_timeout_s is not None:
         rules.append(Heartbeat(cfg.heartbeat_timeout_s, cfg.heartbeat_action))
     rules += [
