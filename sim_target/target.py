@@ -511,17 +511,33 @@ class SimTarget:
         self._thread = threading.Thread(target=self._serve, name="sim-target", daemon=True)
         self._thread.start()
 
+    def service(self, stamp: float | None = None) -> float:
+        """What is due between frames: the twins' heartbeats, the master's heartbeat consumer,
+        faults injected from another thread; the seconds until the next is due (at most
+        `_SERVE_POLL_S`, the longest a caller should wait for a frame before calling again).
+
+        Realtime: on the wall clock; the serving thread calls it, and so does a caller that
+        drives the target synchronously instead (the EtherCAT gateway's socket loop). Lockstep:
+        at `stamp`, the bench's time when no frame came (default: the last SYNC's), e.g. for
+        frames lost before they reached the devices."""
+        if self.realtime:
+            now_ns, stamp = time.perf_counter_ns() - self._t0_ns, time.time()
+        else:
+            stamp = self._sync_stamp if stamp is None else stamp
+            now_ns = round(stamp * 1e9)
+        if now_ns >= self._due_ns:
+            self._timers(now_ns, stamp)
+        faults = self._pending_faults
+        while faults:
+            self.valve.inject_fault(*faults.popleft())
+            self._flush()
+        return min(_SERVE_POLL_S, max(0.0, (self._due_ns - now_ns) * 1e-9))
+
     def _serve(self) -> None:
-        recv, handle, faults = self.bus.recv, self.handle, self._pending_faults
+        recv, handle, service = self.bus.recv, self.handle, self.service
         while not self._stop.is_set():
             try:
-                now_ns = time.perf_counter_ns() - self._t0_ns
-                if now_ns >= self._due_ns:
-                    self._timers(now_ns, time.time())
-                while faults:
-                    self.valve.inject_fault(*faults.popleft())
-                    self._flush()
-                wait = min(_SERVE_POLL_S, max(0.0, (self._due_ns - now_ns) * 1e-9))
+                wait = service()
                 try:
                     msg = recv(wait)
                 except can.CanError:

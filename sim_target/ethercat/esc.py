@@ -8,6 +8,10 @@ FMMUs mapping the logical process image onto the SyncManager buffers. Process da
 in the AL states where a slave stack serves it: outputs in OP, inputs in SAFE-OP and OP.
 Not emulated: distributed clocks (their registers are plain memory), mailboxes, SyncManager
 buffer handshakes, bit-granular FMMUs, watchdogs, frame forwarding delays.
+
+For tests a slave can be muted (`Esc.muted`: it passes frames on untouched, no data, no working
+counter, no address increment, as if cut out of the ring) and so can the segment
+(`Segment.muted`: no frame comes back, a lost frame).
 """
 
 from __future__ import annotations
@@ -74,6 +78,7 @@ class Esc:
     sii: Sii
     last: bool = True
     mem: bytearray = field(default_factory=lambda: bytearray(MEMORY))
+    muted: bool = False  # passes every frame on untouched (tests: a slave gone silent)
 
     def __post_init__(self) -> None:
         for sm in self.sii.sms:
@@ -222,40 +227,58 @@ class Esc:
         return b"" if sm is None else bytes(self.mem[sm.start : sm.start + sm.length])
 
 
+def datagrams(frame: bytes) -> list[tuple[int, int, int, int, int]] | None:
+    """The datagrams of a whole EtherCAT frame (type 1) as (offset, command, ADP, ADO, data
+    length); None for what an ESC would not return whole (not ours, truncated)."""
+    if len(frame) < 16 or frame[12:14] != ETHERTYPE.to_bytes(2, "big"):
+        return None
+    hdr = int.from_bytes(frame[14:16], "little")
+    length, ftype = hdr & 0x07FF, hdr >> 12
+    if ftype != 1 or 16 + length > len(frame):
+        return None
+    out = []
+    off, end = 16, 16 + length
+    while True:
+        if off + 12 > end:
+            return None
+        cmd, _idx, adp, ado, lf = struct.unpack_from("<BBHHH", frame, off)
+        n = lf & 0x07FF
+        if off + 12 + n > end:
+            return None
+        out.append((off, cmd, adp, ado, n))
+        off += 12 + n
+        if not lf & 0x8000:  # no more datagrams follow
+            return out
+
+
+def is_logical(frame: bytes) -> bool:
+    """Does the frame carry process data (an LRD, LWR or LRW datagram)?"""
+    return any(d[1] in (LRD, LWR, LRW) for d in datagrams(frame) or ())
+
+
 class Segment:
     """Slaves in the order they sit on the cable; a frame passes each in turn."""
 
     def __init__(self, siis: list[Sii]) -> None:
         self.slaves = [Esc(s, last=i == len(siis) - 1) for i, s in enumerate(siis)]
-        self.frames = 0
+        self.frames = 0  # frames answered
+        self.muted = False  # answers nothing (tests: the cable cut, every frame lost)
 
     def process(self, frame: bytes) -> bytes | None:
         """One Ethernet frame in (EtherCAT type 1), the frame as it returns to the master
-        out; None for what an ESC would not return whole (not ours, truncated)."""
-        if len(frame) < 16 or frame[12:14] != ETHERTYPE.to_bytes(2, "big"):
-            return None
-        hdr = int.from_bytes(frame[14:16], "little")
-        length, ftype = hdr & 0x07FF, hdr >> 12
-        if ftype != 1 or 16 + length > len(frame):
+        out; None for what an ESC would not return whole (not ours, truncated) and while
+        the segment is muted."""
+        layout = datagrams(frame)
+        if layout is None or self.muted:
             return None
         f = bytearray(frame)
-        off, end = 16, 16 + length
-        while True:
-            if off + 12 > end:
-                return None
-            cmd, _idx, adp, ado, lf = struct.unpack_from("<BBHHH", f, off)
-            n = lf & 0x07FF
-            if off + 12 + n > end:
-                return None
+        for off, cmd, adp, ado, n in layout:
             data = bytearray(f[off + 10 : off + 10 + n])
             wkc = int.from_bytes(f[off + 10 + n : off + 12 + n], "little")
             adp, wkc = self._datagram(cmd, adp, ado, data, wkc)
             struct.pack_into("<H", f, off + 2, adp)
             f[off + 10 : off + 10 + n] = data
             struct.pack_into("<H", f, off + 10 + n, wkc & 0xFFFF)
-            off += 12 + n
-            if not lf & 0x8000:  # no more datagrams follow
-                break
         f[6] |= 0x02  # the first ESC sets the locally administered bit of the source MAC
         self.frames += 1
         return bytes(f)
@@ -269,9 +292,12 @@ class Segment:
         if mode == _LOGICAL:
             la = adp | ado << 16
             for s in self.slaves:
-                wkc += s.logical(la, data, rd, wr)
+                if not s.muted:
+                    wkc += s.logical(la, data, rd, wr)
             return adp, wkc
         for s in self.slaves:
+            if s.muted:
+                continue
             if mode == _BCAST:
                 if rd:  # a broadcast read ORs every slave's bytes
                     old = s.read(ado, n)
@@ -306,4 +332,4 @@ class Segment:
         if cmd == ARMW:  # the ADP counts up from 0 at the reader
             return 0 < adp < 0x8000
         i = self.slaves.index(s)
-        return any(t.station == adp for t in self.slaves[:i])
+        return any(t.station == adp and not t.muted for t in self.slaves[:i])
