@@ -98,6 +98,7 @@ class Esc:
         m[REG_ALIAS : REG_ALIAS + 2] = self.sii.image[8:10]
         struct.pack_into("<H", m, REG_EEP_CONTROL, EEP_READ8)
         self.sii_ram = bytearray(self.sii.image)
+        self.output_writes = 0  # logical datagrams that wrote the outputs (the device's cue)
         m[REG_AL_STATUS] = INIT
 
     # --- registers -----------------------------------------------------------------------
@@ -210,6 +211,7 @@ class Esc:
             if typ & 1 and rd and state in (SAFEOP, OP):  # inputs: ESC -> frame
                 data[lo - la : hi - la] = self.mem[ps + lo - ls : ps + hi - ls]
                 did_read = True
+        self.output_writes += did_write
         return did_read + (2 if rd and wr else 1) * did_write
 
     def set_inputs(self, data: bytes) -> None:
