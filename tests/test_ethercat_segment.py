@@ -21,35 +21,13 @@ from sim_target.ethercat import esc
 from sim_target.ethercat.esc import Segment
 from sim_target.ethercat.sii import EsiError, crc8, load_esi
 
+from .ecat_frames import datagrams, frame
+
 ROOT = Path(__file__).resolve().parents[1]
 AI4 = ROOT / "configs/devices/ehs_sim_ai4.xml"
 AO1 = ROOT / "configs/devices/ehs_sim_ao1.xml"
 VENDOR = 0x00EB5000  # both ESI files: <Vendor><Id>
 AI4_ID, AO1_ID, REV = 0x00000A14, 0x00000A01, 0x00010000
-
-
-def frame(*datagrams: tuple[int, int, int, bytes]) -> bytes:
-    """An Ethernet frame with EtherCAT datagrams (cmd, adp, ado, data), WKC 0."""
-    body = b""
-    for i, (cmd, adp, ado, data) in enumerate(datagrams):
-        more = 0x8000 if i < len(datagrams) - 1 else 0
-        body += struct.pack("<BBHHHH", cmd, i, adp, ado, len(data) | more, 0) + data + b"\0\0"
-    hdr = struct.pack("<H", len(body) | 0x1000)
-    return b"\xff" * 6 + b"\x01" * 6 + b"\x88\xa4" + hdr + body
-
-
-def datagrams(f: bytes) -> list[tuple[int, int, bytes, int]]:
-    """(cmd, adp, data, wkc) of each datagram in a returned frame."""
-    out, off = [], 16
-    while True:
-        cmd, _, adp, _, lf, _ = struct.unpack_from("<BBHHHH", f, off)
-        n = lf & 0x7FF
-        out.append(
-            (cmd, adp, f[off + 10 : off + 10 + n], struct.unpack_from("<H", f, off + 10 + n)[0])
-        )
-        off += 12 + n
-        if not lf & 0x8000:
-            return out
 
 
 def one(seg: Segment, cmd: int, adp: int, ado: int, data: bytes) -> tuple[int, bytes, int]:

@@ -190,7 +190,7 @@ class SimSegment:
 
     def _take(self) -> None:
         """The twins take what was sent to them; what they answer goes to the slaves' inputs
-        (a TPDO of a slave not muted) or is dropped and counted."""
+        (a TPDO) or is dropped and counted."""
         self.target.poll()
         recv, inputs = self.bus.recv, self._inputs
         msg: can.Message | None = recv(0.0)
@@ -198,7 +198,7 @@ class SimSegment:
             esc = inputs.get(msg.arbitration_id)
             if esc is None or msg.is_remote_frame:
                 self.dropped[_kind(msg.arbitration_id)] += 1
-            elif not esc.muted:
+            else:
                 sm = esc.sii.sm_of(4)
                 if sm is not None and len(msg.data) == sm.length:
                     esc.set_inputs(bytes(msg.data))
