@@ -238,16 +238,15 @@ def can_reference(rig: Rig, maps, seed: int) -> tuple[SimTarget, LoopbackBus, Lo
     target = SimTarget(tbus, rig.config.devices, rig.simulation, PERIOD, seed)
     descs = rig.config.devices.descriptions()
     for mp in maps:
-        bench.send(data_frame(NMT_COB_ID, encode_nmt(NmtCommand.START, descs[mp.device].node_id), 0))
+        start = encode_nmt(NmtCommand.START, descs[mp.device].node_id)
+        bench.send(data_frame(NMT_COB_ID, start, 0.0))
     target.poll()
     while bench.recv(0.0) is not None:
         pass
     return target, tbus, bench
 
 
-def test_the_plant_steps_one_period_per_frame_as_the_same_twins_over_can(
-    rig: Rig, maps
-) -> None:
+def test_the_plant_steps_one_period_per_frame_as_the_same_twins_over_can(rig: Rig, maps) -> None:
     """Cycle n over CAN in the gateway's order: master heartbeat and SYNC at t_n, the TPDOs,
     then the set-point the cycle's frame carried (the bench's u(n-1)). With the same seed the
     noisy inputs and the plant's state must be equal bit for bit, frame by frame; a frame
@@ -346,9 +345,7 @@ def test_lockstep_the_valve_faults_a_consumer_time_after_the_frames_stop(rig: Ri
     assert seg.dropped["emcy"] == 1  # its EMCY 0x8130, read off the bridge and dropped
 
 
-def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(
-    rig: Rig, maps
-) -> None:
+def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(rig: Rig, maps) -> None:
     """The bench keeps sending (lost frames); the devices see none, their time runs on the
     frames' stamps."""
     seg = segment(rig, maps)
@@ -367,9 +364,7 @@ def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(
     assert valve.current_ma == 0.0 and seg.lost == 500
 
 
-def test_realtime_the_valve_faults_a_consumer_time_after_the_frames_stop(
-    rig: Rig, maps
-) -> None:
+def test_realtime_the_valve_faults_a_consumer_time_after_the_frames_stop(rig: Rig, maps) -> None:
     seg = segment(rig, maps, realtime=True)
     m = Master(seg, maps)
     m.to_op()
