@@ -74,6 +74,24 @@ class RigConfig(Strict):
         return self
 
     @model_validator(mode="after")
+    def _segment_beside_the_bench(self) -> RigConfig:
+        """A simulated segment's interface: an EtherCAT rig's, and not the bench's own."""
+        ifname = self.simulation.segment_ifname if self.simulation is not None else None
+        if ifname is None:
+            return self
+        if not self.bus.is_ethercat:
+            raise ValueError(
+                f"simulation.segment_ifname: only for an ethercat bus (this bus is "
+                f"{self.bus.interface}); a CAN rig's twins are served on its bus"
+            )
+        if ifname == self.bus.ifname:
+            raise ValueError(
+                f"simulation.segment_ifname: {ifname} is bus.ifname, the bench's side; the "
+                "segment answers on the other end of the veth pair"
+            )
+        return self
+
+    @model_validator(mode="after")
     def _limits_fit_the_sensors(self) -> RigConfig:
         """Every configured limit reads a sensor the rig has, and lies inside that sensor's
         range: a transducer clips at its ADC rail, so a limit at or beyond the rail could

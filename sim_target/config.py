@@ -178,6 +178,12 @@ class SimulationConfig(Strict):
         description="the two-chamber plant (PA, PB, position-dependent volumes, cavitation "
         "floor) instead of (2.39); needs plant.physical and integrator rk4. Absent: (2.39)",
     )
+    segment_ifname: str | None = Field(
+        default=None,
+        min_length=1,
+        description="ethercat rigs only: the network interface the simulated segment answers "
+        "on (`ehs-bench sim-serve`), the other end of a veth pair from bus.ifname, e.g. veth1",
+    )
 
     @model_validator(mode="after")
     def _scale_keys(self) -> SimulationConfig:

@@ -1,6 +1,6 @@
 # Simulated rig A as an EtherCAT segment: the plant and device twins of sim_rig_a.yaml behind
-# the slaves of ethercat_rig_a.yaml. `ehs-bench sim-serve` serves it on `simulation_ifname`;
-# the bench's side is `bus.ifname`.
+# the slaves of ethercat_rig_a.yaml. `ehs-bench sim-serve` serves it on `segment_ifname`;
+# the bench's side is `bus.ifname` (veth0, the other end of the pair).
 extends: ethercat_rig_a.yaml
 name: sim_rig_a_ethercat
 description: Simulated rig A behind an emulated EtherCAT segment (one slave per device)
@@ -26,3 +26,4 @@ simulation:
   integrator: etdrk4
   max_step_s: 5.0e-4
   initial_position_m: 0.0
+  segment_ifname: veth1

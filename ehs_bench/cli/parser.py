@@ -458,6 +458,13 @@ def _sim_serve(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="a SYNC after S seconds of silence starts a new run from rest",
     )
+    p.add_argument(
+        "--ifname",
+        default=None,
+        metavar="IFNAME",
+        help="an ethercat rig: the network interface the simulated segment answers on "
+        "(default its simulation.segment_ifname); --host and --port are for CAN rigs",
+    )
 
 
 def _sdo_timeout(p: argparse.ArgumentParser, default: float, what: str) -> None:
