@@ -1,20 +1,34 @@
-"""Run inside a private network namespace (`unshare -n`, by tests/test_ethercat_segment.py):
-a veth pair, the simulated segment's server process on veth1, pysoem on veth0. Prints one
-JSON line with what the master saw; exits 77 with a reason when this OS refuses the setup."""
+"""Run inside a private network namespace (`unshare -n`, by tests/test_ethercat_segment.py and
+tests/test_ethercat_gateway.py): a veth pair, a simulated segment's server process on veth1,
+pysoem on veth0. Prints one JSON line with what the master saw; exits 77 with a reason when
+this OS refuses the setup.
+
+`ethercat_netns.py`: the bare segment (two ESCs, inputs set through the control pipe).
+`ethercat_netns.py rig spawn|sim-serve`: simulated rig A (sim_rig_a_ethercat.yaml) behind the
+segment, from `spawn_segment` (lockstep) or `ehs-bench sim-serve` (realtime), driven by the
+bench's EthercatRigDrivers."""
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
+import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from drivers.ethercat import EthercatRigDrivers, map_slaves  # noqa: E402
+from drivers.protocol import CW_ACTIVE, CW_DISABLED, NmtCommand  # noqa: E402
+from ehs_bench.config import load_rig  # noqa: E402
 from sim_target.ethercat.esc import Segment  # noqa: E402
+from sim_target.ethercat.gateway import spawn_segment  # noqa: E402
 from sim_target.ethercat.sii import load_esi  # noqa: E402
 from sim_target.ethercat.wire import serve  # noqa: E402
 
@@ -26,7 +40,8 @@ def skip(reason: str) -> None:
     sys.exit(SKIP)
 
 
-def main() -> None:
+def prepare() -> Any:
+    """pysoem, after the veth pair is up and raw sockets are allowed (else exit 77)."""
     try:
         import pysoem
     except ImportError:
@@ -45,7 +60,10 @@ def main() -> None:
         socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(0x88A4)).close()
     except PermissionError as e:
         skip(f"raw AF_PACKET sockets not permitted: {e}")
+    return pysoem
 
+
+def bare_segment(pysoem: Any) -> None:
     esis = [ROOT / "configs/devices/ehs_sim_ai4.xml", ROOT / "configs/devices/ehs_sim_ao1.xml"]
     siis = [load_esi(p, serial=i + 1) for i, p in enumerate(esis)]
     ctx = mp.get_context("fork")
@@ -102,6 +120,105 @@ def main() -> None:
         ask("stop")
         proc.join(2)
     print(json.dumps(out))
+
+
+RIG = ROOT / "configs/rigs/sim_rig_a_ethercat.yaml"
+PERIOD = 1e-3
+
+
+def simulated_rig(pysoem: Any, served_by: str) -> None:
+    """Rig A's devices through the bench's drivers: bring-up, OP, 400 cycles of a sine
+    set-point; lockstep (spawn) or realtime at 1 kHz (sim-serve). Realtime also stops the
+    frames for 0.4 s (longer than the valve's 300 ms heartbeat consumer) and reads the
+    valve's status after."""
+    rig = load_rig(RIG)
+    assert rig.simulation is not None and rig.config.bus.slaves is not None
+    maps = map_slaves(rig.config.bus.slaves, rig.config.devices)
+    ifname = rig.simulation.segment_ifname
+    assert ifname == "veth1" and rig.config.bus.ifname == "veth0"
+    control = None
+    if served_by == "spawn":
+        proc, control = spawn_segment(
+            ifname, rig.config.devices, maps, rig.simulation, PERIOD, seed=3
+        )
+    else:
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        server = subprocess.Popen(
+            [sys.executable, "-m", "ehs_bench.cli", "sim-serve", str(RIG), "--rate", "1000"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        assert server.stdout is not None
+        for line in server.stdout:
+            if line.startswith("serving"):
+                break
+        else:
+            raise RuntimeError(f"sim-serve did not start: {server.wait()} {server.stderr}")
+    out: dict[str, Any] = {}
+    m = pysoem.Master()
+    m.open(rig.config.bus.ifname)
+    drv = EthercatRigDrivers(m, rig.config.devices, maps, rig.config.bus.ifname)
+    try:
+        out["bring_up"] = drv.bring_up()
+        out["expected_wkc"] = drv.expected_wkc
+        drv.nmt(int(NmtCommand.START))
+        out["op"] = m.state_check(pysoem.OP_STATE, 200_000)
+        lvdt, truth = [], []
+        for k in range(400):
+            stamp = k * PERIOD
+            drv.begin_cycle(stamp)
+            drv.drain()
+            drv.end_cycle()
+            if control is not None and k % 50 == 49:
+                control.send(("truth",))
+                truth.append([drv.sensors["lvdt"].value, control.recv()[0]])
+            lvdt.append(drv.sensors["lvdt"].value)
+            drv.write(3.0 * (1 if (k // 100) % 2 == 0 else -1), int(CW_ACTIVE), stamp)
+            if served_by != "spawn":
+                time.sleep(PERIOD)
+        out["lvdt_range"] = [min(lvdt), max(lvdt)]
+        out["truth"] = truth
+        out["supply_pa"] = drv.sensors["pressure_supply"].value
+        out["valve"] = [drv.valve.state.name, drv.valve.actual_ma]
+        out["counters"] = drv.counters()["ethercat"]
+        if control is not None:
+            control.send(("valve",))
+            out["valve_twin"] = control.recv()
+            control.send(("counters",))
+            out["segment"] = control.recv()
+        else:
+            # the bench "died": no frames, no master heartbeat, for longer than the valve's
+            # consumer time (300 ms), shorter than sim-serve's --reset-after (0.5 s: a new run)
+            time.sleep(0.4)
+            drv.begin_cycle(0.0)
+            drv.drain()
+            drv.end_cycle()
+            out["valve_after_silence"] = [drv.valve.state.name, drv.valve.faulted]
+        drv.disable(0.0)
+        drv.write(0.0, int(CW_DISABLED), 0.0)
+        m.state = pysoem.INIT_STATE
+        m.write_state()
+    finally:
+        m.close()
+        if control is not None:
+            control.send(("stop",))
+            control.recv()
+            proc.join(5)
+            out["exitcode"] = proc.exitcode
+        else:
+            server.send_signal(signal.SIGTERM)
+            out["exitcode"] = server.wait(5)
+    print(json.dumps(out))
+
+
+def main() -> None:
+    pysoem = prepare()
+    if sys.argv[1:2] == ["rig"]:
+        simulated_rig(pysoem, sys.argv[2])
+    else:
+        bare_segment(pysoem)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import pytest
 from drivers.codec import SensorCodec, ValveCodec
 from drivers.ethercat import SlaveMap, map_slaves
 from drivers.protocol import (
+    CW_ACTIVE,
     CW_DISABLED,
     NMT_COB_ID,
     NmtCommand,
@@ -30,19 +31,21 @@ from drivers.protocol import (
     heartbeat_cob_id,
 )
 from drivers.valve import ValveAmplifierClient
+from ehs_bench import cli
+from ehs_bench.cli.common import EXIT_CONFIG
 from ehs_bench.config import Rig, load_rig
+from ehs_bench.core.errors import ConfigError
 from sim_target.config import SensorNoise
 from sim_target.ethercat import esc
 from sim_target.ethercat.gateway import SimSegment
 from sim_target.loopback import LoopbackBus
 from sim_target.target import SimTarget
 
-from .ecat_frames import datagrams, frame
+from .ethercat_helpers import datagrams, frame, in_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "configs/rigs/sim_rig_a_ethercat.yaml"
 PERIOD = 1e-3
-CW_ACTIVE = 0x0F  # enable + hold off: ACTIVE (drivers.protocol's control word bits)
 CONSUMER_S = 0.300  # sim_rig_a.yaml: valve.heartbeat_consumer_ms
 
 
@@ -124,7 +127,7 @@ class Master:
         return {d: data[a : a + n] for d, (a, n) in self.inputs.items()}, wkc
 
 
-def setpoint(rig: Rig, current_ma: float, cw: int = CW_ACTIVE) -> bytes:
+def setpoint(rig: Rig, current_ma: float, cw: int = int(CW_ACTIVE)) -> bytes:
     """The valve's outputs as the bench writes them (drivers.valve)."""
     client = ValveAmplifierClient(rig.config.devices.descriptions()["valve"])
     return client.setpoint_payload(current_ma, cw)
@@ -216,7 +219,7 @@ def test_a_setpoint_in_frame_n_reaches_the_valve_after_frame_n(rig: Rig, maps) -
     m.cycle(setpoint(rig, 0.0))
     assert seg.target.valve.state is ValveState.ACTIVE and seg.target.valve.current_ma == 0.0
     valve_codec = ValveCodec.of(rig.config.devices.descriptions()["valve"])
-    _, applied = valve_codec.encode_setpoint(CW_ACTIVE, 7.5)
+    _, applied = valve_codec.encode_setpoint(int(CW_ACTIVE), 7.5)
     got = m.cycle(setpoint(rig, 7.5))
     assert got is not None
     status = valve_codec.decode_status(got[0]["valve"])
@@ -284,7 +287,7 @@ def test_the_plant_steps_one_period_per_frame_as_the_same_twins_over_can(rig: Ri
             assert seg.target.t - t_prev == pytest.approx(PERIOD, rel=1e-9)
         t_prev = seg.target.t
         # the bench's next set-point from these inputs: a slow sine, ACTIVE from cycle 1
-        u_prev = setpoint(rig, 4.0 * math.sin(2 * math.pi * 20.0 * stamp), CW_ACTIVE)
+        u_prev = setpoint(rig, 4.0 * math.sin(2 * math.pi * 20.0 * stamp))
         x_before = seg.target.x
         m.one(esc.BRD, 0, 0x0130, b"\0\0")  # SOEM's state read: no process data
         assert seg.target.x == x_before
@@ -364,6 +367,7 @@ def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(rig: 
     assert valve.current_ma == 0.0 and seg.lost == 500
 
 
+@pytest.mark.realtime
 def test_realtime_the_valve_faults_a_consumer_time_after_the_frames_stop(rig: Rig, maps) -> None:
     seg = segment(rig, maps, realtime=True)
     m = Master(seg, maps)
@@ -380,5 +384,79 @@ def test_realtime_the_valve_faults_a_consumer_time_after_the_frames_stop(rig: Ri
         time.sleep(min(seg.service() or 0.01, 0.01))
     waited = time.perf_counter() - stopped
     assert valve.faulted and valve.current_ma == 0.0
-    assert CONSUMER_S - 0.01 < waited < CONSUMER_S + 0.1
+    assert CONSUMER_S - 0.01 < waited < CONSUMER_S + 0.2  # the last frame's beat + 300 ms
     seg.close()
+
+
+# -- configuration and the command line ---------------------------------------------------
+def test_segment_ifname_is_for_ethercat_rigs_and_not_the_bench_s_interface(
+    tmp_path: Path,
+) -> None:
+    can_rig = tmp_path / "can.yaml"
+    can_rig.write_text(
+        f"extends: {ROOT / 'configs/rigs/sim_rig_a.yaml'}\nsimulation: {{segment_ifname: veth1}}\n"
+    )
+    with pytest.raises(ConfigError, match="segment_ifname: only for an ethercat bus"):
+        load_rig(can_rig)
+    same = tmp_path / "same.yaml"
+    same.write_text(f"extends: {RIG}\nsimulation: {{segment_ifname: veth0}}\n")
+    with pytest.raises(ConfigError, match="veth0 is bus.ifname"):
+        load_rig(same)
+
+
+def test_sim_serve_refuses_an_interface_it_cannot_serve(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    argv = ["sim-serve", str(RIG)]
+    assert cli.main([*argv, "--ifname", "veth0"]) == EXIT_CONFIG  # the bench's side
+    assert "--ifname: veth0 is bus.ifname" in capsys.readouterr().err
+    assert cli.main([*argv, "--ifname", "no-such-if0"]) == EXIT_CONFIG
+    assert "--ifname: cannot answer on no-such-if0" in capsys.readouterr().err
+    can_rig = str(ROOT / "configs/rigs/sim_rig_a.yaml")
+    assert cli.main(["sim-serve", can_rig, "--ifname", "veth1"]) == EXIT_CONFIG
+    assert "--ifname: only for a rig whose bus is ethercat" in capsys.readouterr().err
+
+
+# -- end to end: the bench's drivers over pysoem, the simulated rig on a veth pair ------------
+def _check_rig_run(got: dict, rig: Rig) -> None:
+    assert got["bring_up"] == "" and got["op"] == esc.OP
+    assert got["expected_wkc"] == 2 * 1 + 6  # the valve's outputs, six slaves' inputs
+    c = got["counters"]
+    assert c["lost_frames"] == 0 and c["exchanges"] == 401
+    # at most the exchange nmt(START) makes in SAFE-OP (the outputs not counted yet)
+    assert c["wkc_errors"] <= 1
+    assert rig.simulation is not None
+    ps = rig.simulation.plant.Ps
+    assert abs(got["supply_pa"] - ps) < 5e4  # the rig file's Ps through noise of 1e4 Pa
+    assert got["valve"][0] == "ACTIVE" and got["valve"][1] == pytest.approx(-3.0, abs=1e-3)
+    lo, hi = got["lvdt_range"]
+    assert lo < -1e-4 and hi > 1e-3  # +-3 mA square wave: the piston went out and back
+
+
+def test_pysoem_runs_the_bench_s_drivers_against_a_spawned_lockstep_segment(
+    rig: Rig, capsys: pytest.CaptureFixture
+) -> None:
+    got = in_netns("rig", "spawn")
+    with capsys.disabled():
+        print(f"\nethercat rig e2e (spawn, lockstep) RAN: {got['counters']}")
+    _check_rig_run(got, rig)
+    for measured, true in got["truth"]:  # the LVDT reads the plant's x1 (noise 1.05e-5 m)
+        assert abs(measured - true) < 6e-5
+    assert got["valve_twin"] == [int(ValveState.ACTIVE), got["valve"][1]]
+    seg = got["segment"]
+    assert seg["cycles"] == seg["syncs"] == 401 and seg["nmt_sent"] == len(rig.config.bus.slaves)
+    assert got["exitcode"] == 0
+
+
+@pytest.mark.realtime
+def test_pysoem_runs_the_bench_s_drivers_against_sim_serve(
+    rig: Rig, capsys: pytest.CaptureFixture
+) -> None:
+    """`ehs-bench sim-serve` on the rig's segment_ifname, realtime; frames stopped for 0.4 s
+    fault the valve (its heartbeat consumer, 300 ms), which the next frame reports."""
+    got = in_netns("rig", "sim-serve", timeout=90)
+    with capsys.disabled():
+        print(f"\nethercat rig e2e (sim-serve, realtime) RAN: {got['counters']}")
+    _check_rig_run(got, rig)
+    assert got["valve_after_silence"] == ["FAULT_REACTION", True]
+    assert got["exitcode"] == 0

@@ -8,11 +8,7 @@ read-write +1 for inputs, +2 for outputs; SOEM expects outputs x 2 + inputs)."""
 
 from __future__ import annotations
 
-import json
-import shutil
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,7 +17,7 @@ from sim_target.ethercat import esc
 from sim_target.ethercat.esc import Segment
 from sim_target.ethercat.sii import EsiError, crc8, load_esi
 
-from .ecat_frames import datagrams, frame
+from .ethercat_helpers import datagrams, frame, in_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 AI4 = ROOT / "configs/devices/ehs_sim_ai4.xml"
@@ -243,20 +239,7 @@ def test_pysoem_brings_the_segment_up_over_a_veth_pair(capsys: pytest.CaptureFix
     """config_init finds both slaves with their ESI identities, config_map, SAFE-OP, OP and
     200 cycles with the expected WKC, values both ways. Skips (saying why) only where the OS
     refuses the namespace or raw sockets or pysoem is missing."""
-    pytest.importorskip("pysoem", reason="pysoem missing: pip install -e '.[ethercat]'")
-    unshare = shutil.which("unshare")
-    if unshare is None:
-        pytest.skip("ethercat e2e NOT RUN: no unshare(1) on this machine")
-    script = ROOT / "tests/ethercat_netns.py"
-    r = subprocess.run(
-        [unshare, "-n", sys.executable, str(script)], capture_output=True, text=True, timeout=30
-    )
-    if r.returncode != 0 and "unshare" in r.stderr and "Operation not permitted" in r.stderr:
-        pytest.skip(f"ethercat e2e NOT RUN: unshare -n refused: {r.stderr.strip()}")
-    if r.returncode == 77:
-        pytest.skip(f"ethercat e2e NOT RUN: {json.loads(r.stdout)['skip']}")
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = in_netns(timeout=30)
     with capsys.disabled():
         print(f"\nethercat e2e RAN: {got['n']} slaves, {got['cycles']} cycles, wkc {got['wkcs']}")
     assert got["n"] == 2

@@ -112,8 +112,7 @@ def _serve_segment(rig: Rig, args: argparse.Namespace) -> int:
         realtime=True,
         reset_after_s=args.reset_after,
     )
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _stop)
+    before = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def ready() -> None:
         print(
@@ -131,4 +130,7 @@ def _serve_segment(rig: Rig, args: argparse.Namespace) -> int:
             f"{key}: cannot answer on {ifname}: {exc.strerror or exc} (a raw socket needs "
             "CAP_NET_RAW, and the interface must exist)"
         ) from None
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
     return EXIT_OK

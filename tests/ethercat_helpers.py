@@ -1,0 +1,61 @@
+"""For the tests of the simulated EtherCAT segment: frames built and read by hand, and
+tests/ethercat_netns.py run in a private network namespace."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+NETNS_SCRIPT = Path(__file__).resolve().parent / "ethercat_netns.py"
+
+
+def frame(*datagrams: tuple[int, int, int, bytes]) -> bytes:
+    """An Ethernet frame with EtherCAT datagrams (cmd, adp, ado, data), WKC 0."""
+    body = b""
+    for i, (cmd, adp, ado, data) in enumerate(datagrams):
+        more = 0x8000 if i < len(datagrams) - 1 else 0
+        body += struct.pack("<BBHHHH", cmd, i, adp, ado, len(data) | more, 0) + data + b"\0\0"
+    hdr = struct.pack("<H", len(body) | 0x1000)
+    return b"\xff" * 6 + b"\x01" * 6 + b"\x88\xa4" + hdr + body
+
+
+def datagrams(f: bytes) -> list[tuple[int, int, bytes, int]]:
+    """(cmd, adp, data, wkc) of each datagram in a returned frame."""
+    out, off = [], 16
+    while True:
+        cmd, _, adp, _, lf, _ = struct.unpack_from("<BBHHHH", f, off)
+        n = lf & 0x7FF
+        out.append(
+            (cmd, adp, f[off + 10 : off + 10 + n], struct.unpack_from("<H", f, off + 10 + n)[0])
+        )
+        off += 12 + n
+        if not lf & 0x8000:
+            return out
+
+
+def in_netns(*args: str, timeout: float = 60.0) -> dict[str, Any]:
+    """tests/ethercat_netns.py ARGS under `unshare -n`: its JSON line. Skips (saying why) only
+    where pysoem is missing or the OS refuses the namespace or raw sockets."""
+    pytest.importorskip("pysoem", reason="pysoem missing: pip install -e '.[ethercat]'")
+    unshare = shutil.which("unshare")
+    if unshare is None:
+        pytest.skip("ethercat e2e NOT RUN: no unshare(1) on this machine")
+    r = subprocess.run(
+        [unshare, "-n", sys.executable, str(NETNS_SCRIPT), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if r.returncode != 0 and "unshare" in r.stderr and "Operation not permitted" in r.stderr:
+        pytest.skip(f"ethercat e2e NOT RUN: unshare -n refused: {r.stderr.strip()}")
+    if r.returncode == 77:
+        pytest.skip(f"ethercat e2e NOT RUN: {json.loads(r.stdout)['skip']}")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
