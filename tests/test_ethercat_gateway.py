@@ -346,6 +346,7 @@ def test_lockstep_the_valve_faults_a_consumer_time_after_the_frames_stop(rig: Ri
     seg.service(last + CONSUMER_S)
     assert valve.faulted and valve.current_ma == 0.0
     assert seg.dropped["emcy"] == 1  # its EMCY 0x8130, read off the bridge and dropped
+    seg.close()
 
 
 def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(rig: Rig, maps) -> None:
@@ -365,6 +366,7 @@ def test_lockstep_a_muted_segment_faults_the_valve_while_the_bench_goes_on(rig: 
             lost_at = n
     assert lost_at == 99 + round(CONSUMER_S / PERIOD)  # the last heartbeat's + 300 ms
     assert valve.current_ma == 0.0 and seg.lost == 500
+    seg.close()
 
 
 @pytest.mark.realtime
