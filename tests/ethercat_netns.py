@@ -183,6 +183,7 @@ def simulated_rig(pysoem: Any, served_by: str) -> None:
         out["supply_pa"] = drv.sensors["pressure_supply"].value
         out["valve"] = [drv.valve.state.name, drv.valve.actual_ma]
         out["counters"] = drv.counters()["ethercat"]
+        out["link_problem"] = drv.link_problem()
         if control is not None:
             control.send(("valve",))
             out["valve_twin"] = control.recv()
