@@ -187,6 +187,7 @@ class EthercatRigDrivers:
         self.exchanges = 0
         self.lost_frames = 0
         self.lost_in_row = 0
+        self.longest_loss = 0  # the most frames lost in a row
         self.wkc_errors = 0
         self.tx_errors = 0
         self.rx_errors = 0
@@ -283,8 +284,9 @@ class EthercatRigDrivers:
         if state is None or not self.configured:
             return False
         m = self.master
-        if state == OP:  # outputs valid before OP (ETG: the master sends process data first)
-            self._exchange(FLUSH_TIMEOUT_US)
+        if state == OP:  # outputs valid before OP (ETG: the master sends process data first);
+            # in SAFE-OP the outputs do not count, so its working counter is not an error
+            self._exchange(FLUSH_TIMEOUT_US, counted=False)
         m.state = state
         m.write_state()
         return True
@@ -322,7 +324,7 @@ class EthercatRigDrivers:
 
     _drain = drain
 
-    def _receive(self, timeout_us: int) -> None:
+    def _receive(self, timeout_us: int, counted: bool = True) -> None:
         self._in_cycle = False
         try:
             wkc = self.master.receive_processdata(timeout_us)
@@ -333,13 +335,17 @@ class EthercatRigDrivers:
         got = b""
         if wkc == self.expected_wkc:
             self.lost_in_row = 0
+            self.not_operational = []  # every slave counted: all are in OP again
             for take, slave in self._inputs:
                 take(slave.input)
             if self.exchanged is not None:
                 got = b"".join(s.input for _, s in self._inputs)
+        elif not counted:
+            pass
         elif wkc < 0:
             self.lost_frames += 1
             self.lost_in_row += 1
+            self.longest_loss = max(self.longest_loss, self.lost_in_row)
         else:
             self.wkc_errors += 1
             self.lost_in_row = 0
@@ -355,15 +361,15 @@ class EthercatRigDrivers:
         except Exception:  # noqa: BLE001 - the next cycle tries again
             return
         self.not_operational = [
-            mp.label() + f" in {state_name(s.state)}"
+            mp.label() + (f" in {state_name(s.state)}" if s.state else " not answering")
             for s, mp in zip(self.master.slaves, self.maps, strict=True)
             if s.state != OP
         ]
 
-    def _exchange(self, timeout_us: int) -> None:
+    def _exchange(self, timeout_us: int, counted: bool = True) -> None:
         """One exchange outside the cycle (arming, the final DISABLED)."""
         self._send()
-        self._receive(timeout_us)
+        self._receive(timeout_us, counted)
 
     def end_cycle(self) -> None:
         end_cycle_of(self.clients)
@@ -412,6 +418,7 @@ class EthercatRigDrivers:
         out["ethercat"] = {
             "exchanges": self.exchanges,
             "lost_frames": self.lost_frames,
+            "longest_loss": self.longest_loss,
             "wkc_errors": self.wkc_errors,
             "expected_wkc": self.expected_wkc,
             "state_reads": self.state_reads,

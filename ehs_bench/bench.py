@@ -20,8 +20,8 @@ import can
 
 from drivers.bringup import bring_up
 from drivers.config import DevicesConfig
-from drivers.protocol import EMCY_BASE, HEARTBEAT_BASE
 from drivers.ethercat import EthercatRigDrivers, map_slaves
+from drivers.protocol import EMCY_BASE, HEARTBEAT_BASE
 from drivers.rig import RigDrivers
 from drivers.sdo import DEFAULT_TIMEOUT_S, SDO_REQUEST_BASE, SDO_RESPONSE_BASE, BusNetwork
 from ehs_bench import __version__, rt
@@ -281,6 +281,8 @@ def _assembled(
     controller = plan.controller_cls(plan.gains, plan.context())
     if rig.config.bus.is_ethercat:
         with contextlib.ExitStack() as links:
+            if rig.simulation is not None:
+                links.enter_context(_simulated_segment(plan, seed))
             master = open_master(rig)
             links.callback(close_master, master)
             yield master, controller, None
@@ -305,6 +307,50 @@ def _assembled(
                 refuse=refuse,
             )
         yield bus, controller, target
+
+
+@contextlib.contextmanager
+def _simulated_segment(plan: Plan, seed: int) -> Iterator[None]:
+    """A simulated rig on EtherCAT: its segment served in a process of its own on
+    simulation.segment_ifname (the other end of a veth pair from bus.ifname), stepping its
+    plant per frame in lockstep; stopped on every exit path."""
+    rig = plan.rig
+    sim, bus = rig.simulation, rig.config.bus
+    assert sim is not None and bus.slaves is not None
+    if not sim.segment_ifname:
+        raise ConfigError(
+            f"{rig.path}: simulation.segment_ifname: a simulated EtherCAT rig needs the "
+            f"interface its segment answers on (the other end of a veth pair from {bus.ifname})"
+        )
+    from sim_target.ethercat.gateway import spawn_segment  # noqa: PLC0415 - EtherCAT only
+
+    try:
+        proc, control = spawn_segment(
+            sim.segment_ifname,
+            rig.config.devices,
+            map_slaves(bus.slaves, rig.config.devices),
+            sim,
+            plan.period_s,
+            seed,
+            realtime=plan.mode == "realtime",
+            faults=plan.faults,
+        )
+    except Exception as exc:  # noqa: BLE001 - the segment's process says why it did not start
+        raise ConfigError(
+            f"{rig.path}: simulation.segment_ifname: the simulated segment cannot serve "
+            f"{sim.segment_ifname}: {exc}"
+        ) from None
+    try:
+        yield
+    finally:
+        try:
+            control.send(("stop",))
+            control.poll(2.0)
+        except (OSError, ValueError):
+            pass
+        proc.join(timeout=2.0)
+        if proc.is_alive():
+            proc.kill()
 
 
 def execute(

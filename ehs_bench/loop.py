@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from drivers.bringup import Exchange
-from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
 from drivers.ethercat import EthercatRigDrivers
+from drivers.protocol import CW_ACTIVE, CW_HOLD, NmtCommand
 from drivers.rig import RigDrivers
 from ehs_bench.controllers import Controller, Measurement
 from ehs_bench.cycle_record import CycleRecord, CycleState

@@ -40,15 +40,15 @@ def datagrams(f: bytes) -> list[tuple[int, int, bytes, int]]:
             return out
 
 
-def in_netns(*args: str, timeout: float = 60.0) -> dict[str, Any]:
-    """tests/ethercat_netns.py ARGS under `unshare -n`: its JSON line. Skips (saying why) only
-    where pysoem is missing or the OS refuses the namespace or raw sockets."""
+def in_netns(*args: str, timeout: float = 60.0, script: Path = NETNS_SCRIPT) -> dict[str, Any]:
+    """`script` (tests/ethercat_netns.py) ARGS under `unshare -n`: its JSON line. Skips
+    (saying why) only where pysoem is missing or the OS refuses the namespace or raw sockets."""
     pytest.importorskip("pysoem", reason="pysoem missing: pip install -e '.[ethercat]'")
     unshare = shutil.which("unshare")
     if unshare is None:
         pytest.skip("ethercat e2e NOT RUN: no unshare(1) on this machine")
     r = subprocess.run(
-        [unshare, "-n", sys.executable, str(NETNS_SCRIPT), *args],
+        [unshare, "-n", sys.executable, str(script), *args],
         capture_output=True,
         text=True,
         timeout=timeout,
