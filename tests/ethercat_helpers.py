@@ -59,3 +59,53 @@ def in_netns(*args: str, timeout: float = 60.0, script: Path = NETNS_SCRIPT) -> 
         pytest.skip(f"ethercat e2e NOT RUN: {json.loads(r.stdout)['skip']}")
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+# -- a pysoem-shaped master for the drivers' unit tests ------------------------------------
+class FakeSlave:
+    """A pysoem slave as the drivers read it."""
+
+    def __init__(self, m) -> None:
+        self.name = m.esi.name
+        self.man, self.id, self.rev = m.esi.identity()
+        self.input, self.output = bytes(m.input_size), bytes(m.output_size)
+        self.state, self.al_status = 0x8, 0
+
+
+class FakeMaster:
+    """pysoem's Master as EthercatRigDrivers uses it: every receive answers with the next of
+    `wkcs`; a full count brings fresh inputs (each input byte the exchange's number)."""
+
+    def __init__(self, maps, wkcs: list[int]) -> None:
+        self.slaves = [FakeSlave(m) for m in maps]
+        outputs = sum(1 for m in maps if m.output_size)
+        self.expected_wkc = 2 * outputs + sum(1 for m in maps if m.input_size)  # SOEM's rule
+        self.wkcs, self.exchanges = iter(wkcs), 0
+        self.state = 0
+        self.sent: list[bytes] = []
+
+    def config_init(self) -> int:
+        return len(self.slaves)
+
+    def config_map(self) -> int:
+        return sum(len(s.input) + len(s.output) for s in self.slaves)
+
+    def state_check(self, state: int, timeout_us: int) -> int:
+        return state
+
+    def read_state(self) -> None:
+        pass
+
+    def write_state(self) -> None:
+        pass
+
+    def send_processdata(self) -> None:
+        self.sent.append(b"".join(s.output for s in self.slaves))
+
+    def receive_processdata(self, timeout_us: int) -> int:
+        self.exchanges += 1
+        wkc = next(self.wkcs)
+        if wkc == self.expected_wkc:
+            for s in self.slaves:
+                s.input = bytes([self.exchanges]) * len(s.input)
+        return wkc

@@ -30,6 +30,7 @@ from ehs_bench.logread import LogError, read_log
 from ehs_bench.recorder import CycleLayout, Recorder
 from ehs_bench.replay import human, summarize
 
+from .ethercat_helpers import FakeMaster
 from .logutil import decoded, messages, summary_and_metadata
 
 T0 = 1765500000.123456  # a realtime run's stamps (time.time())
@@ -384,55 +385,6 @@ def test_an_ethercat_log_without_exchanges_is_still_ethercat(
 
 
 # -- the drivers' side: EthercatRigDrivers' `exchanged` is Recorder.exchange -------------------
-class _Slave:
-    """A pysoem slave as the drivers read it."""
-
-    def __init__(self, m) -> None:
-        self.name = m.esi.name
-        self.man, self.id, self.rev = m.esi.identity()
-        self.input, self.output = bytes(m.input_size), bytes(m.output_size)
-        self.state, self.al_status = 0x8, 0
-
-
-class _Master:
-    """pysoem's Master as EthercatRigDrivers uses it: every receive answers with the next of
-    `wkcs`; a full count brings fresh inputs (each input byte the exchange's number)."""
-
-    def __init__(self, maps, wkcs: list[int]) -> None:
-        self.slaves = [_Slave(m) for m in maps]
-        outputs = sum(1 for m in maps if m.output_size)
-        self.expected_wkc = 2 * outputs + sum(1 for m in maps if m.input_size)  # SOEM's rule
-        self.wkcs, self.exchanges = iter(wkcs), 0
-        self.state = 0
-        self.sent: list[bytes] = []
-
-    def config_init(self) -> int:
-        return len(self.slaves)
-
-    def config_map(self) -> int:
-        return sum(len(s.input) + len(s.output) for s in self.slaves)
-
-    def state_check(self, state: int, timeout_us: int) -> int:
-        return state
-
-    def read_state(self) -> None:
-        pass
-
-    def write_state(self) -> None:
-        pass
-
-    def send_processdata(self) -> None:
-        self.sent.append(b"".join(s.output for s in self.slaves))
-
-    def receive_processdata(self, timeout_us: int) -> int:
-        self.exchanges += 1
-        wkc = next(self.wkcs)
-        if wkc == self.expected_wkc:
-            for s in self.slaves:
-                s.input = bytes([self.exchanges]) * len(s.input)
-        return wkc
-
-
 def test_the_drivers_exchanges_land_in_the_log_and_the_pcap(tmp_path: Path) -> None:
     from drivers.ethercat import EthercatRigDrivers, map_slaves
     from drivers.protocol import CW_DISABLED, NmtCommand
@@ -441,7 +393,7 @@ def test_the_drivers_exchanges_land_in_the_log_and_the_pcap(tmp_path: Path) -> N
     rig = load_rig(Path(__file__).resolve().parents[1] / "configs/rigs/ethercat_rig_a.yaml")
     maps = map_slaves(rig.config.bus.slaves, rig.config.devices, rig.path.parent)
     n_in = sum(m.input_size for m in maps)
-    master = _Master(maps, [8, 8, 8, -1, 5])  # arming, then four cycles
+    master = FakeMaster(maps, [8, 8, 8, -1, 5])  # arming, then four cycles
     assert master.expected_wkc == 8  # six slaves with inputs, one with outputs
     path = tmp_path / "drv.mcap"
     rec = Recorder(path, LAYOUT, META, link="ethercat")

@@ -300,6 +300,7 @@ def test_rules_are_built_in_their_fixed_order():
         "StaleValve",
         "ValveFault",
         "ForeignMaster",
+        "EthercatState",
         "Heartbeat",
         "ControllerOutput",
         "Jump",

@@ -431,9 +431,12 @@ def pool_jobs(jobs: int | None, n: int, shared_bus: str | None = None) -> int:
 
 def shared_bus(rig: Rig) -> str | None:
     """The rig's bus as `pool_jobs` names it when parallel runs would share it, else None."""
-    if rig.config.bus.interface in IN_PROCESS_BUSES:
+    bus = rig.config.bus
+    if bus.interface in IN_PROCESS_BUSES:
         return None
-    return f"{rig.config.bus.interface}:{rig.config.bus.channel} ({rig.path})"
+    if bus.is_ethercat:  # a simulated segment holds its interface for one run at a time
+        return f"ethercat:{bus.ifname} ({rig.path})"
+    return f"{bus.interface}:{bus.channel} ({rig.path})"
 
 
 def default_jobs(sweep: Sweep, jobs: int | None, rig: Rig) -> int:
