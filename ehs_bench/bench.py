@@ -36,6 +36,7 @@ from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, Reco
 from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
+from sim_target.ethercat.gateway import spawn_segment
 from sim_target.target import SimTarget
 
 
@@ -322,8 +323,6 @@ def _simulated_segment(plan: Plan, seed: int) -> Iterator[None]:
             f"{rig.path}: simulation.segment_ifname: a simulated EtherCAT rig needs the "
             f"interface its segment answers on (the other end of a veth pair from {bus.ifname})"
         )
-    from sim_target.ethercat.gateway import spawn_segment  # noqa: PLC0415 - EtherCAT only
-
     try:
         proc, control = spawn_segment(
             sim.segment_ifname,

@@ -27,6 +27,9 @@ HW_RIG = ROOT / "configs/rigs/ethercat_rig_a.yaml"  # a segment the bench does n
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
 
+PRIORITY = 50  # SCHED_FIFO, see main()
+
+
 def bench(out: Path, *args: str) -> dict[str, Any]:
     """`ehs-bench run` as a user runs it; its --json summary."""
     r = subprocess.run(
@@ -70,6 +73,14 @@ def main() -> None:
     prepare()
     out = Path(sys.argv[1])
     res: dict[str, Any] = {}
+    # the runs as a bench PC runs them (README, "Realtime on the bench PC"): at a real-time
+    # priority, which the benches and segments started from here inherit, while the suite's
+    # other tests share the machine's two cores
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
+        res["priority"] = f"SCHED_FIFO {PRIORITY}"
+    except (PermissionError, OSError) as exc:
+        res["priority"] = f"not granted: {exc}"
 
     # 1. the quickstart over CAN in lockstep (the reference) and over EtherCAT in realtime
     can = bench(out / "can", "--duration", "2")

@@ -37,7 +37,8 @@ def test_quickstart_over_ethercat_in_realtime_matches_can_in_lockstep(
             f"\nethercat bench RAN: {rt['n_cycles']} cycles, {rt['ethercat']}; rms error "
             f"{rt['metrics']['rms_error_m'] * 1e3:.4f} mm (CAN lockstep "
             f"{can['metrics']['rms_error_m'] * 1e3:.4f} mm); cycle p50/p99 {t['p50']:.0f}/"
-            f"{t['p99']:.0f} us (CAN realtime {c['p50']:.0f}/{c['p99']:.0f} us)"
+            f"{t['p99']:.0f} us (CAN realtime {c['p50']:.0f}/{c['p99']:.0f} us); "
+            f"{figures['priority']}"
         )
     assert rt["status"] == "completed" and can["status"] == "completed"
     assert rt["n_cycles"] >= 1800  # 2000 slots; a stalled VM skips some (counted)

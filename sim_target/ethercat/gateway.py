@@ -299,7 +299,7 @@ def _segment_process(ifname: str, control: Connection, args: tuple, kwargs: dict
             control.send(exc)
         except (OSError, ValueError):
             pass
-        raise
+        raise SystemExit(1) from None  # said through the pipe: no traceback on the terminal
 
 
 def spawn_segment(
