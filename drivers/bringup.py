@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import can
 from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError, ODVariable
-from canopen.sdo import SdoAbortedError, SdoClient, SdoCommunicationError
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from canopen.sdo.exceptions import SdoError
 
 from drivers.description import DEVICE_TYPE, IDENTITY, Description
-from drivers.sdo import error_text, format_value, object_text, read
+from drivers.sdo import SdoLink, error_text, format_value, object_text, read
 
 Value = int | float | str | bytes
 IDENTITY_NAMES = {1: "vendor-ID", 2: "product code", 3: "revision number", 4: "serial number"}
@@ -98,7 +98,7 @@ class _Device:
     def __init__(
         self,
         desc: Description,
-        sdo: SdoClient,
+        sdo: SdoLink,
         report: Callable[[Exchange], None],
     ) -> None:
         self.name, self.node, self.sdo, self.report = desc.name, desc.node_id, sdo, report
@@ -236,7 +236,7 @@ def configure(dev: _Device, desc: Description) -> None:
 
 def bring_up(
     devices: Sequence[Description],
-    clients: Mapping[str, SdoClient],
+    clients: Mapping[str, SdoLink],
     on_exchange: Callable[[Exchange], None] | None = None,
 ) -> str:
     """Check, configure and verify every device by SDO (module docstring); '' when all passed,

@@ -83,6 +83,7 @@ class EsiDevice:
     byte_size: int  # the EEPROM's size [bytes]
     config: bytes  # <Eeprom><ConfigData>: SII words 0..6
     source: str
+    coe: bool = False  # a CoE mailbox (<Mailbox><CoE>): SDO to the device's objects
 
     def sm_of(self, kind: int) -> SyncManager | None:
         """The first SyncManager of a type (SM_TYPE), None when the slave has none."""

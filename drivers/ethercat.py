@@ -25,6 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from canopen.objectdictionary import ObjectDictionary
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from drivers.bringup import Exchange, bring_up
 from drivers.config import DevicesConfig, SlaveConfig
 from drivers.description import Description, PdoLayout, find_description
 from drivers.esi import EsiDevice, EsiError, Pdo, read_esi
@@ -137,6 +141,34 @@ def map_slaves(
     return tuple(out)
 
 
+class CoeSdo:
+    """One slave's SDO over its CoE mailbox (pysoem's sdo_read / sdo_write), with the face of
+    canopen's SdoClient that drivers.bringup and the `sdo` command use (`od`, `upload`,
+    `download`): an abort is canopen's SdoAbortedError with its code, any other failure
+    (no mailbox answer, a wrong working counter) its SdoCommunicationError."""
+
+    def __init__(self, slave: Any, od: ObjectDictionary, label: str) -> None:
+        self._slave = slave
+        self.od = od
+        self.label = label
+        self.network = None  # no canopen network behind it (drivers.sdo.error_text)
+
+    def _call(self, what: str, fn: Callable[[], Any]) -> Any:
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - pysoem.SdoError, MailboxError, WkcError
+            code = getattr(exc, "abort_code", None)
+            if isinstance(code, int) and code:
+                raise SdoAbortedError(code) from None
+            raise SdoCommunicationError(f"CoE {what} of {self.label}: {exc}") from None
+
+    def upload(self, index: int, sub: int) -> bytes:
+        return bytes(self._call("read", lambda: self._slave.sdo_read(index, sub)))
+
+    def download(self, index: int, sub: int, data: bytes, force_segment: bool = False) -> None:
+        self._call("write", lambda: self._slave.sdo_write(index, sub, bytes(data)))
+
+
 class EthercatRigDrivers:
     """Drives one rig's devices over an EtherCAT segment through a pysoem `Master` it is
     handed, opened on the segment's interface (it never opens or closes one).
@@ -168,7 +200,7 @@ class EthercatRigDrivers:
         self.ifname = ifname
         self.maps = slaves
         self.exchanged = exchanged
-        descs = devices.descriptions()
+        descs = self._descriptions = devices.descriptions()
         self.sensors = {name: SensorClient(name, descs[name]) for name in devices.sensors.present()}
         self.valve = ValveAmplifierClient(descs["valve"])
         self.clients = [*self.sensors.values(), self.valve]
@@ -200,37 +232,26 @@ class EthercatRigDrivers:
         self.foreign_by_id: dict[int, int] = {}
 
     # -- bring-up -------------------------------------------------------------------------
-    def bring_up(self, log: Callable[[str, dict[str, Any]], None] | None = None) -> str:
+    def bring_up(
+        self,
+        log: Callable[[str, dict[str, Any]], None] | None = None,
+        on_exchange: Callable[[Exchange], None] | None = None,
+    ) -> str:
         """Scan the segment, compare every slave's identity (its SII: vendor id, product code,
-        revision) with its ESI, map the process image, go to SAFE-OP and check the working
-        counter the image needs. '' when the segment is the rig file's, else why not. OP is
-        asked for by `nmt(START)`, as the CAN nodes are started."""
+        revision) with its ESI; in PRE-OP, the devices whose slaves speak CoE checked and
+        configured by SDO over their mailboxes as over CAN (drivers.bringup: identity 0x1018,
+        the rig file's parameters written and read back; each exchange to `on_exchange`); map
+        the process image, go to SAFE-OP and check the working counter the image needs. ''
+        when the segment is the rig file's, else why not. OP is asked for by `nmt(START)`, as
+        the CAN nodes are started."""
+        failed = self.scan(log)
+        if failed:
+            return failed
         m = self.master
-        self.configured = False
-        n = m.config_init()
-        if log is not None:
-            log(f"ethercat: config_init on {self.ifname}: {n} slaves", {"slaves": n})
-        if n is None or n <= 0:
-            return (
-                f"ethercat: no slave answered on {self.ifname} (is the segment powered and "
-                "cabled to this interface?)"
-            )
-        if n != len(self.maps):
-            found = ", ".join(f"{i + 1}: {s.name}" for i, s in enumerate(m.slaves))
-            return (
-                f"ethercat: {n} slaves on {self.ifname} ({found}); the rig file's bus.slaves "
-                f"lists {len(self.maps)}"
-            )
-        for s, mp in zip(m.slaves, self.maps, strict=True):
-            got = (s.man, s.id, s.rev)
-            if got != mp.esi.identity():
-                want = mp.esi.identity()
-                return (
-                    f"ethercat: {mp.key}: slave {mp.position} is {s.name} (vendor 0x{got[0]:08X}, "
-                    f"product 0x{got[1]:08X}, revision 0x{got[2]:08X}); {mp.esi.source} says "
-                    f"{mp.esi.name} (vendor 0x{want[0]:08X}, product 0x{want[1]:08X}, "
-                    f"revision 0x{want[2]:08X})"
-                )
+        n = len(m.slaves)
+        failed = self._coe_bring_up(on_exchange)
+        if failed:
+            return failed
         size = m.config_map()
         for s, mp in zip(m.slaves, self.maps, strict=True):
             if len(s.input) != mp.input_size or len(s.output) != mp.output_size:
@@ -266,6 +287,58 @@ class EthercatRigDrivers:
                 },
             )
         return ""
+
+    def scan(self, log: Callable[[str, dict[str, Any]], None] | None = None) -> str:
+        """`config_init` (the slaves to PRE-OP) and every slave's identity (its SII) compared
+        with its ESI; '' when the segment is the rig file's, else why not."""
+        m = self.master
+        self.configured = False
+        n = m.config_init()
+        if log is not None:
+            log(f"ethercat: config_init on {self.ifname}: {n} slaves", {"slaves": n})
+        if n is None or n <= 0:
+            return (
+                f"ethercat: no slave answered on {self.ifname} (is the segment powered and "
+                "cabled to this interface?)"
+            )
+        if n != len(self.maps):
+            found = ", ".join(f"{i + 1}: {s.name}" for i, s in enumerate(m.slaves))
+            return (
+                f"ethercat: {n} slaves on {self.ifname} ({found}); the rig file's bus.slaves "
+                f"lists {len(self.maps)}"
+            )
+        for s, mp in zip(m.slaves, self.maps, strict=True):
+            got = (s.man, s.id, s.rev)
+            if got != mp.esi.identity():
+                want = mp.esi.identity()
+                return (
+                    f"ethercat: {mp.key}: slave {mp.position} is {s.name} (vendor 0x{got[0]:08X}, "
+                    f"product 0x{got[1]:08X}, revision 0x{got[2]:08X}); {mp.esi.source} says "
+                    f"{mp.esi.name} (vendor 0x{want[0]:08X}, product 0x{want[1]:08X}, "
+                    f"revision 0x{want[2]:08X})"
+                )
+        return ""
+
+    def node_of(self, device: str) -> int:
+        return self._descriptions[device].node_id
+
+    def coe_clients(self) -> dict[str, CoeSdo]:
+        """The SDO client of every device whose slave has a CoE mailbox (its ESI says so), by
+        device name; after `config_init`."""
+        descs = self._descriptions
+        return {
+            mp.device: CoeSdo(s, descs[mp.device].od(), mp.label())
+            for s, mp in zip(self.master.slaves, self.maps, strict=True)
+            if mp.esi.coe
+        }
+
+    def _coe_bring_up(self, on_exchange: Callable[[Exchange], None] | None) -> str:
+        clients = self.coe_clients()
+        if not clients:
+            return ""
+        descs = [self._descriptions[name] for name in clients]
+        failed = bring_up(descs, clients, on_exchange)
+        return f"ethercat: {failed}" if failed else ""
 
     def _states_text(self, want: int) -> str:
         """The slaves not in `want`, with their AL state and status code (after read_state)."""

@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Protocol
 
 import can
 import canopen
@@ -80,7 +81,19 @@ def format_value(value: object, data_type: int | None) -> str:
     return str(value)
 
 
-def error_text(exc: Exception, sdo: SdoClient | None = None) -> str:
+class SdoLink(Protocol):
+    """What the bring-up and the `sdo` command use of an SDO client: canopen's SdoClient over
+    CAN, drivers.ethercat.CoeSdo over an EtherCAT slave's mailbox."""
+
+    od: ObjectDictionary
+
+    def upload(self, index: int, subindex: int) -> bytes: ...
+    def download(
+        self, index: int, subindex: int, data: bytes, force_segment: bool = False
+    ) -> None: ...
+
+
+def error_text(exc: Exception, sdo: SdoLink | None = None) -> str:
     """What went wrong with one SDO exchange, for a one-line message: 'SDO abort 0x06010002
     (Attempt to write a read only object)', 'no SDO response within 0.5 s' (the timeout
     named when `sdo` is on a BusNetwork), or the error itself."""
@@ -90,7 +103,7 @@ def error_text(exc: Exception, sdo: SdoClient | None = None) -> str:
     if isinstance(exc, SdoCommunicationError):
         if "No SDO response" not in str(exc):
             return f"SDO error: {exc}"
-        network = sdo.network if sdo is not None else None
+        network = getattr(sdo, "network", None)
         if not isinstance(network, BusNetwork):
             return "no SDO response"
         if network.poll is not None:  # lockstep: the twins answer within the poll, or never
@@ -215,7 +228,7 @@ class BusNetwork(canopen.Network):
             self._wait = was
 
 
-def read(sdo: SdoClient, index: int, sub: int, var: ODVariable | None = None) -> object:
+def read(sdo: SdoLink, index: int, sub: int, var: ODVariable | None = None) -> object:
     """One object read by SDO, decoded by `var` (default: the client's object dictionary's);
     raw bytes if neither knows it. Raises canopen's SdoError or can.CanError."""
     var = var if var is not None else sdo.od.get_variable(index, sub)

@@ -9,7 +9,7 @@ import math
 import os
 import platform
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from importlib import metadata as importlib_metadata
@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import can
+from canopen.objectdictionary import ObjectDictionary
 
 from drivers.bringup import bring_up
 from drivers.config import DevicesConfig
-from drivers.ethercat import EthercatRigDrivers, map_slaves
+from drivers.ethercat import CoeSdo, EthercatRigDrivers, map_slaves
 from drivers.protocol import EMCY_BASE, HEARTBEAT_BASE
 from drivers.rig import RigDrivers
 from drivers.sdo import DEFAULT_TIMEOUT_S, SDO_REQUEST_BASE, SDO_RESPONSE_BASE, BusNetwork
@@ -37,6 +38,7 @@ from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
 from sim_target.ethercat.gateway import spawn_segment
+from sim_target.faults import FaultSpec
 from sim_target.target import SimTarget
 
 
@@ -176,14 +178,41 @@ def rig_bring_up(rig: Rig, network: BusNetwork) -> BringUp:
     return partial(bring_up, descriptions, clients)
 
 
+class CoeNetwork:
+    """The SDO clients of an EtherCAT rig's devices by node id, over their slaves' CoE
+    mailboxes (the `sdo` command's `network`)."""
+
+    def __init__(self, drivers: EthercatRigDrivers) -> None:
+        self.drivers = drivers
+        self._by_node = {drivers.node_of(m.device): m.device for m in drivers.maps}
+
+    def client(self, node_id: int, od: ObjectDictionary | None = None) -> CoeSdo:
+        name = self._by_node.get(node_id)
+        drv = self.drivers
+        mp = next((m for m in drv.maps if m.device == name), None)
+        if mp is None:
+            raise ConfigError(
+                f"node {node_id}: no slave of the segment carries it (bus.slaves: "
+                + ", ".join(f"{m.device} (node {drv.node_of(m.device)})" for m in drv.maps)
+                + ")"
+            )
+        if not mp.esi.coe:
+            raise ConfigError(
+                f"node {node_id}: {mp.label()} has no CoE mailbox ({mp.esi.source}): its "
+                "objects are not reachable by SDO"
+            )
+        slave = drv.master.slaves[mp.position - 1]
+        return CoeSdo(slave, od if od is not None else ObjectDictionary(), mp.label())
+
+
 @dataclass
 class RigLink:
     """The rig's bus opened for the service commands (`devices`, `sdo`): drivers that never
     start a node, the SDO network over them, and a simulated rig's target (lockstep)."""
 
     rig: Rig
-    drivers: RigDrivers
-    network: BusNetwork
+    drivers: RigDrivers | EthercatRigDrivers
+    network: BusNetwork | CoeNetwork  # CoeNetwork: an EtherCAT rig's (`sdo` only)
     target: SimTarget | None
 
 
@@ -193,11 +222,9 @@ def rig_link(rig: Rig, timeout_s: float = DEFAULT_TIMEOUT_S) -> Iterator[RigLink
     lockstep: its devices power up into PRE-OPERATIONAL); the buses closed on leaving. No NMT
     command, no SYNC and no setpoint is sent by this: the caller's SDO alone."""
     if rig.config.bus.is_ethercat:
-        raise ConfigError(
-            f"{rig.path}: bus.interface: ethercat: SDO access to EtherCAT slaves is CoE over "
-            "their mailbox, and the slaves this bench drives have none (fixed process data); "
-            "their identity is checked from the SII at every run's bring-up"
-        )
+        with _ethercat_link(rig) as link:
+            yield link
+        return
     with contextlib.ExitStack() as buses:
         bus = open_bus(rig, "lockstep")
         buses.callback(close_bus, bus)
@@ -208,6 +235,26 @@ def rig_link(rig: Rig, timeout_s: float = DEFAULT_TIMEOUT_S) -> Iterator[RigLink
             target = SimTarget(target_bus, rig.config.devices, rig.simulation, 1e-3, 0)
         drivers = RigDrivers(bus, rig.config.devices, auto_start=False)
         yield RigLink(rig, drivers, sdo_network(drivers, target, False, timeout_s), target)
+
+
+@contextlib.contextmanager
+def _ethercat_link(rig: Rig) -> Iterator[RigLink]:
+    """An EtherCAT rig's segment scanned and checked (identities), its slaves in PRE-OP,
+    for `sdo`: (a simulated rig's segment started first); closed on leaving."""
+    with contextlib.ExitStack() as links:
+        if rig.simulation is not None:
+            links.enter_context(_simulated_segment(rig, 1e-3, 0, realtime=False))
+        master = open_master(rig)
+        links.callback(close_master, master)
+        bus = rig.config.bus
+        assert bus.slaves is not None and bus.ifname is not None
+        drivers = EthercatRigDrivers(
+            master, rig.config.devices, map_slaves(bus.slaves, rig.config.devices), bus.ifname
+        )
+        failed = drivers.scan()
+        if failed:
+            raise ConfigError(f"{rig.path}: {failed}")
+        yield RigLink(rig, drivers, CoeNetwork(drivers), None)
 
 
 def _versions() -> dict[str, str]:
@@ -283,7 +330,10 @@ def _assembled(
     if rig.config.bus.is_ethercat:
         with contextlib.ExitStack() as links:
             if rig.simulation is not None:
-                links.enter_context(_simulated_segment(plan, seed))
+                realtime = plan.mode == "realtime"
+                links.enter_context(
+                    _simulated_segment(rig, plan.period_s, seed, realtime, plan.faults)
+                )
             master = open_master(rig)
             links.callback(close_master, master)
             yield master, controller, None
@@ -311,11 +361,16 @@ def _assembled(
 
 
 @contextlib.contextmanager
-def _simulated_segment(plan: Plan, seed: int) -> Iterator[None]:
+def _simulated_segment(
+    rig: Rig,
+    period_s: float,
+    seed: int,
+    realtime: bool,
+    faults: Sequence[FaultSpec] = (),
+) -> Iterator[None]:
     """A simulated rig on EtherCAT: its segment served in a process of its own on
     simulation.segment_ifname (the other end of a veth pair from bus.ifname), stepping its
     plant per frame in lockstep; stopped on every exit path."""
-    rig = plan.rig
     sim, bus = rig.simulation, rig.config.bus
     assert sim is not None and bus.slaves is not None
     if not sim.segment_ifname:
@@ -329,10 +384,10 @@ def _simulated_segment(plan: Plan, seed: int) -> Iterator[None]:
             rig.config.devices,
             map_slaves(bus.slaves, rig.config.devices),
             sim,
-            plan.period_s,
+            period_s,
             seed,
-            realtime=plan.mode == "realtime",
-            faults=plan.faults,
+            realtime=realtime,
+            faults=faults,
         )
     except Exception as exc:  # noqa: BLE001 - the segment's process says why it did not start
         raise ConfigError(
@@ -530,7 +585,7 @@ def _ethercat_bring_up(
             stamp = time.time_ns() if realtime else 0
             recorder.event(stamp, 0.0, 0, "ethercat", message, data)
 
-    return lambda _logged: drivers.bring_up(log)
+    return lambda logged: drivers.bring_up(log, logged)
 
 
 def _log_plan(plan: Plan, recorder: Recorder) -> None:

@@ -16,7 +16,7 @@ from canopen.sdo.exceptions import SdoError
 from drivers.bringup import identity_labels
 from drivers.description import Description
 from drivers.protocol import NmtState
-from drivers.sdo import NodeSeen, error_text, read, scan
+from drivers.sdo import BusNetwork, NodeSeen, error_text, read, scan
 from ehs_bench.bench import rig_link
 from ehs_bench.cli.common import EXIT_OK
 from ehs_bench.config import load_rig
@@ -85,11 +85,19 @@ def _hex(value: int | None) -> str:
 def survey(rig_path: str, timeout_s: float) -> dict[str, Any]:
     """Scan the rig's bus; what `devices` prints, as one JSON-ready mapping."""
     rig = load_rig(rig_path)
+    if rig.config.bus.is_ethercat:
+        raise ConfigError(
+            f"{rig_path}: bus.interface: ethercat: `devices` scans a CAN bus; on EtherCAT every "
+            "run's bring-up checks each slave's identity (its SII) against its ESI and, over "
+            "CoE, the device's 0x1018; `ehs-bench sdo` reads and writes a device's objects"
+        )
     descriptions = rig.config.devices.descriptions()
     by_node = {d.node_id: d for d in descriptions.values()}
     nodes: list[dict[str, Any]] = []
     with rig_link(rig, timeout_s) as link:
-        seen: dict[int, NodeSeen] = scan(link.network, timeout_s)
+        network = link.network
+        assert isinstance(network, BusNetwork)  # a CAN rig (refused above otherwise)
+        seen: dict[int, NodeSeen] = scan(network, timeout_s)
         for n, s in seen.items():
             desc = by_node.get(n)
             entry: dict[str, Any] = {
@@ -101,7 +109,7 @@ def survey(rig_path: str, timeout_s: float) -> dict[str, Any]:
             errors: list[str] = []
             if s.answered_sdo:
                 od = desc.od() if desc is not None else ObjectDictionary()
-                found, errors = _read_identity(link.network.client(n, od))
+                found, errors = _read_identity(network.client(n, od))
             else:
                 found = dict.fromkeys(KEYS)
                 errors = ["no answer to the SDO scan (heartbeat only)"]
