@@ -50,7 +50,8 @@ NMT_TO_AL = {
     int(NmtCommand.RESET_NODE): INIT,
     int(NmtCommand.RESET_COMMUNICATION): INIT,
 }
-STATE_TIMEOUT_US = 200_000  # a state change SOEM waits for
+STATE_TIMEOUT_US = 3_000_000  # a state change the bench waits for (SOEM's examples: 8 s)
+OP_POLL_US = 10_000  # while waiting for OP: a state check, then a frame of process data
 LOCKSTEP_TIMEOUT_US = 1_000_000  # lockstep: the segment steps its plant, then answers
 FLUSH_TIMEOUT_US = 2_000  # an exchange outside the cycle (the valve's final DISABLED)
 
@@ -208,8 +209,13 @@ class EthercatRigDrivers:
         self._by_device = {"valve": self.valve, **self.sensors}
         self.receive_timeout_us = receive_timeout_us
         self.lockstep = lockstep  # the simulated segment steps its plant per frame
+        self._flush_us = LOCKSTEP_TIMEOUT_US if lockstep else FLUSH_TIMEOUT_US
+        self._safeop_wkc = 0
+        self._operational = False  # in OP: out-of-cycle frames expect the full count
+        self._op_refused = ""  # the slaves that did not reach OP when it was asked for
         self.expected_wkc = 0
-        self._inputs: list[tuple[Callable[[bytes], None], Any]] = []  # (client.take, slave)
+        # (client.take, slave, client) of every slave with inputs
+        self._inputs: list[tuple[Callable[[bytes], None], Any, Any]] = []
         self._valve_slave: Any = None
         self._outputs = b""  # the valve's set-point payload staged for the next frame
         self._sent = b""
@@ -264,10 +270,11 @@ class EthercatRigDrivers:
             return "ethercat: the segment did not reach SAFE-OP: " + self._states_text(SAFEOP)
         self.expected_wkc = m.expected_wkc
         self._inputs = [
-            (self._by_device[mp.device].take, s)
+            (self._by_device[mp.device].take, s, self._by_device[mp.device])
             for s, mp in zip(m.slaves, self.maps, strict=True)
             if mp.input_size
         ]
+        self._safeop_wkc = len(self._inputs)  # SAFE-OP: inputs count, outputs do not
         self._valve_slave = next(
             s for s, mp in zip(m.slaves, self.maps, strict=True) if mp.device == "valve"
         )
@@ -352,16 +359,28 @@ class EthercatRigDrivers:
 
     def nmt(self, command: int, node: int = 0, *, stamp: float | None = None) -> bool:
         """Ask every slave for the AL state of an NMT command (NMT_TO_AL; `node` is ignored:
-        the segment's slaves move together). False when the segment is not configured."""
+        the segment's slaves move together). OP is waited for, with process data flowing as
+        the slaves need (ETG: outputs valid before OP); a slave that does not get there is
+        named by `link_problem`. False when the segment is not configured or it failed."""
         state = NMT_TO_AL.get(int(command))
         if state is None or not self.configured:
             return False
         m = self.master
-        if state == OP:  # outputs valid before OP (ETG: the master sends process data first);
-            # in SAFE-OP the outputs do not count, so its working counter is not an error
-            self._exchange(FLUSH_TIMEOUT_US, counted=False)
+        if state == OP:
+            self._exchange()
         m.state = state
         m.write_state()
+        self._operational = False
+        if state != OP:
+            return True
+        deadline = time.perf_counter_ns() + STATE_TIMEOUT_US * 1000
+        while m.state_check(OP, OP_POLL_US) != OP:
+            if time.perf_counter_ns() > deadline:
+                m.read_state()
+                self._op_refused = self._states_text(OP)
+                return False
+            self._exchange()
+        self._operational, self._op_refused = True, ""
         return True
 
     # -- the cycle ------------------------------------------------------------------------
@@ -397,7 +416,10 @@ class EthercatRigDrivers:
 
     _drain = drain
 
-    def _receive(self, timeout_us: int, counted: bool = True) -> None:
+    def _receive(self, timeout_us: int, cycle: bool = True) -> None:
+        """The answer to the frame sent: in a cycle, the devices' values taken (when the
+        working counter is the expected one), losses and wrong counts counted; outside one
+        (arming, the final DISABLED), only logged."""
         self._in_cycle = False
         try:
             wkc = self.master.receive_processdata(timeout_us)
@@ -406,15 +428,19 @@ class EthercatRigDrivers:
             wkc = -1
         self.exchanges += 1
         got = b""
-        if wkc == self.expected_wkc:
+        expected = self.expected_wkc if cycle or self._operational else self._safeop_wkc
+        if not cycle:
+            pass
+        elif wkc == expected:
             self.lost_in_row = 0
             self.not_operational = []  # every slave counted: all are in OP again
-            for take, slave in self._inputs:
+            for take, slave, client in self._inputs:
+                last = client.counter
                 take(slave.input)
+                if client.counter == last and client.counter_at >= 0:
+                    client.fresh = False  # the slave's inputs, not updated by its device
             if self.exchanged is not None:
-                got = b"".join(s.input for _, s in self._inputs)
-        elif not counted:
-            pass
+                got = b"".join(s.input for _, s, _ in self._inputs)
         elif wkc < 0:
             self.lost_frames += 1
             self.lost_in_row += 1
@@ -424,7 +450,7 @@ class EthercatRigDrivers:
             self.lost_in_row = 0
             self._check_states()
         if self.exchanged is not None:
-            self.exchanged(self._stamp, self._sent, got, wkc, self.expected_wkc)
+            self.exchanged(self._stamp, self._sent, got, wkc, expected)
 
     def _check_states(self) -> None:
         """A wrong working counter: which slaves are not in OP (one more frame, only now)."""
@@ -439,10 +465,13 @@ class EthercatRigDrivers:
             if s.state != OP
         ]
 
-    def _exchange(self, timeout_us: int, counted: bool = True) -> None:
-        """One exchange outside the cycle (arming, the final DISABLED)."""
+    def _exchange(self) -> None:
+        """One exchange outside the cycle (arming, the final DISABLED): a cycle's frame still
+        unanswered is taken first."""
+        if self._in_cycle:
+            self._receive(self._flush_us)
         self._send()
-        self._receive(timeout_us, counted)
+        self._receive(self._flush_us, cycle=False)
 
     def end_cycle(self) -> None:
         end_cycle_of(self.clients)
@@ -452,16 +481,19 @@ class EthercatRigDrivers:
         self._outputs = self.valve.setpoint_payload(current_ma, control_word)
 
     def disable(self, stamp: float) -> None:
-        """DISABLED at zero set-point; outside a cycle it goes out at once in a frame of its
-        own (the end of a run), inside one with the cycle's next frame."""
+        """DISABLED at zero set-point, out at once in a frame of its own (inside a cycle after
+        that cycle's answer), so that it is on the wire whatever ends the run."""
         self.write(0.0, int(CW_DISABLED), stamp)
-        if self.configured and not self._in_cycle:
-            self._exchange(FLUSH_TIMEOUT_US)
+        if self.configured:
+            self._stamp = stamp
+            self._exchange()
 
     # -- what the supervisor and the summary read -----------------------------------------
     def link_problem(self) -> str:
         """'' while the segment works; else what is wrong with it: slaves out of OP (found
         after a wrong working counter)."""
+        if self._op_refused:
+            return "EtherCAT: the segment did not reach OP: " + self._op_refused
         if self.not_operational:
             return "EtherCAT slave left OP: " + "; ".join(self.not_operational)
         return ""

@@ -37,7 +37,7 @@ from ehs_bench.recorder import FLUSH_EVERY, FLUSH_EVERY_REALTIME, Recorder, Reco
 from ehs_bench.references import build_reference
 from ehs_bench.safety import Supervisor, needed_sensors
 from ehs_bench.version import git_revision
-from sim_target.ethercat.gateway import spawn_segment
+from sim_target.ethercat.gateway import SegmentProxy, spawn_segment
 from sim_target.faults import FaultSpec
 from sim_target.target import SimTarget
 
@@ -322,21 +322,22 @@ def _assembled(
     seed: int,
     sim_valve: bool = True,
     refuse: Mapping[str, tuple[int, int]] | None = None,
-) -> Iterator[tuple[can.BusABC, Controller[Any], SimTarget | None]]:
+) -> Iterator[tuple[Any, Controller[Any], SimTarget | SegmentProxy | None]]:
     """The bench's bus, the controller, and (simulated rig) the target on its own bus; the
     buses are closed on every exit path (see `execute` for `sim_valve`, `refuse`)."""
     rig = plan.rig
     controller = plan.controller_cls(plan.gains, plan.context())
     if rig.config.bus.is_ethercat:
         with contextlib.ExitStack() as links:
+            proxy = None
             if rig.simulation is not None:
                 realtime = plan.mode == "realtime"
-                links.enter_context(
+                proxy = links.enter_context(
                     _simulated_segment(rig, plan.period_s, seed, realtime, plan.faults)
                 )
             master = open_master(rig)
             links.callback(close_master, master)
-            yield master, controller, None
+            yield master, controller, proxy
         return
     with contextlib.ExitStack() as buses:
         bus = open_bus(rig, plan.mode)
@@ -367,10 +368,12 @@ def _simulated_segment(
     seed: int,
     realtime: bool,
     faults: Sequence[FaultSpec] = (),
-) -> Iterator[None]:
+) -> Iterator[SegmentProxy | None]:
     """A simulated rig on EtherCAT: its segment served in a process of its own on
     simulation.segment_ifname (the other end of a veth pair from bus.ifname), stepping its
-    plant per frame in lockstep; stopped on every exit path."""
+    plant per frame in lockstep; stopped on every exit path. Lockstep: the runner's target
+    (the plant's state and the faults' events, asked once a cycle); realtime: None (the
+    segment runs on its own clock, and the log has no plant group)."""
     sim, bus = rig.simulation, rig.config.bus
     assert sim is not None and bus.slaves is not None
     if not sim.segment_ifname:
@@ -395,7 +398,11 @@ def _simulated_segment(
             f"{sim.segment_ifname}: {exc}"
         ) from None
     try:
-        yield
+        if realtime:
+            yield None
+        else:
+            control.send(("truth_keys",))
+            yield SegmentProxy(control, tuple(control.recv()))
     finally:
         try:
             control.send(("stop",))
@@ -511,7 +518,7 @@ def _runner(
     plan: Plan,
     bus: can.BusABC,
     controller: Controller[Any],
-    target: SimTarget | None,
+    target: SimTarget | SegmentProxy | None,
     recorder: Recorder | None,
     duration_s: float,
     progress: Callable[[int, int], None] | None,
@@ -556,6 +563,7 @@ def _runner(
         tap=recorder.frame if recorder is not None and recorder.frames != "none" else None,
         heartbeat_clock=time.monotonic if realtime else None,
     )
+    assert not isinstance(target, SegmentProxy)  # a CAN rig's target is in-process
     network = sdo_network(drivers, target, realtime)
     return make(drivers, bring_up=rig_bring_up(plan.rig, network))
 
@@ -608,7 +616,7 @@ def _log_plan(plan: Plan, recorder: Recorder) -> None:
 
 
 def _run(
-    plan: Plan, runner: Runner, target: SimTarget | None, recorder: Recorder | None
+    plan: Plan, runner: Runner, target: SimTarget | SegmentProxy | None, recorder: Recorder | None
 ) -> RunResult:
     """The run itself; realtime: the PC's real-time hygiene applied (and restored after), the
     twin's thread started after it (it inherits priority and CPUs) and stopped at the end."""
@@ -619,7 +627,7 @@ def _run(
         if recorder is not None:
             recorder.event(time.time_ns(), 0.0, 0, "realtime", rt.describe(granted), granted.report)
             recorder.add_metadata("realtime", granted.report)
-        if target is not None:
+        if isinstance(target, SimTarget):
             target.start()
     try:
         result = runner.run()
@@ -627,7 +635,7 @@ def _run(
             result.realtime = granted.report
     finally:
         rt.restore(granted)
-        if realtime and target is not None:
+        if realtime and isinstance(target, SimTarget):
             time.sleep(0.01)  # let the twin take the final DISABLED setpoint
             target.stop()
     return result

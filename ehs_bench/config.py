@@ -12,6 +12,7 @@ from pydantic import Field, model_validator
 
 from drivers.config import BusConfig, DevicesConfig
 from drivers.ethercat import map_slaves
+from drivers.mapping import DescriptionError
 from drivers.schema import Strict
 from ehs_bench.core.loading import ConfigError, got, one_line, read_yaml, validate
 from ehs_bench.core.model import PlantConfig, PlantParams
@@ -65,13 +66,6 @@ class RigConfig(Strict):
         default=None,
         description="plant and sensor models (see `simulation` below); absent for a real rig",
     )
-
-    @model_validator(mode="after")
-    def _slaves_carry_the_devices(self) -> RigConfig:
-        """An EtherCAT segment's slaves carry the rig's devices with their own objects."""
-        if self.bus.slaves is not None:
-            map_slaves(self.bus.slaves, self.devices)
-        return self
 
     @model_validator(mode="after")
     def _segment_beside_the_bench(self) -> RigConfig:
@@ -236,10 +230,10 @@ def _locate_descriptions(data: dict[str, Any], path: Path) -> None:
     that names it, when there is one (else it stays a name: a shipped description, or an error
     naming it on validation)."""
     devices = data.get("devices")
-    if not isinstance(devices, dict):
-        return
-    sensors = devices.get("sensors")
-    entries = [devices.get("valve"), *(sensors.values() if isinstance(sensors, dict) else ())]
+    entries: list[Any] = []
+    if isinstance(devices, dict):
+        sensors = devices.get("sensors")
+        entries = [devices.get("valve"), *(sensors.values() if isinstance(sensors, dict) else ())]
     bus = data.get("bus")
     slaves = bus.get("slaves") if isinstance(bus, dict) else None
     located = [(e, "eds") for e in entries]
@@ -287,6 +281,11 @@ def rig_from_data(data: dict[str, Any], path: Path, where: str | None = None) ->
 def checked_rig(cfg: RigConfig, path: Path, where: str) -> Rig:
     """A validated rig file's checks across its blocks (the simulated plant against the
     sensors and the soft stroke, the integrator's step), messages starting with `where`."""
+    if cfg.bus.slaves is not None:  # an EtherCAT segment's slaves carry the rig's devices
+        try:
+            map_slaves(cfg.bus.slaves, cfg.devices)
+        except DescriptionError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
     sim = cfg.simulation
     if sim is not None:
         sensor_fields = set(type(cfg.devices.sensors).model_fields)

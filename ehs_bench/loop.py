@@ -115,7 +115,7 @@ class Runner:
         stop_file: Path | None = None,
         bring_up: BringUp | None = None,
     ) -> None:
-        if not pacer.realtime and target is None and not getattr(drivers, "lockstep", False):
+        if not pacer.realtime and target is None:
             raise ValueError("lockstep pacing needs the simulated target to step")
         self.drivers = drivers
         self.controller = controller

@@ -46,8 +46,10 @@ def test_quickstart_over_ethercat_in_realtime_matches_can_in_lockstep(
     # every exchange is logged; the inputs taken came only with the expected working counter
     assert rt["logged"] == ec["exchanges"]
     assert rt["with_inputs_and_wrong_wkc"] == 0
-    assert rt["lost_logged"] == ec["lost_frames"]
-    assert rt["good"] + rt["lost_logged"] + ec["wkc_errors"] + 1 == rt["logged"]  # + arming
+    # the cycles' lost frames, and at most the two exchanges outside the cycles (arming, the
+    # final DISABLED), which are logged but are no cycle's
+    assert ec["lost_frames"] <= rt["lost_logged"] <= ec["lost_frames"] + 2
+    assert rt["good"] + rt["lost_logged"] + ec["wkc_errors"] == rt["logged"]
     assert rt["fresh_cycles"] <= rt["good"]
     for key in ("rms_error_m", "max_abs_error_m", "mean_abs_error_m"):
         assert rt["metrics"][key] == pytest.approx(can["metrics"][key], rel=0.10), key

@@ -393,7 +393,7 @@ def test_the_drivers_exchanges_land_in_the_log_and_the_pcap(tmp_path: Path) -> N
     rig = load_rig(Path(__file__).resolve().parents[1] / "configs/rigs/ethercat_rig_a.yaml")
     maps = map_slaves(rig.config.bus.slaves, rig.config.devices, rig.path.parent)
     n_in = sum(m.input_size for m in maps)
-    master = FakeMaster(maps, [8, 8, 8, -1, 5])  # arming, then four cycles
+    master = FakeMaster(maps, [6, 8, 8, -1, 5])  # arming (SAFE-OP: inputs only), four cycles
     assert master.expected_wkc == 8  # six slaves with inputs, one with outputs
     path = tmp_path / "drv.mcap"
     rec = Recorder(path, LAYOUT, META, link="ethercat")
@@ -411,11 +411,12 @@ def test_the_drivers_exchanges_land_in_the_log_and_the_pcap(tmp_path: Path) -> N
     finally:
         rec.close()
     got = [decode_exchange(p) for p in messages(path, TOPIC_ETHERCAT)]
-    assert [g[1] for g in got] == [8, 8, 8, -1, 5] and {g[2] for g in got} == {8}
+    assert [g[1] for g in got] == [6, 8, 8, -1, 5]
+    assert [g[2] for g in got] == [6, 8, 8, 8, 8]  # arming: the count SAFE-OP expects
     assert [g[3] for g in got] == master.sent  # the valve's outputs as sent
-    # a full count: the inputs of every slave in segment order (the k-th exchange's bytes);
-    # lost or wrong: none
-    assert [g[4] for g in got] == [bytes([k]) * n_in for k in (1, 2, 3)] + [b"", b""]
+    # a cycle's full count: the inputs of every slave in segment order (the k-th exchange's
+    # bytes); the arming exchange's are not taken; lost or wrong: none
+    assert [g[4] for g in got] == [b""] + [bytes([k]) * n_in for k in (2, 3)] + [b"", b""]
     out = tmp_path / "drv.pcap"
     export_ethercat(path, "pcap", out)
     frames = [_parse_ethercat(f) for _, f in _read_pcap(out)]

@@ -127,6 +127,9 @@ class Supervisor:
         faulted amplifier. The key names the problem apart from its values, so a caller can
         tell a persistent problem from one that came and went."""
         problems = []
+        link_problem = getattr(drivers, "link_problem", None)  # EtherCAT: a slave out of OP
+        if link_problem is not None and link_problem():
+            problems.append(("link", link_problem()))
         silent = drivers.silent()
         if silent:
             problems.append(("silent", f"no answer to SYNC from {', '.join(silent)}"))

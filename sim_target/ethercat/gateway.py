@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
+import signal
 import time
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -259,12 +260,17 @@ class SimSegment:
 
     def request(self, msg: tuple[Any, ...]) -> object:
         """A control request (wire.serve): ("valve",) -> (valve state, current [mA]),
-        ("truth",) -> the plant's `truth()`, ("counters",) -> `counters()`, else the
+        ("truth",) -> the plant's `truth()`, ("truth_keys",) -> their names, ("events",) ->
+        the injected faults' events since the last ask, ("counters",) -> `counters()`, else the
         segment's own (wire.segment_request)."""
         if msg[0] == "valve":
             return int(self.target.valve.state), self.target.valve.current_ma
         if msg[0] == "truth":
             return self.target.truth()
+        if msg[0] == "truth_keys":
+            return self.target.truth_keys
+        if msg[0] == "events":
+            return self.target.take_events()
         if msg[0] == "counters":
             return self.counters()
         return segment_request(self.segment, msg)
@@ -291,7 +297,11 @@ def serve_segment(
 
 def _segment_process(ifname: str, control: Connection, args: tuple, kwargs: dict) -> None:
     """A spawned segment's process: build it, serve it; a failure goes to the pipe as the
-    answer to the request waiting there."""
+    answer to the request waiting there. Ctrl-C at the terminal (SIGINT to the whole process
+    group) and SIGTERM are the bench's to handle: it ramps the valve down through this
+    segment, then stops it over the pipe (a dead bench closes the pipe, which ends it too)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         serve_segment(ifname, SimSegment(*args, **kwargs), control)
     except Exception as exc:  # noqa: BLE001 - the parent is told why, then the process ends
@@ -337,7 +347,7 @@ def spawn_segment(
                 f"the simulated segment on {ifname} did not answer within {timeout_s:g} s"
             )
         reply = ours.recv()
-    except (EOFError, RuntimeError) as exc:
+    except (EOFError, OSError, RuntimeError) as exc:
         proc.kill()
         proc.join(2.0)
         ours.close()
@@ -350,5 +360,32 @@ def spawn_segment(
     if isinstance(reply, BaseException):
         proc.join(2.0)
         ours.close()
+        if isinstance(reply, PermissionError):
+            raise PermissionError(f"{reply} (a raw socket needs CAP_NET_RAW)") from None
         raise reply
     return proc, ours
+
+
+class SegmentProxy:
+    """A spawned segment as the runner's simulated target in lockstep (ehs_bench.loop.Target):
+    the plant's state and the injected faults' events asked over its control pipe once a
+    cycle; `poll` is nothing (the segment steps its plant per frame)."""
+
+    def __init__(self, control: Connection, truth_keys: tuple[str, ...]) -> None:
+        self._control = control
+        self.truth_keys = truth_keys
+
+    def _ask(self, *msg: object) -> Any:
+        self._control.send(msg)
+        if not self._control.poll(SPAWN_TIMEOUT_S):
+            raise RuntimeError(f"the simulated segment did not answer {msg[0]!r}")
+        return self._control.recv()
+
+    def poll(self) -> None:
+        pass
+
+    def truth(self) -> tuple[float, ...]:
+        return tuple(self._ask("truth"))
+
+    def take_events(self) -> list[dict[str, Any]]:
+        return list(self._ask("events"))
