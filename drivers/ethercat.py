@@ -33,7 +33,7 @@ from drivers.config import DevicesConfig, SlaveConfig
 from drivers.description import Description, PdoLayout, find_description
 from drivers.esi import EsiDevice, EsiError, Pdo, read_esi
 from drivers.mapping import DescriptionError
-from drivers.pdo import begin_cycle_of, end_cycle_of
+from drivers.pdo import begin_cycle_of, end_cycle_of, quiet_of, silent_of
 from drivers.protocol import CW_DISABLED, NmtCommand
 from drivers.sensor import SensorClient
 from drivers.valve import ValveAmplifierClient
@@ -499,14 +499,10 @@ class EthercatRigDrivers:
         return ""
 
     def quiet(self) -> dict[str, int]:
-        return {
-            n: c.stale_cycles
-            for n, c in zip(self._names, self.clients, strict=True)
-            if c.stale_cycles
-        }
+        return quiet_of(self._names, self.clients)
 
     def silent(self) -> list[str]:
-        return [n for n, c in zip(self._names, self.clients, strict=True) if c.frames == 0]
+        return silent_of(self._names, self.clients)
 
     def nodes_missing(self, now: float, timeout_s: float) -> list[str]:
         """No heartbeats on EtherCAT: the working counter of every frame stands for them."""

@@ -35,6 +35,17 @@ def end_cycle_of(clients: Iterable[TpdoClient]) -> None:
         c.stale_cycles = 0 if c.fresh else c.stale_cycles + 1
 
 
+def quiet_of(names: Iterable[str], clients: Iterable[TpdoClient]) -> dict[str, int]:
+    """The devices without a valid payload in the last cycle, with how many cycles each has
+    gone without one (in the order given)."""
+    return {n: c.stale_cycles for n, c in zip(names, clients, strict=True) if c.stale_cycles}
+
+
+def silent_of(names: Iterable[str], clients: Iterable[TpdoClient]) -> list[str]:
+    """The devices that have not sent one valid payload yet."""
+    return [n for n, c in zip(names, clients, strict=True) if c.frames == 0]
+
+
 class TpdoClient:
     """Receives one device's TPDO each cycle; subclasses decode the payload in `_accept`.
 

@@ -10,7 +10,14 @@ from functools import partial
 import can
 
 from drivers.config import DevicesConfig, SensorConfig, ValveConfig
-from drivers.pdo import NodeMonitor, TpdoClient, begin_cycle_of, end_cycle_of
+from drivers.pdo import (
+    NodeMonitor,
+    TpdoClient,
+    begin_cycle_of,
+    end_cycle_of,
+    quiet_of,
+    silent_of,
+)
 from drivers.protocol import (
     CW_DISABLED,
     NMT_COB_ID,
@@ -261,15 +268,11 @@ class RigDrivers:
     def quiet(self) -> dict[str, int]:
         """Devices without a valid frame in the last cycle, with how many cycles each has gone
         without one (sensors in config order, then the valve)."""
-        return {
-            n: c.stale_cycles
-            for n, c in zip(self._names, self.clients, strict=True)
-            if c.stale_cycles
-        }
+        return quiet_of(self._names, self.clients)
 
     def silent(self) -> list[str]:
         """Devices that have not sent one valid frame yet."""
-        return [n for n, c in zip(self._names, self.clients, strict=True) if c.frames == 0]
+        return silent_of(self._names, self.clients)
 
     # -- NMT master and heartbeat consumer -------------------------------------------------
     def _heartbeat_handler(self, node: NodeMonitor) -> Callable[[can.Message], None]:

@@ -391,6 +391,19 @@ def _is_kind(path: Path, key: str) -> bool:
     return first.startswith((b"date ", b"base ", b"//"))
 
 
+def _temp_beside(out: Path) -> Path:
+    """A new empty file beside `out`, to write the export into and rename over it once whole
+    (a failed export leaves no half file); ConfigError naming `out` if the folder is not
+    writable."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    return Path(tmp_name)
+
+
 def _check_out(log: Path, out: Path, key: str, force: bool) -> None:
     """Refuse an output that is the log itself (however linked), a folder, or an existing
     file that is not of the export's kind unless `force`."""
@@ -455,13 +468,7 @@ def export(
     frames = _load(log_path, only_rx)
     n = len(frames)
     t = np.frombuffer(frames.t, dtype=np.float64) if n else np.zeros(0)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        os.close(fd)
-    except OSError as exc:
-        raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    tmp = Path(tmp_name)
+    tmp = _temp_beside(out)
     rx = errors = 0
     try:
         try:
@@ -633,13 +640,7 @@ def export_ethercat(
     out = Path(out_path)
     _check_out(log, out, key, force)
     n_in = _input_size(log) if key == "pcap" else 0
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        os.close(fd)
-    except OSError as exc:
-        raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    tmp = Path(tmp_name)
+    tmp = _temp_beside(out)
     n = lost = wrong = packets = 0
     t0 = t1 = None
     try:
