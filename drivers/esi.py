@@ -4,7 +4,9 @@ The EtherCAT counterpart of an EDS: the rig file names each slave's ESI, the mas
 identity a slave reports (its SII words 0x08/0x0A/0x0C) with it, and each device's process data
 is a PDO of its slave, whose entries are the device's own objects (its EDS: the same CoE object
 model as over CAN). The simulated segment builds its slaves' SII images from the same files
-(sim_target.ethercat.sii). Parsed with xml.etree; an `EsiError` names the file and the element.
+(sim_target.ethercat.sii). A <Mailbox> may carry <CoE> with SDO up- and download only (what
+the emulated segment serves); another protocol or CoE service is refused. Parsed with
+xml.etree; an `EsiError` names the file and the element.
 """
 
 from __future__ import annotations
@@ -28,6 +30,12 @@ DATA_TYPES = {
     "ULINT": 0x1B,
 }
 FMMU_USAGE = {"Outputs": 1, "Inputs": 2, "MBoxState": 3}
+# SII word 0x1C, the mailbox protocols (ETG.1000.6 table 18); only CoE is emulated
+MBX_PROTO_COE = 0x0004
+# <Mailbox> children naming a protocol this project does not emulate
+_OTHER_PROTOCOLS = ("AoE", "EoE", "FoE", "SoE", "VoE")
+# <CoE> attributes that promise more than SDO up/download (SII General "CoE details" bits 1..5)
+_COE_SERVICES = ("SdoInfo", "PdoAssign", "PdoConfig", "PdoUpload", "CompleteAccess")
 # SyncManager type in the SyncM category: 1 mailbox out, 2 mailbox in, 3 outputs, 4 inputs
 SM_TYPE = {"MBoxOut": 1, "MBoxIn": 2, "Outputs": 3, "Inputs": 4}
 
@@ -43,6 +51,22 @@ class SyncManager:
     control: int
     enable: int
     kind: int  # SM_TYPE
+
+
+@dataclass(frozen=True)
+class Mailbox:
+    """A slave's mailbox (ETG.1000.6 5.6): the SyncManagers MBoxOut (master -> slave, the SII's
+    "receive mailbox") and MBoxIn (slave -> master), and the protocols it speaks."""
+
+    out_start: int
+    out_size: int
+    in_start: int
+    in_size: int
+    protocols: int  # SII word 0x1C: MBX_PROTO_COE
+
+    @property
+    def coe(self) -> bool:
+        return bool(self.protocols & MBX_PROTO_COE)
 
 
 @dataclass(frozen=True)
@@ -83,6 +107,7 @@ class EsiDevice:
     byte_size: int  # the EEPROM's size [bytes]
     config: bytes  # <Eeprom><ConfigData>: SII words 0..6
     source: str
+    mailbox: Mailbox | None = None  # None: no <Mailbox>, no mailbox SyncManagers
 
     def sm_of(self, kind: int) -> SyncManager | None:
         """The first SyncManager of a type (SM_TYPE), None when the slave has none."""
@@ -162,8 +187,6 @@ def read_esi(path: str | Path, device: str | None = None) -> EsiDevice:
         what = f"<Device> with <Type> {device!r}" if device else "one <Device>"
         raise EsiError(f"{p}: expected {what}, found {len(devices)}")
     dev = devices[0]
-    if dev.find("Mailbox") is not None:
-        raise EsiError(f"{_where(p, 'Device/Mailbox')}: mailbox slaves are not emulated yet")
     type_el = _need(dev, "Type", p, "Device")
     name = (type_el.text or "").strip()
     if not name:
@@ -198,6 +221,7 @@ def read_esi(path: str | Path, device: str | None = None) -> EsiDevice:
     for q in txpdos + rxpdos:
         if not 0 <= q.sm < len(sms):
             raise EsiError(f"{p}: PDO #x{q.index:04X} names Sm {q.sm}, there are {len(sms)}")
+    mailbox = _mailbox(dev, sms, p)
     fmmus = []
     for i, f in enumerate(dev.findall("Fmmu")):
         usage = FMMU_USAGE.get((f.text or "").strip())
@@ -239,4 +263,42 @@ def read_esi(path: str | Path, device: str | None = None) -> EsiDevice:
         byte_size,
         config,
         p,
+        mailbox,
     )
+
+
+MAILBOX_MIN = 16  # bytes: mailbox header 6 + CoE header 2 + an SDO's 8 (ETG.1000.6 5.6.2)
+
+
+def _mailbox(dev: ET.Element, sms: list[SyncManager], path: str) -> Mailbox | None:
+    """The <Mailbox> with its two SyncManagers; refuses a protocol or CoE service that the
+    emulator does not serve, naming the element."""
+    el = dev.find("Mailbox")
+    boxes = {k: next((s for s in sms if s.kind == k), None) for k in (1, 2)}
+    if el is None:
+        if any(boxes.values()):
+            raise EsiError(f"{_where(path, 'Device/Sm')}: MBoxOut/MBoxIn without a <Mailbox>")
+        return None
+    for tag in _OTHER_PROTOCOLS:
+        if el.find(tag) is not None:
+            raise EsiError(f"{_where(path, f'Device/Mailbox/{tag}')}: not emulated (only <CoE> is)")
+    coe = el.find("CoE")
+    protocols = 0
+    if coe is not None:
+        protocols |= MBX_PROTO_COE
+        for attr in _COE_SERVICES:
+            if (coe.get(attr) or "false").strip().lower() in ("true", "1"):
+                raise EsiError(
+                    f"{_where(path, 'Device/Mailbox/CoE')}@{attr}: not emulated (SDO up- and "
+                    "download only)"
+                )
+    out, inp = boxes[1], boxes[2]
+    if out is None or inp is None:
+        raise EsiError(f"{_where(path, 'Device/Mailbox')}: needs an Sm MBoxOut and an Sm MBoxIn")
+    for sm in (out, inp):
+        if sm.length < MAILBOX_MIN:
+            raise EsiError(
+                f"{_where(path, 'Device/Sm')}: mailbox at #x{sm.start:04X} has {sm.length} "
+                f"bytes, fewer than a CoE SDO's {MAILBOX_MIN}"
+            )
+    return Mailbox(out.start, out.length, inp.start, inp.length, protocols)

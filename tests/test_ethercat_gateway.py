@@ -93,14 +93,19 @@ class Master:
             self.one(esc.APWR, (-pos) & 0xFFFF, 0x0010, struct.pack("<H", 0x1001 + pos))
         for i, (m, slave) in enumerate(zip(self.maps, self.seg.segment.slaves, strict=True)):
             station = 0x1001 + i
+            fmmus = 0
             for k, sm in enumerate(slave.sii.sms):
-                reg = struct.pack("<HHBBBB", sm.start, sm.length, sm.control, 0, 1, 0)
+                on = 1 if sm.length else 0  # SOEM: an SM of length 0 is programmed off
+                reg = struct.pack("<HHBBBB", sm.start, sm.length, sm.control, 0, on, 0)
                 self.one(esc.FPWR, station, 0x0800 + 8 * k, reg)
+                if sm.kind not in (3, 4) or not sm.length:  # a mailbox, or no process data
+                    continue
                 start, n = (self.outputs if sm.kind == 3 else self.inputs)[m.device]
                 fmmu = struct.pack(
                     "<IHBBHBBB3x", start, n, 0, 7, sm.start, 0, 2 if sm.kind == 3 else 1, 1
                 )
-                self.one(esc.FPWR, station, 0x0600 + 16 * k, fmmu)
+                self.one(esc.FPWR, station, 0x0600 + 16 * fmmus, fmmu)
+                fmmus += 1
 
     def state(self, state: int) -> None:
         self.one(esc.BWR, 0, 0x0120, struct.pack("<H", state))

@@ -5,8 +5,11 @@
      status word 0x2041, actual value 0x6301:1 and frame counter 0x2102 in; the same CoE
      object model over EtherCAT as over CAN, so the device is described once.
      Vendor id 0x00EB5000 is FICTITIOUS (not assigned by the ETG); no real device has it.
-     No mailbox: the process data is fixed (Fixed="1"): outputs on SM0 at 0x1000, inputs on
-     SM1 at 0x1100. -->
+     A CoE mailbox as real CoE slaves have it: SM0 MBoxOut at 0x1000 and SM1 MBoxIn at 0x1080,
+     128 bytes each, SDO up- and download only (the emulator passes the SDOs to the device's
+     CANopen twin: the same parameters by SDO as over CAN); no SDO information, no PDO
+     assignment or configuration, no complete access. The process data is fixed (Fixed="1"):
+     outputs on SM2 at 0x1100, inputs on SM3 at 0x1180. -->
 <EtherCATInfo Version="1.6">
   <Vendor>
     <Id>#x00EB5000</Id>
@@ -26,21 +29,26 @@
         <GroupType>EhsSimValve</GroupType>
         <Fmmu>Outputs</Fmmu>
         <Fmmu>Inputs</Fmmu>
-        <Sm ControlByte="#x64" DefaultSize="4" StartAddress="#x1000" Enable="1">Outputs</Sm>
-        <Sm ControlByte="#x20" DefaultSize="5" StartAddress="#x1100" Enable="1">Inputs</Sm>
-        <RxPdo Fixed="1" Sm="0">
+        <Sm ControlByte="#x26" DefaultSize="128" StartAddress="#x1000" Enable="1">MBoxOut</Sm>
+        <Sm ControlByte="#x22" DefaultSize="128" StartAddress="#x1080" Enable="1">MBoxIn</Sm>
+        <Sm ControlByte="#x64" DefaultSize="4" StartAddress="#x1100" Enable="1">Outputs</Sm>
+        <Sm ControlByte="#x20" DefaultSize="5" StartAddress="#x1180" Enable="1">Inputs</Sm>
+        <RxPdo Fixed="1" Sm="2">
           <Index>#x1600</Index>
           <Name>Set-point</Name>
           <Entry><Index>#x6040</Index><SubIndex>0</SubIndex><BitLen>16</BitLen><Name>Control word</Name><DataType>UINT</DataType></Entry>
           <Entry><Index>#x6300</Index><SubIndex>1</SubIndex><BitLen>16</BitLen><Name>Set-point</Name><DataType>INT</DataType></Entry>
         </RxPdo>
-        <TxPdo Fixed="1" Sm="1">
+        <TxPdo Fixed="1" Sm="3">
           <Index>#x1A00</Index>
           <Name>Status</Name>
           <Entry><Index>#x2041</Index><SubIndex>0</SubIndex><BitLen>16</BitLen><Name>Status word</Name><DataType>UINT</DataType></Entry>
           <Entry><Index>#x6301</Index><SubIndex>1</SubIndex><BitLen>16</BitLen><Name>Actual value</Name><DataType>INT</DataType></Entry>
           <Entry><Index>#x2102</Index><SubIndex>0</SubIndex><BitLen>8</BitLen><Name>Frame counter</Name><DataType>USINT</DataType></Entry>
         </TxPdo>
+        <Mailbox DataLinkLayer="true">
+          <CoE SdoInfo="false" PdoAssign="false" PdoConfig="false" PdoUpload="false" CompleteAccess="false"/>
+        </Mailbox>
         <Eeprom>
           <ByteSize>2048</ByteSize>
           <ConfigData>0500000000000000</ConfigData>

@@ -6,8 +6,21 @@ working-counter rules, the EEPROM interface at 0x0500..0x050F reading the SII, t
 machine (AL control 0x0120 -> AL status 0x0130/0x0134, errors held until acknowledged) and the
 FMMUs mapping the logical process image onto the SyncManager buffers. Process data counts only
 in the AL states where a slave stack serves it: outputs in OP, inputs in SAFE-OP and OP.
-Not emulated: distributed clocks (their registers are plain memory), mailboxes, SyncManager
-buffer handshakes, bit-granular FMMUs, watchdogs, frame forwarding delays.
+
+A slave with a mailbox (its SII's words 0x18..0x1B) has the mailbox SyncManagers' handshake
+(ETG.1000.4 6.7.2, ETG.1000.6 5.6), in PRE-OP and above and while the master has them
+activated: a write reaching the last byte of the MBoxOut area marks it full (SM status bit 3)
+and hands the bytes to `Esc.mailbox`, the slave's handler (its owner sets it), which takes
+them at once (the area is empty again); the answer it returns goes into the MBoxIn area,
+marked full, and a read reaching that area's last byte empties it (the next queued answer
+follows). SOEM's repeat request (a toggle of the MBoxIn SM's activate bit 1) puts the last
+answer in again and is acknowledged in its PDI control bit 1. The status and PDI control
+bytes of every SyncManager are the ESC's (a master's write leaves them). INIT -> PRE-OP
+needs the mailbox SyncManagers on with the SII's start and size (else AL status code 0x0016).
+Not emulated: distributed clocks (their registers are plain memory), the working counter of a
+mailbox access (an ESC does not count a write to a full or a read of an empty mailbox;
+here both count), the process-data SyncManagers' buffer handshake (3-buffer mode), bit-granular
+FMMUs, watchdogs, frame forwarding delays.
 
 For tests a slave can be muted (`Esc.muted`: it passes frames on untouched, no data, no working
 counter, no address increment, as if cut out of the ring) and so can the segment
@@ -17,6 +30,8 @@ counter, no address increment, as if cut out of the ring) and so can the segment
 from __future__ import annotations
 
 import struct
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sim_target.ethercat.sii import Sii
@@ -46,6 +61,7 @@ COMMANDS = {
 INIT, PREOP, BOOT, SAFEOP, OP = 0x1, 0x2, 0x3, 0x4, 0x8
 AL_ERROR = 0x10  # in AL status: error indication; in AL control: acknowledge
 AL_INVALID_STATE_CHANGE, AL_UNKNOWN_STATE = 0x0011, 0x0012
+AL_INVALID_MAILBOX_CONFIG = 0x0016
 AL_INVALID_OUTPUT_CONFIG, AL_INVALID_INPUT_CONFIG = 0x001D, 0x001E
 # state changes a slave accepts, up the ladder one step or down any number
 _ALLOWED = {
@@ -60,6 +76,13 @@ REG_TYPE, REG_STATION, REG_ALIAS, REG_DL_STATUS = 0x0000, 0x0010, 0x0012, 0x0110
 REG_AL_CONTROL, REG_AL_STATUS, REG_AL_CODE, REG_PDI_CONTROL = 0x0120, 0x0130, 0x0134, 0x0140
 REG_EEP_CONTROL, REG_EEP_ADDRESS, REG_EEP_DATA = 0x0502, 0x0504, 0x0508
 REG_FMMU, REG_SM = 0x0600, 0x0800
+N_FMMU = N_SM = 8  # as the ESC reports them at 0x0004 / 0x0005
+# a SyncManager's 8 registers (ETG.1000.4 table 58): start u16, length u16, control, status,
+# activate, PDI control; status bit 3 = mailbox full; activate bit 0 = on, bit 1 = repeat
+# request; PDI control bit 1 = repeat acknowledge
+SM_STATUS, SM_ACTIVATE, SM_PDI = 5, 6, 7
+SM_FULL, SM_ON, SM_REPEAT = 0x08, 0x01, 0x02
+MBX_OUT, MBX_IN = 1, 2  # SM_TYPE of the mailbox SyncManagers
 EEP_READ, EEP_WRITE, EEP_RELOAD = 0x0100, 0x0200, 0x0400
 EEP_WRITE_ENABLE, EEP_READ8, EEP_ERROR_CMD, EEP_BUSY = 0x0001, 0x0040, 0x2000, 0x8000
 # only the ESC sets these (writes from the master are dropped, the WKC still counts them)
@@ -68,7 +91,7 @@ _READ_ONLY = [
     (REG_DL_STATUS, 0x0112),
     (REG_AL_STATUS, 0x0136),
     (REG_PDI_CONTROL, 0x0142),
-]
+] + [(REG_SM + 8 * i + r, REG_SM + 8 * i + r + 1) for i in range(N_SM) for r in (SM_STATUS, SM_PDI)]
 
 
 @dataclass
@@ -79,6 +102,9 @@ class Esc:
     last: bool = True
     mem: bytearray = field(default_factory=lambda: bytearray(MEMORY))
     muted: bool = False  # passes every frame on untouched (tests: a slave gone silent)
+    # the slave's mailbox handler: a request's bytes (the whole MBoxOut area) -> the answer for
+    # the MBoxIn area (None: no answer)
+    mailbox: Callable[[bytes], bytes | None] | None = None
 
     def __post_init__(self) -> None:
         for sm in self.sii.sms:
@@ -88,7 +114,7 @@ class Esc:
                     f"outside the ESC's process RAM 0x1000..0x{MEMORY - 1:04X}"
                 )
         m = self.mem
-        m[REG_TYPE], m[0x0001], m[0x0004], m[0x0005], m[0x0006] = 0x11, 1, 8, 8, 4
+        m[REG_TYPE], m[0x0001], m[0x0004], m[0x0005], m[0x0006] = 0x11, 1, N_FMMU, N_SM, 4
         m[0x0007] = 0x0F  # port descriptor: 4 ports, EBUS/MII bits don't matter to SOEM
         # DL status: PDI operational, link and communication on port 0 (+ port 1 mid-segment)
         dl = 0x0211 if self.last else 0x0A31
@@ -100,6 +126,15 @@ class Esc:
         self.sii_ram = bytearray(self.sii.image)
         self.output_writes = 0  # logical datagrams that wrote the outputs (the device's cue)
         m[REG_AL_STATUS] = INIT
+        kinds = [sm.kind for sm in self.sii.sms]
+        self._mbx = (
+            (kinds.index(MBX_OUT), kinds.index(MBX_IN))
+            if self.sii.mailbox is not None and MBX_OUT in kinds and MBX_IN in kinds
+            else None
+        )
+        self._answers: deque[bytes] = deque()  # answers waiting for the MBoxIn area
+        self._last_answer = b""  # for a repeat request
+        self.mailbox_requests = 0
 
     # --- registers -----------------------------------------------------------------------
     @property
@@ -115,8 +150,14 @@ class Esc:
         return int.from_bytes(self.mem[REG_AL_CODE : REG_AL_CODE + 2], "little")
 
     def read(self, ado: int, n: int) -> bytes:
-        """Register/RAM bytes (past the memory read as 0, as an ESC answers unused space)."""
-        return bytes(self.mem[ado : ado + n]).ljust(n, b"\0")
+        """A master's read of register/RAM bytes (past the memory read as 0, as an ESC
+        answers unused space); one reaching the last byte of a full MBoxIn area empties it."""
+        data = bytes(self.mem[ado : ado + n]).ljust(n, b"\0")
+        if self._mbx is not None:
+            box = self._mailbox_sm(self._mbx[1])
+            if box is not None and ado <= box[0] + box[1] - 1 < ado + n:
+                self._mailbox_fetched()
+        return data
 
     def write(self, ado: int, data: bytes) -> None:
         """A master's write: read-only registers are kept, then the written registers act."""
@@ -131,6 +172,8 @@ class Esc:
             self._al_control(self.mem[REG_AL_CONTROL])
         if ado <= REG_EEP_CONTROL + 1 < end:
             self._eeprom_command()
+        if self._mbx is not None:
+            self._mailbox_write(ado, end)
 
     def _al_control(self, ctl: int) -> None:
         """AL control -> AL status (ETG.1000.6 6.4.1): an error stays until acknowledged."""
@@ -145,11 +188,26 @@ class Esc:
             code = AL_INVALID_STATE_CHANGE
         elif req in (SAFEOP, OP) and now in (PREOP, INIT):
             code = self._process_data_config_error()
+        elif req == PREOP and now == INIT:
+            code = self._mailbox_config_error()
         if code:
             self.mem[REG_AL_STATUS] = now | AL_ERROR
         else:
             self.mem[REG_AL_STATUS] = req
+            if req == INIT:
+                self._mailbox_clear()
         struct.pack_into("<H", self.mem, REG_AL_CODE, code)
+
+    def _mailbox_config_error(self) -> int:
+        """INIT -> PRE-OP: the mailbox SyncManagers must be on with the SII's start and size."""
+        if self._mbx is None:
+            return 0
+        for i in self._mbx:
+            sm = self.sii.sms[i]
+            start, length, _, _, active = struct.unpack_from("<HHBBB", self.mem, REG_SM + 8 * i)
+            if not active & SM_ON or start != sm.start or length != sm.length:
+                return AL_INVALID_MAILBOX_CONFIG
+        return 0
 
     def _process_data_config_error(self) -> int:
         """PRE-OP -> SAFE-OP: the process-data SyncManagers must be on with the SII's lengths."""
@@ -183,6 +241,78 @@ class Esc:
         elif cmd not in (0, EEP_RELOAD):
             status |= EEP_ERROR_CMD
         struct.pack_into("<H", self.mem, REG_EEP_CONTROL, status)
+
+    # --- mailbox -------------------------------------------------------------------------
+    def _mailbox_sm(self, i: int) -> tuple[int, int] | None:
+        """(start, length) of mailbox SyncManager `i` while it works: activated by the master,
+        the slave in PRE-OP or above; else None."""
+        start, length, _, _, active = struct.unpack_from("<HHBBB", self.mem, REG_SM + 8 * i)
+        if not active & SM_ON or not length or self.al_state not in (PREOP, SAFEOP, OP):
+            return None
+        if start + length > MEMORY:
+            return None
+        return start, length
+
+    def _mailbox_write(self, ado: int, end: int) -> None:
+        """A master's write [ado, end): a request completed in MBoxOut, a repeat request."""
+        assert self._mbx is not None
+        out_i, in_i = self._mbx
+        act = REG_SM + 8 * in_i + SM_ACTIVATE
+        if ado <= act < end:
+            pdi = REG_SM + 8 * in_i + SM_PDI
+            want = self.mem[act] & SM_REPEAT
+            if want != self.mem[pdi] & SM_REPEAT:
+                if self._last_answer and self._mailbox_sm(in_i) is not None:
+                    self._answers.appendleft(self._last_answer)
+                    self._mailbox_clear_full(in_i)
+                    self._mailbox_next()
+                self.mem[pdi] = (self.mem[pdi] & ~SM_REPEAT) | want
+        box = self._mailbox_sm(out_i)
+        if box is None or not ado <= box[0] + box[1] - 1 < end:
+            return
+        status = REG_SM + 8 * out_i + SM_STATUS
+        self.mem[status] |= SM_FULL
+        if self.mailbox is None:  # no firmware takes it: it stays full
+            return
+        request = bytes(self.mem[box[0] : box[0] + box[1]])
+        self.mem[status] &= ~SM_FULL  # the slave has read it
+        self.mailbox_requests += 1
+        answer = self.mailbox(request)
+        if answer is not None:
+            self._answers.append(answer)
+            self._mailbox_next()
+
+    def _mailbox_next(self) -> None:
+        """The next waiting answer into an empty MBoxIn area, marked full."""
+        assert self._mbx is not None
+        in_i = self._mbx[1]
+        box = self._mailbox_sm(in_i)
+        status = REG_SM + 8 * in_i + SM_STATUS
+        if box is None or self.mem[status] & SM_FULL or not self._answers:
+            return
+        answer = self._answers.popleft()[: box[1]]
+        self.mem[box[0] : box[0] + box[1]] = answer.ljust(box[1], b"\0")
+        self._last_answer = answer
+        self.mem[status] |= SM_FULL
+
+    def _mailbox_fetched(self) -> None:
+        assert self._mbx is not None
+        status = REG_SM + 8 * self._mbx[1] + SM_STATUS
+        if self.mem[status] & SM_FULL:
+            self.mem[status] &= ~SM_FULL
+            self._mailbox_next()
+
+    def _mailbox_clear_full(self, i: int) -> None:
+        self.mem[REG_SM + 8 * i + SM_STATUS] &= ~SM_FULL
+
+    def _mailbox_clear(self) -> None:
+        """INIT: the mailboxes are off, what was in them is gone."""
+        if self._mbx is None:
+            return
+        for i in self._mbx:
+            self._mailbox_clear_full(i)
+        self._answers.clear()
+        self._last_answer = b""
 
     # --- process data --------------------------------------------------------------------
     def fmmus(self) -> list[tuple[int, int, int, int]]:

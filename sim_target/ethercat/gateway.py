@@ -34,11 +34,16 @@ frames' stamps (`process(frame, stamp)`, by default n x period for the n-th such
 `service(stamp)` for time that passes without frames); realtime: on the wall clock, the socket
 loop calling `service()` when no frame came.
 
-The twins' other frames (heartbeats, EMCY, SDO answers) have no way onto the segment (no
-mailbox): they are read and dropped, by kind (`dropped`). For tests a slave or the whole segment
-can be muted (sim_target.ethercat.esc). `serve_segment` serves a segment on a network interface
-(wire.serve); `spawn_segment` starts that in a process of its own (pysoem holds the GIL while it
-waits for a frame) with a control pipe.
+A slave with a CoE mailbox (its ESI's <Mailbox><CoE/>) serves SDOs through its device's twin
+(sim_target.ethercat.coe): a request in its mailbox goes to the twin as a CAN SDO request
+(0x600 + node, stamped with the last frame's time), the twin answers within the same call
+(`SimTarget.poll`, in lockstep and realtime alike: the gateway drives the target), and its
+answer (0x580 + node) becomes the mailbox's answer, which the master fetches with its next
+read. The twins' other frames (heartbeats, EMCY, SDO answers nobody waits for) have no way
+onto the segment: they are read and dropped, by kind (`dropped`). For tests a slave or the
+whole segment can be muted (sim_target.ethercat.esc). `serve_segment` serves a segment on a
+network interface (wire.serve); `spawn_segment` starts that in a process of its own (pysoem
+holds the GIL while it waits for a frame) with a control pipe.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ from drivers.protocol import (
     EMCY_BASE,
     HEARTBEAT_BASE,
     NMT_COB_ID,
+    SDO_REQUEST_BASE,
     SDO_RESPONSE_BASE,
     NmtCommand,
     NmtState,
@@ -70,6 +76,7 @@ from drivers.protocol import (
     next_sync,
 )
 from sim_target.config import SimulationConfig
+from sim_target.ethercat.coe import CoeSlave
 from sim_target.ethercat.esc import OP, Esc, Segment, is_logical
 from sim_target.ethercat.sii import build_sii
 from sim_target.ethercat.wire import segment_request, serve
@@ -148,6 +155,13 @@ class SimSegment:
         self.nmt_sent = 0
         self.bad_inputs = 0  # TPDOs whose length is not the slave's inputs' (kept the last)
         self.dropped = {"heartbeat": 0, "emcy": 0, "sdo": 0, "other": 0}
+        self.sdo_exchanges = 0  # CoE SDO requests passed to a twin
+        self._stamp = 0.0  # the last frame's time: the SDO requests' stamp (lockstep)
+        self._sdo_wanted: int | None = None  # the SDO answer's COB-ID being waited for
+        self._sdo_answer: bytes | None = None
+        for esc, node in zip(escs, self._nodes, strict=True):
+            if esc.sii.mailbox is not None and esc.sii.mailbox.coe:
+                esc.mailbox = CoeSlave(esc.sii, self._sdo_exchange(node))
         if realtime:  # lockstep: SimTarget powered up when built
             self.target.power_up()
         self._take()  # the boot-up heartbeats
@@ -159,6 +173,7 @@ class SimSegment:
         logical = is_logical(frame)
         if stamp is None:
             stamp = time.time() if self.realtime else self.cycles * self.period_s
+        self._stamp = stamp
         if logical:
             self.cycles += 1
             if self.segment.muted:  # lost before any device saw it; the devices' time runs
@@ -196,7 +211,9 @@ class SimSegment:
         msg: can.Message | None = recv(0.0)
         while msg is not None:
             esc = inputs.get(msg.arbitration_id)
-            if esc is None or msg.is_remote_frame:
+            if msg.arbitration_id == self._sdo_wanted and not msg.is_remote_frame:
+                self._sdo_answer = bytes(msg.data)
+            elif esc is None or msg.is_remote_frame:
                 self.dropped[_kind(msg.arbitration_id)] += 1
             else:
                 sm = esc.sii.sm_of(4)
@@ -205,6 +222,21 @@ class SimSegment:
                 else:
                     self.bad_inputs += 1
             msg = recv(0.0)
+
+    def _sdo_exchange(self, node: int) -> Callable[[bytes], bytes | None]:
+        """A slave's CoE `exchange`: one SDO request to the twin of `node`, its answer."""
+
+        def exchange(sdo: bytes) -> bytes | None:
+            self.sdo_exchanges += 1
+            self._sdo_wanted, self._sdo_answer = SDO_RESPONSE_BASE + node, None
+            try:
+                self._send(SDO_REQUEST_BASE + node, sdo, self._stamp)
+                self._take()
+                return self._sdo_answer
+            finally:
+                self._sdo_wanted = None
+
+        return exchange
 
     def _al_to_nmt(self, stamp: float) -> None:
         """A slave that entered OP starts its device's node; one that left OP sends it to
@@ -254,6 +286,7 @@ class SimSegment:
             "nmt_sent": self.nmt_sent,
             "bad_inputs": self.bad_inputs,
             "dropped": dict(self.dropped),
+            "sdo_exchanges": self.sdo_exchanges,
             "syncs": self.target.syncs,
         }
 

@@ -3,8 +3,10 @@
 The master (SOEM) takes each slave's identity and process-data layout from the SII, not from
 the ESI: vendor id, product code and revision at words 0x08/0x0A/0x0C, its name as string 1,
 and the SyncM/FMMU/TxPdo/RxPdo categories from word 0x40 (ETG.1000.6 table 17, ETG.2010).
-Only what a mailbox-less slave needs is generated (drivers.esi refuses an ESI with a
-<Mailbox>: the emulator has none).
+A slave with a mailbox has its SyncManagers at words 0x18..0x1B (receive = MBoxOut, send =
+MBoxIn: offset, size), its protocols at word 0x1C and, for CoE, "SDO" as the only CoE detail
+of the General category: no SDO information, no PDO assignment or configuration, no complete
+access (drivers.esi refuses an ESI that asks for them).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.esi import EsiDevice, EsiError, Pdo, SyncManager, read_esi
+from drivers.esi import EsiDevice, EsiError, Mailbox, Pdo, SyncManager, read_esi
 
 __all__ = ["EsiError", "Sii", "build_sii", "crc8", "load_esi"]
 
@@ -28,6 +30,8 @@ CAT_STRINGS, CAT_GENERAL, CAT_FMMU, CAT_SYNCM, CAT_TXPDO, CAT_RXPDO, CAT_END = (
     0xFFFF,
 )
 CATEGORIES_WORD = 0x40  # the first category header sits at word 0x40
+MAILBOX_WORD = 0x18  # receive offset, receive size, send offset, send size, protocols
+COE_DETAIL_SDO = 0x01  # General category byte 5, bit 0: SDO up-/download (ETG.2010 table 6)
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,7 @@ class Sii:
     txpdos: tuple[Pdo, ...]  # inputs (slave -> master)
     rxpdos: tuple[Pdo, ...]  # outputs (master -> slave)
     source: str
+    mailbox: Mailbox | None = None
 
     def sm_of(self, kind: int) -> SyncManager | None:
         """The first SyncManager of a type (SM_TYPE), None when the slave has none."""
@@ -100,6 +105,18 @@ def build_sii(dev: EsiDevice, serial: int = 0) -> Sii:
     struct.pack_into("<IIII", head, 0x10, vendor, product, revision, serial)  # words 0x08..0x0F
     struct.pack_into("<H", head, 0x7C, max(byte_size * 8 // 1024 - 1, 0))  # word 0x3E: Kbit-1
     struct.pack_into("<H", head, 0x7E, 1)  # word 0x3F: version
+    mbx = dev.mailbox
+    if mbx is not None:
+        struct.pack_into(
+            "<HHHHH",
+            head,
+            MAILBOX_WORD * 2,
+            mbx.out_start,
+            mbx.out_size,
+            mbx.in_start,
+            mbx.in_size,
+            mbx.protocols,
+        )
 
     strings = _Strings(p)
     name_idx = strings.index(name)  # string 1: SOEM's slave name
@@ -107,6 +124,8 @@ def build_sii(dev: EsiDevice, serial: int = 0) -> Sii:
     long_idx = strings.index(dev.long_name)
     general = bytearray(32)
     general[0], general[2], general[3] = group_idx, name_idx, long_idx  # group, order, name
+    if mbx is not None and mbx.coe:
+        general[5] = COE_DETAIL_SDO
     pdo_bytes = {}
     for ctype, pdos in ((CAT_TXPDO, txpdos), (CAT_RXPDO, rxpdos)):
         b = b""
@@ -147,6 +166,7 @@ def build_sii(dev: EsiDevice, serial: int = 0) -> Sii:
         txpdos,
         rxpdos,
         p,
+        mbx,
     )
 
 
