@@ -289,8 +289,8 @@ def _mailbox(dev: ET.Element, sms: list[SyncManager], path: str) -> Mailbox | No
         for attr in _COE_SERVICES:
             if (coe.get(attr) or "false").strip().lower() in ("true", "1"):
                 raise EsiError(
-                    f"{_where(path, 'Device/Mailbox/CoE')}@{attr}: not emulated (SDO up- and "
-                    "download only)"
+                    f"{_where(path, f'Device/Mailbox/CoE@{attr}')}: not emulated (SDO up- "
+                    "and download only)"
                 )
     out, inp = boxes[1], boxes[2]
     if out is None or inp is None:
