@@ -6,7 +6,9 @@ this OS refuses the setup.
 `ethercat_netns.py`: the bare segment (two ESCs, inputs set through the control pipe).
 `ethercat_netns.py rig spawn|sim-serve`: simulated rig A (sim_rig_a_ethercat.yaml) behind the
 segment, from `spawn_segment` (lockstep) or `ehs-bench sim-serve` (realtime), driven by the
-bench's EthercatRigDrivers."""
+bench's EthercatRigDrivers.
+`ethercat_netns.py coe`: rig A's segment from `spawn_segment`, pysoem's CoE SDO access to every
+slave (PRE-OP), then OP and cycles with an SDO between them."""
 
 from __future__ import annotations
 
@@ -214,9 +216,79 @@ def simulated_rig(pysoem: Any, served_by: str) -> None:
     print(json.dumps(out))
 
 
+def coe(pysoem: Any) -> None:
+    """pysoem's sdo_read / sdo_write on each slave of rig A's spawned segment: identity
+    0x1018:1..3, name 0x1008 (segmented), 0x1017 written, read back and restored, a missing
+    object's and a read-only object's abort; then SAFE-OP, OP and 100 cycles, each followed by
+    an SDO upload of 0x1018:1 from one slave."""
+    rig = load_rig(RIG)
+    assert rig.simulation is not None and rig.config.bus.slaves is not None
+    maps = map_slaves(rig.config.bus.slaves, rig.config.devices)
+    proc, control = spawn_segment(
+        rig.simulation.segment_ifname, rig.config.devices, maps, rig.simulation, PERIOD, seed=3
+    )
+    out: dict[str, Any] = {}
+    m = pysoem.Master()
+    m.open(rig.config.bus.ifname)
+    try:
+        out["n"] = m.config_init()
+        out["iomap"] = m.config_map()
+        out["expected_wkc"] = m.expected_wkc
+        slaves = []
+        for mp_, s in zip(maps, m.slaves, strict=True):
+            got: dict[str, Any] = {"device": mp_.device}
+            got["identity"] = [struct.unpack("<I", s.sdo_read(0x1018, k))[0] for k in (1, 2, 3)]
+            got["name"] = s.sdo_read(0x1008, 0).decode()
+            before = struct.unpack("<H", s.sdo_read(0x1017, 0))[0]
+            s.sdo_write(0x1017, 0, struct.pack("<H", 250))
+            got["written"] = [250, struct.unpack("<H", s.sdo_read(0x1017, 0))[0]]
+            s.sdo_write(0x1017, 0, struct.pack("<H", before))
+            got["restored"] = struct.unpack("<H", s.sdo_read(0x1017, 0))[0]
+            try:
+                s.sdo_read(0x1234, 0)
+                got["missing"] = None
+            except pysoem.SdoError as e:
+                got["missing"] = [e.index, e.subindex, e.abort_code]
+            try:
+                s.sdo_write(0x1008, 0, b"a new name, longer than a CAN segment")
+                got["read_only"] = None
+            except pysoem.SdoError as e:
+                got["read_only"] = e.abort_code
+            slaves.append(got)
+        out["slaves"] = slaves
+        m.state = pysoem.SAFEOP_STATE
+        m.write_state()
+        out["safeop"] = m.state_check(pysoem.SAFEOP_STATE, 200_000)
+        m.state = pysoem.OP_STATE
+        m.write_state()
+        m.send_processdata()  # the arming exchange (SAFE-OP -> OP under way)
+        m.receive_processdata(2000)
+        out["op"] = m.state_check(pysoem.OP_STATE, 200_000)
+        wkcs, op_sdo = [], []
+        for k in range(100):
+            m.send_processdata()
+            wkcs.append(m.receive_processdata(2000))
+            s = m.slaves[k % len(maps)]
+            vendor = struct.unpack("<I", s.sdo_read(0x1018, 1))[0]
+            if k < len(maps):
+                op_sdo.append(vendor)
+        out["wkcs"] = sorted(set(wkcs))
+        out["op_sdo"] = op_sdo
+        m.state = pysoem.INIT_STATE
+        m.write_state()
+    finally:
+        m.close()
+        control.send(("stop",))
+        control.recv()
+        proc.join(5)
+    print(json.dumps(out))
+
+
 def main() -> None:
     pysoem = prepare()
-    if sys.argv[1:2] == ["rig"]:
+    if sys.argv[1:2] == ["coe"]:
+        coe(pysoem)
+    elif sys.argv[1:2] == ["rig"]:
         simulated_rig(pysoem, sys.argv[2])
     else:
         bare_segment(pysoem)
