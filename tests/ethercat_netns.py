@@ -224,9 +224,9 @@ def coe(pysoem: Any) -> None:
     rig = load_rig(RIG)
     assert rig.simulation is not None and rig.config.bus.slaves is not None
     maps = map_slaves(rig.config.bus.slaves, rig.config.devices)
-    proc, control = spawn_segment(
-        rig.simulation.segment_ifname, rig.config.devices, maps, rig.simulation, PERIOD, seed=3
-    )
+    ifname = rig.simulation.segment_ifname
+    assert ifname is not None
+    proc, control = spawn_segment(ifname, rig.config.devices, maps, rig.simulation, PERIOD, seed=3)
     out: dict[str, Any] = {}
     m = pysoem.Master()
     m.open(rig.config.bus.ifname)
