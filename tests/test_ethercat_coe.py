@@ -262,6 +262,20 @@ def test_an_answer_is_a_coe_sdo_response_of_length_10_with_a_running_counter(mbx
     assert raw_counters == [1, 2, 3, 4, 5, 6, 7, 1, 2]  # 1..7, 0 is reserved
 
 
+def test_a_repeated_counter_is_dropped_until_the_mailbox_starts_again(mbx: Mbx) -> None:
+    identity = struct.pack("<BHBI", 0x40, 0x1018, 1, 0)
+    mbx.counter = 0
+    assert mbx.sdo(0, identity)[2] == 3  # counter 1
+    mbx.m.one(esc.FPWR, 0x1001, MBX_OUT, request(1, identity))  # counter 1 again: a repeat
+    got = mbx.m.one(esc.FPRD, 0x1001, SM1_STATUS, b"\0")
+    assert got is not None and got[0][0] & FULL == 0
+    # a new master session: INIT, PRE-OP, and its first request has counter 1 again
+    mbx.m.state(esc.INIT)
+    mbx.m.state(esc.PREOP)
+    mbx.counter = 0
+    assert mbx.sdo(0, identity)[2] == 3
+
+
 def test_an_expedited_and_a_normal_download_are_read_back(mbx: Mbx) -> None:
     valve = len(mbx.m.maps) - 1
     mt, _, service, body = mbx.sdo(valve, struct.pack("<BHBH2x", 0x2B, 0x1017, 0, 250))

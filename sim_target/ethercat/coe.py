@@ -30,7 +30,9 @@ from the SII.
 Not served: SDO information, complete access (abort 0x06010000), block transfer, other mailbox
 protocols (mailbox error "protocol not supported"), other CoE services (mailbox error "service
 not supported"), emergencies (the twins' EMCY stay on the bridge bus). A request with the
-counter of the one before is a repeat and is dropped (ETG.1000.6 5.6.1).
+counter of the one before is a repeat and is dropped (ETG.1000.6 5.6.1), until the mailbox
+starts again (`CoeSlave.reset`, when the slave leaves INIT: the counters begin anew, as a new
+master session's do).
 """
 
 from __future__ import annotations
@@ -109,8 +111,8 @@ class CoeSlave:
     """One slave's mailbox handler: `__call__(request) -> answer` for `Esc.mailbox`.
 
     `exchange(sdo)`: an 8-byte CAN SDO request to the device's twin -> the twin's 8-byte answer
-    (None: none came). `address`: the station address answers carry as their source (0 = the
-    master's view of the slave's own mailbox, as SOEM expects)."""
+    (None: none came). Answers carry address 0 (SOEM reads none). `reset()` when the mailbox
+    starts again (the slave left INIT): a master's session counts from 1 anew."""
 
     def __init__(self, sii: Sii, exchange: Callable[[bytes], bytes | None]) -> None:
         self.exchange = exchange
@@ -120,6 +122,10 @@ class CoeSlave:
         self._last_request = -1  # the last request's counter
         self._down: _Download | None = None
         self.requests = self.repeats = 0
+
+    def reset(self) -> None:
+        """The mailbox starts (INIT -> PRE-OP): no repeat to detect, no transfer under way."""
+        self._counter, self._last_request, self._down = 0, -1, None
 
     def __call__(self, request: bytes) -> bytes | None:
         if len(request) < MBX_HEADER.size:

@@ -77,7 +77,7 @@ from drivers.protocol import (
 )
 from sim_target.config import SimulationConfig
 from sim_target.ethercat.coe import CoeSlave
-from sim_target.ethercat.esc import OP, Esc, Segment, is_logical
+from sim_target.ethercat.esc import INIT, OP, Esc, Segment, is_logical
 from sim_target.ethercat.sii import build_sii
 from sim_target.ethercat.wire import segment_request, serve
 from sim_target.faults import FaultSpec
@@ -240,13 +240,15 @@ class SimSegment:
 
     def _al_to_nmt(self, stamp: float) -> None:
         """A slave that entered OP starts its device's node; one that left OP sends it to
-        PRE-OPERATIONAL."""
+        PRE-OPERATIONAL; one that left INIT starts its mailbox anew (CoeSlave.reset)."""
         changed = False
         for i, esc in enumerate(self.segment.slaves):
             now, before = esc.al_state, self._states[i]
             if now == before:
                 continue
             self._states[i] = now
+            if before == INIT and isinstance(esc.mailbox, CoeSlave):
+                esc.mailbox.reset()
             if now == OP or before == OP:
                 cmd = NmtCommand.START if now == OP else NmtCommand.ENTER_PRE_OPERATIONAL
                 self._send(NMT_COB_ID, encode_nmt(int(cmd), self._nodes[i]), stamp)
