@@ -193,8 +193,8 @@ def test_the_sm_status_bytes_are_the_esc_s() -> None:
 class Mbx:
     """The master's side of the mailboxes, by hand: SOEM's mailbox write and read."""
 
-    def __init__(self, rig: Rig, maps) -> None:
-        self.seg = segment(rig, maps)
+    def __init__(self, rig: Rig, maps, realtime: bool = False) -> None:
+        self.seg = segment(rig, maps, realtime=realtime)
         self.m = Master(self.seg, maps)
         self.m.configure()
         self.m.state(esc.PREOP)
@@ -251,6 +251,15 @@ def test_every_slave_answers_its_device_s_identity_and_name(mbx: Mbx, rig: Rig, 
         name = od[0x1008].default
         assert len(name) > 4  # a segmented upload
         assert mbx.upload(pos, 0x1008, 0).decode() == name
+
+
+def test_realtime_the_twin_answers_within_the_same_frame(rig: Rig, maps) -> None:
+    box = Mbx(rig, maps, realtime=True)
+    try:
+        od = _od(rig, "valve")
+        assert box.upload(len(maps) - 1, 0x1008, 0).decode() == od[0x1008].default
+    finally:
+        box.close()
 
 
 def test_an_answer_is_a_coe_sdo_response_of_length_10_with_a_running_counter(mbx: Mbx) -> None:
