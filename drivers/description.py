@@ -15,7 +15,7 @@ from __future__ import annotations
 import copy
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
@@ -48,6 +48,7 @@ from drivers.scaling import CurrentScale, LinearScale
 SHIPPED_DIR = Path(str(files("drivers.descriptions")))
 
 DEVICE_TYPE, IDENTITY, HEARTBEAT_CONSUMER, HEARTBEAT_PRODUCER = 0x1000, 0x1018, 0x1016, 0x1017
+PDO_OBJECTS_END = 0x1C00  # 0x1400..0x1BFF: PDO communication and mapping (CiA 301)
 # the bench's own transducer (ehs_sensor.eds)
 EHS_COUNTS, EHS_STATUS, EHS_COUNTER = 0x2100, 0x2101, 0x2102
 EHS_RANGE_MIN, EHS_RANGE_MAX, EHS_BITS = 0x2110, 0x2111, 0x2112
@@ -224,6 +225,22 @@ class Description:
         valve's control word, set-point, device mode, local, hold set-point, its RPDOs)."""
         return (index, sub) in self.guarded or (
             self.rpdo is not None and RPDO_COMM <= index < TPDO_COMM
+        )
+
+    def over_ethercat(self) -> Description:
+        """The device as its EtherCAT slave carries it: its process data is the slave's fixed
+        PDOs (its ESI, checked by drivers.ethercat.map_slaves), so the CAN PDO communication
+        and mapping objects (0x1400..0x1BFF) are neither written nor read back by the
+        bring-up; every other setting is, over CoE."""
+
+        def kept(index: int) -> bool:
+            return not RPDO_COMM <= index < PDO_OBJECTS_END
+
+        return replace(
+            self,
+            writes=tuple(w for w in self.writes if kept(w.index)),
+            expects=tuple(w for w in self.expects if kept(w.index)),
+            values=tuple((k, v) for k, v in self.values if kept(k[0])),
         )
 
     def final_values(self) -> dict[tuple[int, int], Value]:

@@ -343,7 +343,7 @@ class EthercatRigDrivers:
         clients = self.coe_clients()
         if not clients:
             return ""
-        descs = [self._descriptions[name] for name in clients]
+        descs = [self._descriptions[name].over_ethercat() for name in clients]
         failed = bring_up(descs, clients, on_exchange)
         return f"ethercat: {failed}" if failed else ""
 

@@ -107,6 +107,13 @@ def main() -> None:
             1 for r in rows if r["received"] and r["wkc"] != r["expected"]
         ),
         "fresh_cycles": fresh,
+        "slaves": next(
+            e["data"]["slaves"]
+            for e in log["events"]
+            if e["kind"] == "ethercat"
+            and "slaves" in e.get("data", {})
+            and isinstance(e["data"]["slaves"], list)
+        ),
     }
 
     # 2. a slave that stops answering: the segment served apart from the bench (a "real" one)

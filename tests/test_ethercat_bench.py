@@ -42,6 +42,15 @@ def test_quickstart_over_ethercat_in_realtime_matches_can_in_lockstep(
         )
     assert rt["status"] == "completed" and can["status"] == "completed"
     assert rt["n_cycles"] >= 1800  # 2000 slots; a stalled VM skips some (counted)
+    # the scan found the ESI identities (a mismatch refuses the run) at the rig file's places
+    assert [(s["position"], s["name"], s["device"]) for s in rt["slaves"]] == [
+        (1, "EHS-SIM-SENSOR", "lvdt"),
+        (2, "EHS-SIM-SENSOR", "pressure_a"),
+        (3, "EHS-SIM-SENSOR", "pressure_b"),
+        (4, "EHS-SIM-SENSOR", "pressure_supply"),
+        (5, "EHS-SIM-SENSOR", "load_cell"),
+        (6, "EHS-SIM-VALVE", "valve"),
+    ]
     ec = rt["ethercat"]
     # every exchange is logged; the inputs taken came only with the expected working counter
     assert rt["logged"] == ec["exchanges"]
