@@ -116,7 +116,22 @@ def main() -> None:
         ),
     }
 
-    # 2. a slave that stops answering: the segment served apart from the bench (a "real" one)
+    res["bring_up_sdo"] = [e["message"] for e in log["events"] if e["kind"] == "sdo"]
+
+    # 2. `ehs-bench sdo` over a slave's CoE mailbox (the bench starts the simulated segment)
+    res["sdo"] = [
+        subprocess.run(
+            [sys.executable, "-m", "ehs_bench.cli", "sdo", str(SIM_RIG), *args],
+            capture_output=True,
+            text=True,
+            env=ENV,
+            timeout=60,
+        )
+        for args in (["lvdt", "0x1008"], ["valve", "0x1018:2"], ["2", "0x5555"])
+    ]
+    res["sdo"] = [[r.returncode, r.stdout.strip(), r.stderr.strip()] for r in res["sdo"]]
+
+    # 3. a slave that stops answering: the segment served apart from the bench (a "real" one)
     from drivers.ethercat import map_slaves
     from ehs_bench.config import load_rig
     from sim_target.ethercat.gateway import spawn_segment

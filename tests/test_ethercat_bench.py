@@ -87,3 +87,17 @@ def test_a_slave_that_stops_answering_trips_within_3_cycles_valve_at_zero(
     assert m["trip_cycle"] == m["n_cycles"] - 1  # the run ended with it
     assert m["last_applied_ma"] == 0.0
     assert m["valve_state"] == ValveState.DISABLED and m["valve_current_ma"] == 0.0
+
+
+def test_the_bring_up_and_sdo_reach_the_devices_over_coe(figures: dict) -> None:
+    """The run's bring-up read every device's identity by SDO over its slave's mailbox, and
+    `ehs-bench sdo` reads an object, a string, and an abort, as over CAN."""
+    reads = figures["bring_up_sdo"]
+    for device, node in (("lvdt", 2), ("valve", 1), ("load_cell", 6)):
+        assert any(m.startswith(f"sdo read {device} (node {node}) 0x1018:1 =") for m in reads)
+    (rc1, name, _), (rc2, product, _), (rc3, _, abort) = figures["sdo"]
+    assert rc1 == 0 and name == "node 2 0x1008 Manufacturer device name (VISIBLE_STRING) = " + (
+        "'ehs-bench ADC sensor'"
+    )
+    assert rc2 == 0 and product.startswith("node 1 0x1018:2 ")
+    assert rc3 == 1 and abort == "node 2 0x5555: SDO abort 0x06020000 (Object does not exist)"
