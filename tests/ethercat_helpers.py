@@ -62,22 +62,51 @@ def in_netns(*args: str, timeout: float = 60.0, script: Path = NETNS_SCRIPT) -> 
 
 
 # -- a pysoem-shaped master for the drivers' unit tests ------------------------------------
-class FakeSlave:
-    """A pysoem slave as the drivers read it."""
+class FakeSdoAbort(Exception):
+    """pysoem.SdoError's face: the abort code."""
 
-    def __init__(self, m) -> None:
+    def __init__(self, code: int) -> None:
+        super().__init__(f"SDO abort 0x{code:08X}")
+        self.abort_code = code
+
+
+class FakeSlave:
+    """A pysoem slave as the drivers read it; its CoE objects are its device's EDS defaults
+    (canopen's reading of the file), what is written is read back."""
+
+    def __init__(self, m, desc=None) -> None:
         self.name = m.esi.name
         self.man, self.id, self.rev = m.esi.identity()
         self.input, self.output = bytes(m.input_size), bytes(m.output_size)
         self.state, self.al_status = 0x8, 0
+        self._od = desc.od() if desc is not None else None
+        self._written: dict[tuple[int, int], bytes] = {}
+        self.sdo_log: list[tuple[str, int, int]] = []
+
+    def sdo_read(self, index: int, sub: int) -> bytes:
+        self.sdo_log.append(("read", index, sub))
+        if (index, sub) in self._written:
+            return self._written[(index, sub)]
+        try:
+            var = self._od.get_variable(index, sub) if self._od is not None else None
+        except (KeyError, TypeError):
+            var = None
+        if var is None:
+            raise FakeSdoAbort(0x06020000)
+        return var.encode_raw(var.default if var.value is None else var.value)
+
+    def sdo_write(self, index: int, sub: int, data: bytes) -> None:
+        self.sdo_log.append(("write", index, sub))
+        self._written[(index, sub)] = bytes(data)
 
 
 class FakeMaster:
     """pysoem's Master as EthercatRigDrivers uses it: every receive answers with the next of
     `wkcs`; a full count brings fresh inputs (each input byte the exchange's number)."""
 
-    def __init__(self, maps, wkcs: list[int]) -> None:
-        self.slaves = [FakeSlave(m) for m in maps]
+    def __init__(self, maps, wkcs: list[int], devices=None) -> None:
+        descs = devices.descriptions() if devices is not None else {}
+        self.slaves = [FakeSlave(m, descs.get(m.device)) for m in maps]
         outputs = sum(1 for m in maps if m.output_size)
         self.expected_wkc = 2 * outputs + sum(1 for m in maps if m.input_size)  # SOEM's rule
         self.wkcs, self.exchanges = iter(wkcs), 0

@@ -31,7 +31,7 @@ def rig() -> Any:
 
 def _drivers(rig: Any, wkcs: list[int]) -> tuple[EthercatRigDrivers, FakeMaster]:
     maps = map_slaves(rig.config.bus.slaves, rig.config.devices)
-    master = FakeMaster(maps, wkcs)
+    master = FakeMaster(maps, wkcs, rig.config.devices)
     return EthercatRigDrivers(master, rig.config.devices, maps, "veth0"), master
 
 
@@ -166,3 +166,29 @@ def test_the_ethercat_state_rule_applies_to_an_ethercat_rig_only(rig: Any) -> No
     rule.check(Cy())  # type: ignore[arg-type]
     assert fired and fired[0][0] == "ethercat_state" and fired[0][2] == "stop"
     assert "lvdt) not answering" in fired[0][1]
+
+
+def test_the_coe_bring_up_configures_as_over_can_without_the_can_pdo_objects(rig: Any) -> None:
+    """Every device's identity read over its slave's mailbox, its rig-file settings written
+    and read back (the LVDT's ADC range 0x2110..0x2112), and none of the CAN PDO
+    communication or mapping objects (0x1400..0x1BFF): the slave's PDOs are its ESI's."""
+    drv, master = _drivers(rig, [])
+    exchanges: list[Any] = []
+    assert drv.bring_up(on_exchange=exchanges.append) == ""
+    lvdt = master.slaves[0].sdo_log
+    assert ("read", 0x1018, 1) in lvdt and ("write", 0x2110, 0) in lvdt
+    assert ("read", 0x2110, 0) in lvdt  # read back
+    for s in master.slaves:
+        assert not [e for e in s.sdo_log if 0x1400 <= e[1] < 0x1C00], s.name
+    assert len(exchanges) == sum(len(s.sdo_log) for s in master.slaves)
+
+
+def test_a_coe_device_with_another_identity_is_refused_before_anything_is_written(
+    rig: Any,
+) -> None:
+    drv, master = _drivers(rig, [])
+    master.slaves[3].sdo_write(0x1018, 2, (0x12345678).to_bytes(4, "little"))  # a stranger
+    master.slaves[3].sdo_log.clear()
+    why = drv.bring_up()
+    assert why.startswith("ethercat: bring-up: pressure_supply (node 5)") and "0x12345678" in why
+    assert not [e for s in master.slaves for e in s.sdo_log if e[0] == "write"]

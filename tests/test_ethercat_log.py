@@ -393,7 +393,9 @@ def test_the_drivers_exchanges_land_in_the_log_and_the_pcap(tmp_path: Path) -> N
     rig = load_rig(Path(__file__).resolve().parents[1] / "configs/rigs/ethercat_rig_a.yaml")
     maps = map_slaves(rig.config.bus.slaves, rig.config.devices, rig.path.parent)
     n_in = sum(m.input_size for m in maps)
-    master = FakeMaster(maps, [6, 8, 8, -1, 5])  # arming (SAFE-OP: inputs only), four cycles
+    master = FakeMaster(
+        maps, [6, 8, 8, -1, 5], rig.config.devices
+    )  # arming (SAFE-OP: inputs only), four cycles
     assert master.expected_wkc == 8  # six slaves with inputs, one with outputs
     path = tmp_path / "drv.mcap"
     rec = Recorder(path, LAYOUT, META, link="ethercat")
