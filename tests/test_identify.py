@@ -111,10 +111,13 @@ def test_the_hydraulic_and_viscous_parameters_are_recovered_within_5_percent(
 def test_coulomb_friction_is_recovered_within_its_standard_error(
     fitted: tuple[dict, dict, dict],
 ) -> None:
-    """Rig B's 1 N of Coulomb friction (x the draw) against 770 N s/m of viscous damping and
-    2.5e4 Pa of pressure noise (12 N on the piston) is at the edge of what 20 s of data hold:
-    the fit's own standard error is about 6 %, so the 5 % the issue asks cannot be promised
-    for every draw; within 3 standard errors (and within 20 %) it must be."""
+    """Rig B's 1 N of Coulomb friction (x the draw) against case 6's pressure noise is at the
+    edge of what 20 s of data hold: Fc enters the pressures as Fc sign(v)/Ap, a regressor of
+    size at most 1, so no least-squares fit of N samples does better than sigma_F/sqrt(N),
+    sigma_F = Ap sigma(PA - PB) = 4.812e-4 m^2 x 2.04e4 Pa = 9.8 N: 6.4 % of the drawn 1.085 N
+    for 20 000 samples (the fit's own standard error agrees). So the 5 % the issue asks cannot
+    be promised for a 20 s log (README, "Calibrating the twin": about 300 s); within 3 standard
+    errors (and within 20 %) it must be."""
     report, errors, _ = fitted
     std = report["params"]["coulomb_N"]["std_rel"]
     assert 0.005 < std < 0.15
