@@ -113,11 +113,11 @@ def test_coulomb_friction_is_recovered_within_its_standard_error(
 ) -> None:
     """Rig B's 1 N of Coulomb friction (x the draw) against case 6's pressure noise is at the
     edge of what 20 s of data hold: Fc enters the pressures as Fc sign(v)/Ap, a regressor of
-    size at most 1, so no least-squares fit of N samples does better than sigma_F/sqrt(N),
-    sigma_F = Ap sigma(PA - PB) = 4.812e-4 m^2 x 2.04e4 Pa = 9.8 N: 6.4 % of the drawn 1.085 N
-    for 20 000 samples (the fit's own standard error agrees). So the 5 % the issue asks cannot
-    be promised for a 20 s log (README, "Calibrating the twin": about 300 s); within 3 standard
-    errors (and within 20 %) it must be."""
+    size at most 1, so from the pressures no least-squares fit of N samples does better than
+    sigma_F/sqrt(N), sigma_F = Ap sigma(PA - PB) = 4.812e-4 m^2 x 2.04e4 Pa = 9.8 N: 6.4 % of
+    the drawn 1.085 N for 20 000 samples; the fit's own standard error (pressures and position)
+    is about 6 %. So the 5 % the issue asks cannot be promised for a 20 s log (README,
+    "Calibrating the twin": about 300 s); within 3 standard errors (and within 20 %) it must."""
     report, errors, _ = fitted
     std = report["params"]["coulomb_N"]["std_rel"]
     assert 0.005 < std < 0.15
