@@ -238,9 +238,9 @@ def rig_link(rig: Rig, timeout_s: float = DEFAULT_TIMEOUT_S) -> Iterator[RigLink
 
 
 @contextlib.contextmanager
-def _ethercat_link(rig: Rig) -> Iterator[RigLink]:
-    """An EtherCAT rig's segment scanned and checked (identities), its slaves in PRE-OP,
-    for `sdo`: (a simulated rig's segment started first); closed on leaving."""
+def ethercat_segment(rig: Rig) -> Iterator[EthercatRigDrivers]:
+    """An EtherCAT rig's drivers on its opened segment, nothing sent yet (a simulated rig's
+    segment started first, in lockstep); closed on leaving."""
     with contextlib.ExitStack() as links:
         if rig.simulation is not None:
             links.enter_context(_simulated_segment(rig, 1e-3, 0, realtime=False))
@@ -248,9 +248,16 @@ def _ethercat_link(rig: Rig) -> Iterator[RigLink]:
         links.callback(close_master, master)
         bus = rig.config.bus
         assert bus.slaves is not None and bus.ifname is not None
-        drivers = EthercatRigDrivers(
+        yield EthercatRigDrivers(
             master, rig.config.devices, map_slaves(bus.slaves, rig.config.devices), bus.ifname
         )
+
+
+@contextlib.contextmanager
+def _ethercat_link(rig: Rig) -> Iterator[RigLink]:
+    """An EtherCAT rig's segment scanned and checked (identities), its slaves in PRE-OP,
+    for `sdo`; closed on leaving."""
+    with ethercat_segment(rig) as drivers:
         failed = drivers.scan()
         if failed:
             raise ConfigError(f"{rig.path}: {failed}")

@@ -130,6 +130,14 @@ def main() -> None:
         for args in (["lvdt", "0x1008"], ["valve", "0x1018:2"], ["2", "0x5555"])
     ]
     res["sdo"] = [[r.returncode, r.stdout.strip(), r.stderr.strip()] for r in res["sdo"]]
+    dev = subprocess.run(
+        [sys.executable, "-m", "ehs_bench.cli", "devices", str(SIM_RIG), "--json"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=60,
+    )
+    res["devices"] = {"rc": dev.returncode, **(json.loads(dev.stdout) if dev.stdout else {})}
 
     # 3. a slave that stops answering: the segment served apart from the bench (a "real" one)
     from drivers.ethercat import map_slaves

@@ -101,3 +101,18 @@ def test_the_bring_up_and_sdo_reach_the_devices_over_coe(figures: dict) -> None:
     )
     assert rc2 == 0 and product.startswith("node 1 0x1018:2 ")
     assert rc3 == 1 and abort == "node 2 0x5555: SDO abort 0x06020000 (Object does not exist)"
+
+
+def test_devices_lists_the_slaves_with_their_sii_and_coe_identities(figures: dict) -> None:
+    d = figures["devices"]
+    assert d["rc"] == 0 and d["ok"] and d["missing"] == []
+    assert [(e["position"], e["name"], e["device"], e["state"]) for e in d["slaves"]] == [
+        (i + 1, "EHS-SIM-SENSOR", name, "PRE-OP")
+        for i, name in enumerate(
+            ["lvdt", "pressure_a", "pressure_b", "pressure_supply", "load_cell"]
+        )
+    ] + [(6, "EHS-SIM-VALVE", "valve", "PRE-OP")]
+    # the SII as the ESI says (configs/devices/ehs_sim_valve.xml), the CoE 0x1018 as the EDS
+    valve = d["slaves"][5]
+    assert (valve["vendor_id"], valve["product_code"]) == (0x00EB5000, 0x408)
+    assert valve["coe"]["vendor_id"] == 0x00EB5BEC

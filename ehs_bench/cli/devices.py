@@ -10,20 +10,21 @@ from typing import Any
 
 import can
 from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError
-from canopen.sdo import SdoClient
 from canopen.sdo.exceptions import SdoError
 
 from drivers.bringup import identity_labels
 from drivers.description import Description
+from drivers.ethercat import CoeSdo, state_name
 from drivers.protocol import NmtState
-from drivers.sdo import BusNetwork, NodeSeen, error_text, read, scan
-from ehs_bench.bench import rig_link
+from drivers.sdo import BusNetwork, NodeSeen, SdoLink, error_text, read, scan
+from ehs_bench.bench import ethercat_segment, rig_link
 from ehs_bench.cli.common import EXIT_OK
-from ehs_bench.config import load_rig
+from ehs_bench.config import Rig, load_rig
 from ehs_bench.core.errors import ConfigError
 
 EXIT_DIFFERENT = 1  # a rig device missing or not the one the rig file names
 IDENTITY_OBJECTS = ((0x1000, 0), (0x1018, 1), (0x1018, 2), (0x1018, 3), (0x1018, 4))
+IDENTITY_SII = ("vendor", "product", "revision")  # SII words 0x08, 0x0A, 0x0C
 KEYS = ("device_type", "vendor_id", "product_code", "revision", "serial")
 NMT_NAMES = {
     NmtState.BOOT_UP: "PRE-OPERATIONAL (boot-up)",  # a node boots into PRE-OPERATIONAL
@@ -42,7 +43,7 @@ def nmt_text(state: int | None) -> str:
         return f"unknown NMT state 0x{state:02X}"
 
 
-def _read_identity(sdo: SdoClient) -> tuple[dict[str, int | None], list[str]]:
+def _read_identity(sdo: SdoLink) -> tuple[dict[str, int | None], list[str]]:
     """0x1000 and 0x1018:1..4 by SDO; an object the node does not give is None (and why)."""
     values: dict[str, int | None] = {}
     errors = []
@@ -78,6 +79,91 @@ def _mismatches(desc: Description, found: dict[str, int | None]) -> list[str]:
     return out
 
 
+def survey_ethercat(rig: Rig) -> dict[str, Any]:
+    """Scan an EtherCAT rig's segment (the slaves to PRE-OP, nothing else): each slave found,
+    with its SII identity against its ESI's at that position, and, for a CoE slave, its
+    device's 0x1000 / 0x1018 by SDO against the rig file's; what `devices` prints."""
+    descriptions = rig.config.devices.descriptions()
+    with ethercat_segment(rig) as drv:
+        found = drv.master.config_init() or 0
+        if found > 0:
+            drv.master.read_state()  # the AL states they are in now (config_init's PRE-OP)
+        slaves: list[dict[str, Any]] = []
+        for i, s in enumerate(drv.master.slaves[: max(found, 0)]):
+            mp = drv.maps[i] if i < len(drv.maps) else None
+            entry: dict[str, Any] = {
+                "position": i + 1,
+                "name": s.name,
+                "vendor_id": s.man,
+                "product_code": s.id,
+                "revision": s.rev,
+                "state": state_name(s.state),
+                "device": mp.device if mp is not None else None,
+            }
+            mismatches: list[str] = []
+            errors: list[str] = []
+            if mp is not None:
+                got, want = (s.man, s.id, s.rev), mp.esi.identity()
+                mismatches += [
+                    f"SII {label} expected 0x{w:08X} found 0x{g:08X} ({mp.esi.source})"
+                    for label, g, w in zip(
+                        ("vendor", "product", "revision"), got, want, strict=True
+                    )
+                    if g != w
+                ]
+                if mp.esi.coe and not mismatches:
+                    desc = descriptions[mp.device]
+                    coe = CoeSdo(s, desc.od(), mp.label())
+                    identity, errors = _read_identity(coe)
+                    entry["coe"] = identity
+                    mismatches += _mismatches(desc, identity)
+                entry["ok"] = not errors and not mismatches
+            entry["errors"], entry["mismatches"] = errors, mismatches
+            slaves.append(entry)
+    missing = [{"position": m.position, "device": m.device} for m in drv.maps[len(slaves) :]]
+    bus = rig.config.bus
+    return {
+        "rig": rig.config.name,
+        "bus": f"ethercat:{bus.ifname}",
+        "simulated": rig.simulated,
+        "slaves": slaves,
+        "missing": missing,
+        "ok": not missing and all(e.get("ok", False) for e in slaves),
+    }
+
+
+def ethercat_lines(s: dict[str, Any]) -> list[str]:
+    n = len(s["slaves"])
+    sim = " (simulated rig)" if s["simulated"] else ""
+    out = [
+        f"{s['rig']}: {n} slave{'s' if n != 1 else ''} on {s['bus']}{sim}",
+        f"{'pos':>3}  {'slave':16}  {'vendor':10}  {'product':10}  {'revision':10}  "
+        f"{'AL state':8}  {'device':16}  rig file",
+    ]
+    for e in s["slaves"]:
+        if e["device"] is None:
+            verdict = "not in the rig file (bus.slaves)"
+        else:
+            problems = [*e["errors"], *e["mismatches"]]
+            coe = " (SII and CoE 0x1018)" if "coe" in e else " (SII)"
+            verdict = "ok" + coe if e["ok"] else "MISMATCH: " + "; ".join(problems)
+        out.append(
+            f"{e['position']:3d}  {e['name'][:16]:16}  {_hex(e['vendor_id'])}  "
+            f"{_hex(e['product_code'])}  {_hex(e['revision'])}  {e['state']:8}  "
+            f"{e['device'] or '-':16}  {verdict}"
+        )
+    for m in s["missing"]:
+        out.append(
+            f"{m['position']:3d}  {'-':16}  missing: the segment ends before it ({m['device']})"
+        )
+    out.append(
+        "every slave of the rig found and matching"
+        if s["ok"]
+        else "the segment and the rig file differ"
+    )
+    return out
+
+
 def _hex(value: int | None) -> str:
     return f"{'-':10}" if value is None else f"0x{value:08X}"
 
@@ -86,11 +172,7 @@ def survey(rig_path: str, timeout_s: float) -> dict[str, Any]:
     """Scan the rig's bus; what `devices` prints, as one JSON-ready mapping."""
     rig = load_rig(rig_path)
     if rig.config.bus.is_ethercat:
-        raise ConfigError(
-            f"{rig_path}: bus.interface: ethercat: `devices` scans a CAN bus; on EtherCAT every "
-            "run's bring-up checks each slave's identity (its SII) against its ESI and, over "
-            "CoE, the device's 0x1018; `ehs-bench sdo` reads and writes a device's objects"
-        )
+        return survey_ethercat(rig)
     descriptions = rig.config.devices.descriptions()
     by_node = {d.node_id: d for d in descriptions.values()}
     nodes: list[dict[str, Any]] = []
@@ -176,5 +258,5 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s))
     else:
-        print("\n".join(lines(s)))
+        print("\n".join(ethercat_lines(s) if "slaves" in s else lines(s)))
     return EXIT_OK if s["ok"] else EXIT_DIFFERENT
