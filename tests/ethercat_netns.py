@@ -35,6 +35,9 @@ from sim_target.ethercat.sii import load_esi  # noqa: E402
 from sim_target.ethercat.wire import serve  # noqa: E402
 
 SKIP = 77
+# a frame's answer is waited for this long [us]: these runs check what comes back, not when
+# (a 2-core machine running the suite can hold the segment's process off the CPU for ms)
+RECEIVE_US = 50_000
 
 
 def skip(reason: str) -> None:
@@ -95,7 +98,7 @@ def bare_segment(pysoem: Any) -> None:
         inputs = struct.pack("<iiii", 12345, -2_000_000, 3_000_000, 21_000_000)
         ask("inputs", 0, inputs)
         m.send_processdata()
-        out["wkc_safeop"] = m.receive_processdata(2000)
+        out["wkc_safeop"] = m.receive_processdata(RECEIVE_US)
         m.state = pysoem.OP_STATE
         m.write_state()
         out["op"] = m.state_check(pysoem.OP_STATE, 50_000)
@@ -104,12 +107,12 @@ def bare_segment(pysoem: Any) -> None:
             cmd = (k * 97 - 9000) & 0xFFFF
             m.slaves[1].output = struct.pack("<H", cmd)
             m.send_processdata()
-            wkcs.append(m.receive_processdata(2000))
+            wkcs.append(m.receive_processdata(RECEIVE_US))
             if k % 50 == 0:
                 echoed.append([cmd, struct.unpack("<H", ask("outputs", 1))[0]])
                 ask("inputs", 0, struct.pack("<iiii", k, -k, 2 * k, 3 * k))
                 m.send_processdata()
-                wkcs.append(m.receive_processdata(2000))
+                wkcs.append(m.receive_processdata(RECEIVE_US))
                 seen.append([k, list(struct.unpack("<iiii", m.slaves[0].input))])
         out["wkcs"] = sorted(set(wkcs))
         out["cycles"] = len(wkcs)
@@ -262,12 +265,12 @@ def coe(pysoem: Any) -> None:
         m.state = pysoem.OP_STATE
         m.write_state()
         m.send_processdata()  # the arming exchange (SAFE-OP -> OP under way)
-        m.receive_processdata(2000)
+        m.receive_processdata(RECEIVE_US)
         out["op"] = m.state_check(pysoem.OP_STATE, 200_000)
         wkcs, op_sdo = [], []
         for k in range(100):
             m.send_processdata()
-            wkcs.append(m.receive_processdata(2000))
+            wkcs.append(m.receive_processdata(RECEIVE_US))
             s = m.slaves[k % len(maps)]
             vendor = struct.unpack("<I", s.sdo_read(0x1018, 1))[0]
             if k < len(maps):

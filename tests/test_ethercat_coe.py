@@ -367,6 +367,7 @@ def test_sdo_does_not_disturb_the_process_data(rig: Rig, maps) -> None:
 
 
 # --- pysoem against a spawned segment ------------------------------------------------------
+@pytest.mark.realtime  # wall-clock frames: one such test at a time
 def test_pysoem_sdo_read_and_write_on_every_slave(rig: Rig, capsys: pytest.CaptureFixture) -> None:
     got = in_netns("coe")
     with capsys.disabled():

@@ -235,6 +235,7 @@ def test_frames_that_are_not_whole_ecat_frames_are_not_answered(seg: Segment) ->
 
 
 # --- end to end: pysoem against the segment server in a private network namespace ---------
+@pytest.mark.realtime  # wall-clock frames: one such test at a time
 def test_pysoem_brings_the_segment_up_over_a_veth_pair(capsys: pytest.CaptureFixture) -> None:
     """config_init finds both slaves with their ESI identities, config_map, SAFE-OP, OP and
     200 cycles with the expected WKC, values both ways. Skips (saying why) only where the OS
