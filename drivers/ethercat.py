@@ -231,7 +231,6 @@ class EthercatRigDrivers:
         self.rx_errors = 0
         self.state_reads = 0
         self.not_operational: list[str] = []  # slaves found outside OP (a wrong WKC's check)
-        self._problem = ""
         # what RigDrivers has and a second master on CAN means: on EtherCAT the master owns
         # the frame, so there is none to count
         self.foreign_frames = 0
@@ -434,13 +433,16 @@ class EthercatRigDrivers:
         elif wkc == expected:
             self.lost_in_row = 0
             self.not_operational = []  # every slave counted: all are in OP again
+            images = []
             for take, slave, client in self._inputs:
                 last = client.counter
-                take(slave.input)
+                data = slave.input  # (pysoem copies the slave's part of the image)
+                take(data)
                 if client.counter == last and client.counter_at >= 0:
                     client.fresh = False  # the slave's inputs, not updated by its device
+                images.append(data)
             if self.exchanged is not None:
-                got = b"".join(s.input for _, s, _ in self._inputs)
+                got = b"".join(images)
         elif wkc < 0:
             self.lost_frames += 1
             self.lost_in_row += 1
