@@ -444,6 +444,45 @@ def test_random_cuts_of_a_finished_log_are_told_from_an_unfinished_writer(runs, 
     assert {"data whole", "boundary", 6, 7} <= seen  # chunks and their message indexes
 
 
+def test_a_writer_killed_while_it_closes_a_chunk_is_read_as_unfinished(tmp_path):
+    """The writer closes a chunk by writing its header over the open one, the length first:
+    killed between the two, the chunk has its length but still the open chunk's sizes
+    (2**64 - 1). That is a writer that never finished (read back to the chunk before), not a
+    cut file. Built here from a finished log: its first chunks kept, the next one's header as
+    the writer leaves it in between, nothing after."""
+    from ehs_bench.recorder import CycleLayout, Recorder
+
+    layout = CycleLayout((("g", (("a", "number"), ("b", "integer"))),))
+    path = tmp_path / "whole.mcap"
+    rec = Recorder(path, layout, {"run": {"rate_hz": "1000.0"}}, chunk_size=4 << 10)
+    for i in range(2000):
+        rec.cycle(i, (i * 1e-3, i, 0.5, i))
+        rec.timing(i, (i * 1e-3, i, 1.0, 0.0, 0, 0))
+    rec.close()
+    data = path.read_bytes()
+    chunks, pos = [], len(MAGIC)
+    while pos + 9 <= len(data):  # the records in file order (op, length)
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:
+            chunks.append((pos, length))
+        if op == 0x0F:  # data end
+            break
+        pos += 9 + length
+    assert len(chunks) >= 3
+    at, length = chunks[2]
+    open_ = (1 << 64) - 1
+    head = struct.pack("<BQQQQI", 0x06, length, 0, 0, open_, 0xFFFFFFFF)
+    head += struct.pack("<I", 4) + b"zstd" + struct.pack("<Q", open_)
+    cut = tmp_path / "closing.mcap"
+    cut.write_bytes(data[:at] + head + data[at + len(head) : at + 9 + length])
+    log = read_log(cut)  # never LogError
+    assert log.integrity is not None and not log.integrity.complete
+    assert "did not finish the file: it ends in the chunk the writer had open" in (
+        log.integrity.note
+    )
+    assert log.integrity.chunks == 2
+
+
 @pytest.mark.slow  # many kills; test_whole_bench_killed_replay covers one
 def test_a_writer_killed_at_any_moment_is_read_as_unfinished_never_as_cut(tmp_path):
     """The writer process SIGKILLed at seeded random moments while batches stream in (16 KiB

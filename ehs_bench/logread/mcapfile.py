@@ -107,8 +107,10 @@ _WANTED = (TOPIC_CYCLE, TOPIC_TIMING, TOPIC_EVENTS, TOPIC_ETHERCAT)
 _COMPRESSIONS = ("", "zstd", "lz4")
 _U8 = struct.Struct("<BQ")
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, length of the entries
-# what the library raises on a record it cannot read (struct.error: a short read of a field)
-_UNREADABLE = (McapError, struct.error, UnicodeDecodeError, IndexError, KeyError)
+# what the library raises on a record it cannot read (struct.error: a short read of a field;
+# OverflowError: a read of the length an open chunk's data still holds, _UNFINISHED, which
+# the library hands to read() as it is)
+_UNREADABLE = (McapError, struct.error, UnicodeDecodeError, IndexError, KeyError, OverflowError)
 
 Payload = bytes | memoryview
 
@@ -545,8 +547,9 @@ def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str
     """How a data section ends whose record at `pos` the library could not read:
 
     complete    the file ends inside the data-end record: the data section is whole
-    open        it ends in a chunk whose length was never written: a writer that never
-                finished (a finished file has no such chunk, so a cut copy never looks so)
+    open        it ends in a chunk whose length (or, the writer killed as it closed it, whose
+                size) was never written: a writer that never finished (a finished file has
+                no such chunk, so a cut copy never looks so)
     boundary    the file ends between two records: a writer stopped there (ours reaches the
                 disk a record at a time), or a cut that fell exactly there
 
@@ -565,7 +568,7 @@ def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str
     op, length = _U8.unpack(head)
     if pos == len(MAGIC) and op != _HEADER:
         raise LogError(f"{path}: not an MCAP log (no header record after the magic)")
-    if op == _CHUNK and length == _UNFINISHED:
+    if op == _CHUNK and (length == _UNFINISHED or _closing(f, pos)):
         return "open"
     if pos + 9 + length > size:
         if op == _CHUNK:
@@ -580,6 +583,17 @@ def _ending(f: BinaryIO, pos: int, size: int, exc: Exception, path: Path) -> str
             return "complete"
         raise Damaged(_cut(op, pos))
     raise Damaged(f"corrupted: a malformed record at byte {pos} ({exc})")
+
+
+_CHUNK_SIZES = struct.Struct("<QQQ")  # a chunk's start and end time, uncompressed size
+
+
+def _closing(f: BinaryIO, pos: int) -> bool:
+    """The chunk at `pos` has its length but not yet its uncompressed size: the writer was
+    killed while it wrote the chunk's header over the open one (its length goes first), so
+    the chunk was never finished (a finished chunk never holds _UNFINISHED there)."""
+    fields = os.pread(f.fileno(), _CHUNK_SIZES.size, pos + 9)
+    return len(fields) == _CHUNK_SIZES.size and _CHUNK_SIZES.unpack(fields)[2] == _UNFINISHED
 
 
 def _cut(op: int, pos: int) -> str:
