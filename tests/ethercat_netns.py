@@ -184,6 +184,7 @@ def simulated_rig(pysoem: Any, served_by: str) -> None:
             if served_by != "spawn":
                 time.sleep(PERIOD)
         out["lvdt_range"] = [min(lvdt), max(lvdt)]
+        out["lvdt_last"] = lvdt[-1]
         out["truth"] = truth
         out["supply_pa"] = drv.sensors["pressure_supply"].value
         out["valve"] = [drv.valve.state.name, drv.valve.actual_ma]

@@ -437,7 +437,9 @@ def _check_rig_run(got: dict, rig: Rig) -> None:
     assert abs(got["supply_pa"] - ps) < 5e4  # the rig file's Ps through noise of 1e4 Pa
     assert got["valve"][0] == "ACTIVE" and got["valve"][1] == pytest.approx(-3.0, abs=1e-3)
     lo, hi = got["lvdt_range"]
-    assert lo < -1e-4 and hi > 1e-3  # +-3 mA square wave: the piston went out and back
+    # +-3 mA, 100 cycles each way, twice: the piston went out and came back (by how much on
+    # the wall clock depends on how many periods the plant got: not asserted beyond that)
+    assert hi > 1e-3 and got["lvdt_last"] < hi - 5e-4 and lo <= got["lvdt_last"]
 
 
 def test_pysoem_runs_the_bench_s_drivers_against_a_spawned_lockstep_segment(
