@@ -290,7 +290,9 @@ def test_interrupted_parallel_reproduce_exits_3_and_reports_what_ran(tmp_path):
     (res,) = report["results"]
     statuses = [r["status"] for r in res["rows"]]
     assert 0 < len(statuses) < 24 and "aborted" in statuses
-    assert set(statuses) <= {"completed", "aborted"}
+    # a run the stop lands in ramps its valve down; a chapter 5 rig may cross a stop limit
+    # during that ramp (the supervisor acting: CI met one), and that run reports "tripped"
+    assert set(statuses) <= {"completed", "aborted", "tripped"}
     assert all(Path(r["log"]).is_file() for r in res["rows"])
     deadline = time.monotonic() + 5
     while _live_in_group(proc.pid) and time.monotonic() < deadline:
