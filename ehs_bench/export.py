@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import gc
 import json
 import math
@@ -284,6 +285,11 @@ def _load(log_path: Path | str, only_rx: bool) -> _Frames:
 
 
 # -- files ---------------------------------------------------------------------------------
+def _json_fields(result: Any) -> dict[str, Any]:
+    """An export's result as JSON: its fields in order, the path as text."""
+    return {**dataclasses.asdict(result), "path": str(result.path)}
+
+
 @dataclass(frozen=True)
 class ExportResult:
     path: Path
@@ -299,18 +305,7 @@ class ExportResult:
     decoded: int | None = None  # through a DBC: frames it had a message for (None: no DBC)
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "path": str(self.path),
-            "format": self.format,
-            "frames": self.frames,
-            "rx": self.rx,
-            "tx": self.tx,
-            "error_frames": self.error_frames,
-            "start_timestamp": self.start_timestamp,
-            "end_timestamp": self.end_timestamp,
-            "out_of_order": self.out_of_order,
-            "decoded": self.decoded,
-        }
+        return _json_fields(self)
 
 
 def _start_measurement(writer: Any, fmt: str, t0: float) -> None:
@@ -391,17 +386,27 @@ def _is_kind(path: Path, key: str) -> bool:
     return first.startswith((b"date ", b"base ", b"//"))
 
 
-def _temp_beside(out: Path) -> Path:
-    """A new empty file beside `out`, to write the export into and rename over it once whole
-    (a failed export leaves no half file); ConfigError naming `out` if the folder is not
-    writable."""
+@contextlib.contextmanager
+def _whole_file(out: Path) -> Iterator[Path]:
+    """A temporary file beside `out` to write an export into, put in `out`'s place once the
+    block ends without an error (a failed export leaves nothing behind); ConfigError naming
+    `out` when it cannot be written."""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
         os.close(fd)
     except OSError as exc:
         raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    return Path(tmp_name)
+    tmp = Path(tmp_name)
+    try:
+        try:
+            yield tmp
+            os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _check_out(log: Path, out: Path, key: str, force: bool) -> None:
@@ -468,27 +473,19 @@ def export(
     frames = _load(log_path, only_rx)
     n = len(frames)
     t = np.frombuffer(frames.t, dtype=np.float64) if n else np.zeros(0)
-    tmp = _temp_beside(out)
     rx = errors = 0
-    try:
+    with _whole_file(out) as tmp:
+        writer: Any = writer_cls(tmp) if decoder is None else _DecodedCsvWriter(tmp, decoder)
         try:
-            writer: Any = writer_cls(tmp) if decoder is None else _DecodedCsvWriter(tmp, decoder)
-            try:
-                if n:
-                    _start_measurement(writer, key, float(t.min()))
-                for i in range(n):
-                    msg = frames.message(i)
-                    writer.on_message_received(msg)
-                    rx += msg.is_rx
-                    errors += msg.is_error_frame
-            finally:
-                writer.stop()
-            os.chmod(tmp, 0o666 & ~_umask())
-            os.replace(tmp, out)
-        except OSError as exc:
-            raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        tmp.unlink(missing_ok=True)  # a failed export leaves nothing behind
+            if n:
+                _start_measurement(writer, key, float(t.min()))
+            for i in range(n):
+                msg = frames.message(i)
+                writer.on_message_received(msg)
+                rx += msg.is_rx
+                errors += msg.is_error_frame
+        finally:
+            writer.stop()
     return ExportResult(
         path=out,
         format=key,
@@ -585,16 +582,7 @@ class EthercatExportResult:
     end_timestamp: float | None
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "path": str(self.path),
-            "format": self.format,
-            "exchanges": self.exchanges,
-            "lost": self.lost,
-            "wrong_wkc": self.wrong_wkc,
-            "packets": self.packets,
-            "start_timestamp": self.start_timestamp,
-            "end_timestamp": self.end_timestamp,
-        }
+        return _json_fields(self)
 
 
 def _input_size(path: Path) -> int:
@@ -640,41 +628,33 @@ def export_ethercat(
     out = Path(out_path)
     _check_out(log, out, key, force)
     n_in = _input_size(log) if key == "pcap" else 0
-    tmp = _temp_beside(out)
     n = lost = wrong = packets = 0
     t0 = t1 = None
-    try:
-        try:
-            with open(tmp, "wb") as f:
-                if key == "pcap":
-                    f.write(_PCAP_HEADER.pack(_PCAP_MAGIC, 2, 4, 0, 0, 65535, LINKTYPE_ETHERNET))
-                else:
-                    f.write(_ETHERCAT_CSV_HEADER + b"\n")
-                for t, wkc, expected, sent, received in iter_exchanges(log):
-                    n += 1
-                    lost += wkc < 0
-                    wrong += wkc >= 0 and wkc != expected
-                    t0 = t if t0 is None else min(t0, t)
-                    t1 = t if t1 is None else max(t1, t)
-                    if key == "csv":
-                        f.write(f"{t!r},{wkc},{expected},{sent.hex()},{received.hex()}\n".encode())
+    with _whole_file(out) as tmp:
+        with open(tmp, "wb") as f:
+            if key == "pcap":
+                f.write(_PCAP_HEADER.pack(_PCAP_MAGIC, 2, 4, 0, 0, 65535, LINKTYPE_ETHERNET))
+            else:
+                f.write(_ETHERCAT_CSV_HEADER + b"\n")
+            for t, wkc, expected, sent, received in iter_exchanges(log):
+                n += 1
+                lost += wkc < 0
+                wrong += wkc >= 0 and wkc != expected
+                t0 = t if t0 is None else min(t0, t)
+                t1 = t if t1 is None else max(t1, t)
+                if key == "csv":
+                    f.write(f"{t!r},{wkc},{expected},{sent.hex()},{received.hex()}\n".encode())
+                    packets += 1
+                    continue
+                try:
+                    f.write(_pcap_record(t, ethercat_frame(sent + bytes(n_in), 0, False)))
+                    packets += 1
+                    if wkc >= 0:
+                        inputs = received or bytes(n_in)
+                        f.write(_pcap_record(t, ethercat_frame(sent + inputs, wkc, True)))
                         packets += 1
-                        continue
-                    try:
-                        f.write(_pcap_record(t, ethercat_frame(sent + bytes(n_in), 0, False)))
-                        packets += 1
-                        if wkc >= 0:
-                            inputs = received or bytes(n_in)
-                            f.write(_pcap_record(t, ethercat_frame(sent + inputs, wkc, True)))
-                            packets += 1
-                    except ValueError as exc:
-                        raise LogError(f"{log}: exchange at t={t!r}: {exc}") from None
-            os.chmod(tmp, 0o666 & ~_umask())
-            os.replace(tmp, out)
-        except OSError as exc:
-            raise ConfigError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        tmp.unlink(missing_ok=True)  # a failed export leaves nothing behind
+                except ValueError as exc:
+                    raise LogError(f"{log}: exchange at t={t!r}: {exc}") from None
     return EthercatExportResult(out, key, n, lost, wrong, packets, t0, t1)
 
 

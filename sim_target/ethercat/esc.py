@@ -132,6 +132,8 @@ class Esc:
             if self.sii.mailbox is not None and MBX_OUT in kinds and MBX_IN in kinds
             else None
         )
+        # the process-data buffers the device side reads and writes (found once)
+        self._in_sm, self._out_sm = self.sii.sm_of(4), self.sii.sm_of(3)
         self._answers: deque[bytes] = deque()  # answers waiting for the MBoxIn area
         self._last_answer = b""  # for a repeat request
         self.mailbox_requests = 0
@@ -346,7 +348,7 @@ class Esc:
 
     def set_inputs(self, data: bytes) -> None:
         """The device's side: its input values into the inputs SyncManager's buffer."""
-        sm = self.sii.sm_of(4)
+        sm = self._in_sm
         if sm is None or len(data) != sm.length:
             raise ValueError(
                 f"{self.sii.name}: inputs are {sm and sm.length} bytes, not {len(data)}"
@@ -355,7 +357,7 @@ class Esc:
 
     def outputs(self) -> bytes:
         """The device's side: the outputs SyncManager's buffer (as the master last wrote it)."""
-        sm = self.sii.sm_of(3)
+        sm = self._out_sm
         return b"" if sm is None else bytes(self.mem[sm.start : sm.start + sm.length])
 
 

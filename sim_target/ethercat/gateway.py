@@ -217,10 +217,9 @@ class SimSegment:
             elif esc is None or msg.is_remote_frame:
                 self.dropped[_kind(msg.arbitration_id)] += 1
             else:
-                sm = esc.sii.sm_of(4)
-                if sm is not None and len(msg.data) == sm.length:
+                try:
                     esc.set_inputs(bytes(msg.data))
-                else:
+                except ValueError:  # not the length of the slave's inputs: the last kept
                     self.bad_inputs += 1
             msg = recv(0.0)
 
